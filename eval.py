@@ -1,12 +1,27 @@
 """Evaluate a trained run.
 
+    python eval.py --run runs/resource_asymmetry [--episodes 10] [--layouts ...]
+    python eval.py --run runs/all                 # a --layout all run: every layout
     python eval.py --run runs/resource_asymmetry --trustees [--episodes 16]
+    python eval.py --run runs/resource_asymmetry --inference
+
+With neither --trustees nor --inference, every trained method (trustpomdp,
+trustpomdp_continuous, pomdp, fcp, mep) of every layout is played against the
+rule-based partners (all seeds, partners and episodes of a method in one vmapped
+rollout), and RUN/results.json, RUN/figures/*.png and RUN/report.md are written:
+team reward with 95% CIs, Mann-Whitney U tests with Holm correction, per layout and
+pooled, and the belief dynamics with switching partners.
 
 --trustees rolls out each of the ten trustees (ability applied) with its paired partner
 and prints, per trustee, its team return, how often it puts items on a counter and how
 often the partner takes one it put there, how often it takes bad lettuce, and the
 entropy of the action distribution it samples from. The table is also written to
 RUN/trustee_traits.json and RUN/trustee_traits.md.
+
+--inference scores the trained ABI inference models (Beta and sigmoid) on held-out
+rollouts of the trustees: per dimension accuracy, AUC, Brier score and calibration
+error, accuracy by the number of snapshots seen (with the smoothed online belief), and
+per trustee; written to RUN/inference_report.json and RUN/inference_report.md.
 """
 
 from __future__ import annotations
@@ -36,12 +51,83 @@ def trait_table(rows) -> str:
     return "\n".join([head, sep, *body])
 
 
+def run_dirs(run: Path, layouts: str | None):
+    """[(layout name, run dir)] of a single- or multi-layout run (UsageError if none)."""
+    from jaxtrust.cli import UsageError, load_run
+    from jaxtrust.layout import PAPER_LAYOUTS
+
+    if (run / "config.json").is_file():
+        found = {Path(load_run(run).layout).stem: run}
+    elif run.is_dir():
+        found = {d.name: d for d in sorted(run.iterdir()) if (d / "config.json").is_file()}
+    else:
+        found = {}
+    if not found:
+        raise UsageError(f"{run} holds no run (no config.json in it or its subdirectories)")
+    order = sorted(found, key=lambda n: (PAPER_LAYOUTS.index(n) if n in PAPER_LAYOUTS else 99, n))
+    if layouts:
+        want = [x.strip() for x in layouts.split(",") if x.strip()]
+        missing = [x for x in want if x not in found]
+        if missing:
+            raise UsageError(f"layout {missing[0]!r} is not in {run} (has {', '.join(order)})")
+        order = [x for x in order if x in want]
+    return [(name, found[name]) for name in order]
+
+
+def evaluate_methods(run: Path, args) -> int:
+    """The main evaluation: results.json, figures and report.md in `run`."""
+    from jaxtrust import evaluation, figures, report
+    from jaxtrust.cli import UsageError, fail, load_run
+
+    try:
+        dirs = run_dirs(run, args.layouts)
+        plan = [(name, d, load_run(d), evaluation.trained_methods(d)) for name, d in dirs]
+        if not any(m for *_, m in plan):
+            raise UsageError(f"{run} has no trained methods (train.py --stages trustpomdp,...)")
+    except UsageError as exc:
+        return fail(str(exc))
+    episodes = args.episodes or 10
+    rows, dynamics, figs = [], {}, {}
+    fig_dir = run / "figures"
+    for name, d, cfg, methods in plan:
+        for method in methods:
+            rewards = evaluation.evaluate_method(cfg, d, method, episodes)
+            rows += evaluation.records(name, method, rewards)
+            print(f"[eval] {name} {method}: mean team reward {rewards.mean():.1f} over "
+                  f"{rewards.size} episodes", file=sys.stderr)
+        if "trustpomdp" in methods:
+            belief, waiting, ret = evaluation.belief_dynamics(cfg, d)
+            dynamics[name] = {"belief": belief, "waiting": waiting, "return": ret}
+            figs[f"belief_dynamics_{name}"] = figures.belief_dynamics(
+                belief, waiting > 0.5, fig_dir / f"belief_dynamics_{name}.png",
+                switch_step=evaluation.SWITCH_STEP)
+    results = report.summarise(rows)
+    results["meta"]["episodes_per_partner"] = episodes
+    results["meta"]["partners"] = list(evaluation.partners.EVAL_PARTNERS)
+    report.write_results(run, results)
+    figs = {"team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png"),
+            **figs}
+    if any("trustpomdp_continuous" in t["methods"] and "trustpomdp" in t["methods"]
+           for t in results["layouts"].values()):
+        figs["binary_vs_continuous"] = figures.binary_vs_continuous(
+            results, fig_dir / "binary_vs_continuous.png")
+    extra = {"Belief dynamics with switching partners": evaluation.dynamics_text(dynamics)} \
+        if dynamics else None
+    path = report.write_report(run, results, figs, extra)
+    print(f"results: {run / 'results.json'}; report: {path}")
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", required=True, help="run directory made by train.py")
     p.add_argument("--trustees", action="store_true", help="trait check of the population")
-    p.add_argument("--episodes", type=int, default=None, help="episodes per trustee")
+    p.add_argument("--inference", action="store_true", help="held-out ABI inference report")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="episodes per partner (default 10) or per trustee (--trustees)")
+    p.add_argument("--layouts", default=None,
+                   help="comma-separated layouts of a multi-layout run (default: all)")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     use_all_cores()
     from jaxtrust import checkpoint, trustees
@@ -49,15 +135,31 @@ def main(argv=None) -> int:
 
     run = Path(args.run)
     try:
-        if not args.trustees:
-            raise UsageError("nothing to evaluate: pass --trustees")
         if args.episodes is not None and args.episodes <= 0:
             raise UsageError("--episodes must be positive")
+        if not (args.trustees or args.inference):
+            return evaluate_methods(run, args)
         cfg = load_run(run)
         if not (run / "models" / "trustees").is_dir():
             raise UsageError(f"{run} has no trained trustees (run train.py --stages trustees)")
+        if args.inference and not (run / "models" / "inference").is_dir():
+            raise UsageError(f"{run} has no inference model (run train.py --stages inference)")
     except UsageError as exc:
         return fail(str(exc))
+    if args.inference:
+        import dataclasses
+
+        from jaxtrust import inference
+
+        icfg = cfg.inference
+        if args.episodes is not None:
+            icfg = dataclasses.replace(icfg, eval_episodes=args.episodes)
+        res, table = inference.report(dataclasses.replace(cfg, inference=icfg), run)
+        print(table)
+        checkpoint.write_json(str(run / "inference_report.json"), res)
+        (run / "inference_report.md").write_text(table + "\n")
+        if not args.trustees:
+            return 0
     pairs = trustees.load_pairs(cfg, run)
     rows = trustees.evaluate(cfg, pairs, episodes=args.episodes)
     table = trait_table(rows)

@@ -1,39 +1,100 @@
-"""Train jaxtrust stages.
+"""Train the jaxtrust pipeline: trustees, inference, trustpomdp, trustpomdp_continuous,
+pomdp, fcp and mep, in that order, each stage checkpointed and resumable.
 
-    python train.py                                   # trustees on resource_asymmetry, fast
+    python train.py                                   # the whole pipeline, one layout, fast
+    python train.py --layout all --preset fast --seeds 3 --out runs/all
     python train.py --layout divided_room --preset tiny --out runs/dr_tiny
+    python train.py --stages trustees,inference --out runs/ra
     python train.py --out runs/ra --resume            # continue from the last checkpoint
     python train.py --set trustee.ppo.lr=1e-4 --set trustee.delta_low_i=40
     python train.py --demo                            # a scripted episode, printed and as GIF
 
-Bad input (layout, preset, stage, --set field or value, run directory) stops with one
-message and exit code 2 before anything is compiled.
+With --layout all, every paper layout gets its own run directory OUT/LAYOUT. The seeds
+of every method train side by side in one vmapped program (--seeds N); the trustee
+population and the inference model are shared by them. Bad input (layout, preset,
+stage, --set field or value, run directory) stops with one message and exit code 2
+before anything is compiled.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from jaxtrust.devices import use_all_cores
+
+PAPER_LAYOUTS = ("resource_asymmetry", "resource_asymmetry_easy", "divided_room",
+                 "divided_room_easy")
+NEEDS = {"inference": ("trustees",), "trustpomdp": ("trustees", "inference"),
+         "trustpomdp_continuous": ("trustees", "inference"), "pomdp": ("trustees",)}
 
 
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--layout", default="resource_asymmetry",
-                   help="paper layout name or path to a layout file")
+                   help="paper layout name, path to a layout file, or 'all'")
     p.add_argument("--preset", default="fast", help="tiny, fast or paper")
     p.add_argument("--stages", default="all", help="comma-separated stages, or 'all'")
     p.add_argument("--out", default=None, help="run directory (default runs/LAYOUT)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", type=int, default=None,
+                   help="seeds per method, trained side by side (default: the preset's)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a config field, e.g. trustee.ppo.lr=1e-4 (repeatable)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--force", action="store_true", help="replace an existing run in --out")
+    p.add_argument("--no-eval", action="store_true",
+                   help="do not run the evaluation after the last stage")
     p.add_argument("--demo", action="store_true", help="play a scripted demo episode")
     return p.parse_args(argv)
+
+
+def _done(out: Path, stage: str) -> bool:
+    import json
+
+    path = out / "summary.json"
+    return path.is_file() and stage in json.loads(path.read_text()).get("stages", {})
+
+
+def plan(args):
+    """Resolve and check everything (UsageError/ConfigError/LayoutError) before compiling:
+    a list of (run dir, config, stages)."""
+    from jaxtrust import config
+    from jaxtrust.cli import UsageError
+    from jaxtrust.layout import load
+
+    if args.seeds is not None and args.seeds < 1:
+        raise UsageError("--seeds must be at least 1")
+    layouts = PAPER_LAYOUTS if args.layout == "all" else (args.layout,)
+    stages = config.STAGES if args.stages == "all" else tuple(
+        s.strip() for s in args.stages.split(",") if s.strip())
+    unknown = [s for s in stages if s not in config.STAGES]
+    if unknown or not stages:
+        raise UsageError(f"unknown stage {(unknown or [args.stages])[0]!r} "
+                         f"(stages: {', '.join(config.STAGES)})")
+    stages = tuple(s for s in config.STAGES if s in stages)  # pipeline order
+    runs = []
+    for name in layouts:
+        lay = load(name)
+        cfg = config.preset(args.preset, lay.name)
+        cfg = config.replace(cfg, layout=name, seed=args.seed)
+        if args.seeds is not None:
+            cfg = config.replace(cfg, seeds=args.seeds)
+        cfg = config.apply_overrides(cfg, args.set)
+        if args.layout == "all":
+            out = Path(args.out or "runs/all") / lay.name
+        else:
+            out = Path(args.out or f"runs/{lay.name}")
+        for stage in stages:
+            for need in NEEDS.get(stage, ()):
+                if need not in stages and not _done(out, need):
+                    raise UsageError(f"stage {stage} needs stage {need} in {out}: add it to "
+                                     "--stages (or train it first)")
+        runs.append((out, cfg, stages))
+    return runs
 
 
 def main(argv=None) -> int:
@@ -41,43 +102,56 @@ def main(argv=None) -> int:
     use_all_cores()
     from jaxtrust import config
     from jaxtrust.cli import UsageError, fail, prepare_run_dir, update_summary
-    from jaxtrust.layout import LayoutError, load
+    from jaxtrust.layout import LayoutError
 
     try:
-        lay = load(args.layout)
-        cfg = config.preset(args.preset, lay.name)
-        cfg = config.replace(cfg, layout=args.layout, seed=args.seed)
-        cfg = config.apply_overrides(cfg, args.set)
-        stages = config.STAGES if args.stages == "all" else tuple(args.stages.split(","))
-        unknown = [s for s in stages if s not in config.STAGES]
-        if unknown:
-            raise UsageError(f"unknown stage {unknown[0]!r} (stages: {', '.join(config.STAGES)})")
-        out = Path(args.out or f"runs/{lay.name}")
+        runs = plan(args)
         if args.demo:
             from jaxtrust.demo import run_demo
             import json
 
-            print(json.dumps(run_demo(args.layout, out / "demo"), indent=2))
+            out, cfg, _ = runs[0]
+            print(json.dumps(run_demo(cfg.layout, out / "demo"), indent=2))
             return 0
-        prepare_run_dir(out, cfg, args.resume, args.force)
+        for out, cfg, _ in runs:
+            prepare_run_dir(out, cfg, args.resume, args.force)
     except (LayoutError, config.ConfigError, UsageError) as exc:
         return fail(str(exc))
 
-    from jaxtrust import trustees
+    from jaxtrust import stages as stage_fns
     from jaxtrust.runner import StageError
 
-    runners = {"trustees": trustees.train}
-    print(f"run {out}: layout {lay.name}, preset {cfg.preset}, seed {cfg.seed}, "
-          f"stages {', '.join(stages)}", file=sys.stderr)
+    log = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    total = sum(len(s) for _, _, s in runs)
+    k, t0 = 0, time.perf_counter()
     try:
-        for stage in stages:
-            summary = runners[stage](cfg, out, args.resume, log=lambda m: print(m, file=sys.stderr))
-            update_summary(out, stage, summary)
-            print(f"[{stage}] done in {summary['wall_s']:.1f}s; summary in {out}/summary.json",
-                  file=sys.stderr)
+        for out, cfg, stages in runs:
+            print(f"run {out}: layout {cfg.layout}, preset {cfg.preset}, seed {cfg.seed}, "
+                  f"{cfg.seeds} seed(s) per method, stages {', '.join(stages)}", file=sys.stderr)
+            for stage in stages:
+                k += 1
+                print(f"== stage {k}/{total}: {stage} ({out.name}); "
+                      f"{time.perf_counter() - t0:.0f}s so far", file=sys.stderr)
+                if args.resume and _done(out, stage):
+                    print(f"[{stage}] already done; skipped", file=sys.stderr)
+                    continue
+                summary = stage_fns.RUNNERS[stage](cfg, out, args.resume, log=log)
+                update_summary(out, stage, summary)
+                print(f"[{stage}] done in {summary['wall_s']:.1f}s; summary in "
+                      f"{out}/summary.json", file=sys.stderr)
     except StageError as exc:
         return fail(str(exc), code=1)
-    print(f"results in {out}; trait table: python eval.py --run {out} --trustees")
+    target = Path(args.out or "runs/all") if args.layout == "all" else runs[0][0]
+    trained = [s for s in runs[0][2] if s in config.METHODS]
+    if trained and not args.no_eval:
+        import eval as evaluate
+
+        code = evaluate.main(["--run", str(target)])
+        if code:
+            return code
+        print(f"report: {target}/report.md")
+    else:
+        print(f"results in {target}; evaluate with: python eval.py --run {target}")
     return 0
 
 

@@ -213,8 +213,8 @@ def intent(i: int, action, state, params) -> Intent:
 def resolve_moves(pos, want, alt, side, first):
     """Move both agents; they never share a cell nor pass through each other.
 
-    An agent blocked by a partner that stays walks around it (the shortest path of the
-    grid without the partner's cell) if there is a way. When the two meet head-on, the
+    Beside a partner that stays, an agent walks the shortest path of the grid without
+    the partner's cell (`alt`) if there is one, from wherever it is. When the two meet head-on, the
     agent without priority (`first` has it) steps aside, so that corridors do not
     deadlock. In a clash over one free cell the
     agent with priority moves. Every argument is a pair (agent 0, agent 1).
@@ -222,8 +222,11 @@ def resolve_moves(pos, want, alt, side, first):
     p0, p1 = pos[0], pos[1]
     w0, w1 = want[0], want[1]
     still0, still1 = w0 == p0, w1 == p1
-    w0 = jnp.where((w0 == p1) & still1, alt[0], w0)
-    w1 = jnp.where((w1 == p0) & still0, alt[1], w1)
+    # beside a partner that stays put, follow the shortest path around it from afar, not
+    # only once it is in the way: a detour taken at the last cell would lead back onto
+    # the blocked path next step and oscillate for as long as the partner waits
+    w0 = jnp.where(still1 & (alt[0] != p0), alt[0], w0)
+    w1 = jnp.where(still0 & (alt[1] != p1), alt[1], w1)
     w0 = jnp.where((w0 == p1) & still1, p0, w0)
     w1 = jnp.where((w1 == p0) & still0, p1, w1)
     swap = (w0 == p1) & (w1 == p0)

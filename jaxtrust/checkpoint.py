@@ -130,3 +130,13 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, np.generic):
         return o.item()
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def save_model(directory: str, pytree: Any) -> None:
+    """Write a stage's final product as step 0 of `directory`, replacing an earlier one
+    (from a try that stopped before its stage was recorded as done)."""
+    import shutil
+
+    if os.path.exists(directory):
+        shutil.rmtree(directory)
+    save(directory, 0, pytree)

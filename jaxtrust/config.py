@@ -9,7 +9,8 @@ from dataclasses import dataclass, field, replace
 from .ppo import PPOConfig
 
 PRESETS = ("tiny", "fast", "paper")
-STAGES = ("trustees",)
+STAGES = ("trustees", "inference", "trustpomdp", "trustpomdp_continuous", "pomdp", "fcp", "mep")
+METHODS = ("trustpomdp", "trustpomdp_continuous", "pomdp", "fcp", "mep")  # trained agents
 
 
 class ConfigError(ValueError):
@@ -28,8 +29,106 @@ class TrusteeConfig:
     delta_high_i: float = 0.0  # Eq. 3 reward per norm violation
     delta_low_i: float = 20.0
     shaping_scale: float = 1.0  # multiplies the Table 1 bonuses
+    solo_bonus: float = 20.0  # first-time bonus per solo-salad step of the lowB_highI pair
     low_ability_beta: float = 0.3  # Eq. 1 rationality of low-ability trustees
     eval_episodes: int = 16  # per trustee, for the stage summary and the trait check
+
+
+# B.3 recency windows (k_A, k_B, k_I) per paper layout; user layouts take the first set
+INFERENCE_WINDOWS = {"resource_asymmetry": (15, 30, 30), "resource_asymmetry_easy": (15, 30, 30),
+                     "divided_room_easy": (15, 30, 30), "divided_room": (10, 10, 10)}
+
+
+@dataclass(frozen=True)
+class InferenceConfig:
+    """ABI inference stage (4.3, 4.4, B.3): snapshot data, the Beta model, Eq. 5, Eq. 6."""
+
+    window: int = 30  # T: history rows a snapshot holds (>= every k)
+    k_a: int = 15  # B.3 recency windows per dimension
+    k_b: int = 30
+    k_i: int = 30
+    window_in_encoder: bool = True  # the k_d mask also limits the encoder's self-attention
+    hidden: int = 32  # H
+    heads: int = 2
+    ff: int = 64
+    head_hidden: int = 64
+    eps: float = 1e-4  # alpha, beta = softplus + eps
+    kl_lambda: float = 1e-3  # Eq. 5
+    dim_weights: tuple[float, ...] = (1.0, 1.0, 1.0)  # w_A, w_B, w_I
+    lr: float = 1e-3
+    epochs: int = 30
+    epochs_per_chunk: int = 10  # one checkpoint per chunk of epochs
+    minibatch: int = 256
+    train_episodes: int = 32  # rollout episodes per trustee member, training data
+    eval_episodes: int = 8  # held-out episodes per member (other rollout keys)
+    max_snapshots: int = 64  # per episode; later put-downs are counted and dropped
+    rho: float = 0.999  # Eq. 6 forgetting factor
+    kappa_max: float = 2.0  # Eq. 6: kappa = min(S_model, kappa_max)
+    prior: float = 1.0  # alpha = beta = prior before any evidence
+    conf_s0: float = 10.0  # confidence = E / (E + conf_s0), E = S - 2 * prior evidence
+    online_block: float = 0.0625  # under vmap, one model pass serves this share of envs
+
+    def __post_init__(self):
+        if max(self.k_a, self.k_b, self.k_i) > self.window or min(self.k_a, self.k_b,
+                                                                   self.k_i) < 1:
+            raise ValueError(f"every k must lie in 1..window ({self.window})")
+        if self.epochs % self.epochs_per_chunk:
+            raise ValueError("epochs must be a multiple of epochs_per_chunk")
+        if self.hidden % self.heads or len(self.dim_weights) != 3:
+            raise ValueError("hidden must divide into heads; dim_weights needs 3 numbers")
+        if not 0 < self.online_block <= 1:
+            raise ValueError("online_block must lie in (0, 1]")
+
+    @property
+    def windows(self) -> tuple[int, int, int]:
+        return (self.k_a, self.k_b, self.k_i)
+
+
+def inference_preset(name: str, layout: str) -> InferenceConfig:
+    """InferenceConfig of a preset: B.3's windows for the layout, data and epochs by size."""
+    k_a, k_b, k_i = INFERENCE_WINDOWS.get(layout, INFERENCE_WINDOWS["resource_asymmetry"])
+    sizes = {"tiny": dict(train_episodes=2, eval_episodes=1, epochs=2, epochs_per_chunk=1,
+                          minibatch=32),
+             "fast": dict(train_episodes=32, eval_episodes=8, epochs=30, epochs_per_chunk=10,
+                          minibatch=256),
+             "paper": dict(train_episodes=128, eval_episodes=32, epochs=50,
+                           epochs_per_chunk=10, minibatch=256)}[name]
+    return InferenceConfig(window=max(k_a, k_b, k_i), k_a=k_a, k_b=k_b, k_i=k_i, **sizes)
+
+
+@dataclass(frozen=True)
+class TrustorConfig:
+    """Co-play stages (B.3): trustpomdp, trustpomdp_continuous and the pomdp ablation share
+    this PPO setting; each stage sets the network (abi_gated, abi_gated_continuous,
+    backbone_mlp) and whether the observation carries the ABI signals."""
+
+    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(
+        network="abi_gated", hidden=(128, 64), backbone=(64, 64)))
+    eval_episodes: int = 4  # per trustee member, for the stage summary
+
+
+@dataclass(frozen=True)
+class ZSCConfig:
+    """FCP and MEP (B.4): self-play populations, then a learner against them.
+
+    The learner trains for trustor.ppo.total_steps (the same budget as the co-play
+    methods) with the trustee network and PPO settings of `learner_ppo`."""
+
+    sp_ppo: PPOConfig = field(default_factory=PPOConfig)  # self-play agents (trustee nets)
+    learner_ppo: PPOConfig = field(default_factory=PPOConfig)
+    population: int = 5  # self-play seeds (B.4: 15, 25, 35, 45, 55)
+    # FCP checkpoints at 100k, 200k, 400k, 2M and 6.1M of 6.1M steps (B.4)
+    snapshot_fractions: tuple[float, ...] = (100 / 6100, 200 / 6100, 400 / 6100,
+                                             2000 / 6100, 1.0)
+    partner_greedy: bool = False  # self-play partners act by sampling their policy
+    mep_alpha: float = 1.0  # population-entropy bonus weight
+    mep_beta: float = 3.0  # rank^beta prioritised partner sampling
+    mep_rank_episodes: int = 2  # episodes per partner to rank the partners, every chunk
+
+    def __post_init__(self):
+        fr = self.snapshot_fractions
+        if not fr or any(not 0 < f <= 1 for f in fr) or list(fr) != sorted(fr):
+            raise ValueError("snapshot_fractions must rise within (0, 1]")
 
 
 @dataclass(frozen=True)
@@ -40,6 +139,14 @@ class RunConfig:
     preset: str = "fast"
     seed: int = 0
     trustee: TrusteeConfig = field(default_factory=TrusteeConfig)
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
+    trustor: TrustorConfig = field(default_factory=TrustorConfig)
+    zsc: ZSCConfig = field(default_factory=ZSCConfig)
+    seeds: int = 1  # seeds of every trained method, trained side by side under vmap
+
+    def __post_init__(self):
+        if self.seeds < 1:
+            raise ValueError("seeds must be at least 1")
 
 
 def preset(name: str, layout: str = "resource_asymmetry") -> RunConfig:
@@ -61,7 +168,33 @@ def preset(name: str, layout: str = "resource_asymmetry") -> RunConfig:
         ppo = PPOConfig(num_envs=8, num_steps=256, num_minibatches=16, update_epochs=10,
                         total_steps=4_100_000, updates_per_chunk=200, ent_coef=ent)
         trustee = TrusteeConfig(ppo=ppo)
-    return RunConfig(layout=layout, preset=name, trustee=trustee)
+    inference = inference_preset(name, layout)
+    trustor, zsc = _trustor_preset(name, trustee.ppo)
+    return RunConfig(layout=layout, preset=name, trustee=trustee, inference=inference,
+                     trustor=trustor, zsc=zsc)
+
+
+def _trustor_preset(name: str, tppo: PPOConfig) -> tuple[TrustorConfig, ZSCConfig]:
+    """Co-play and ZSC settings of a preset; every method's learner gets the same budget."""
+    gated = dict(network="abi_gated", hidden=(128, 64), backbone=(64, 64))
+    if name == "tiny":
+        ppo = replace(tppo, **gated, total_steps=16 * 16 * 4)
+        sp = replace(tppo, total_steps=16 * 16 * 8)
+        trustor = TrustorConfig(ppo=ppo, eval_episodes=1)
+        zsc = ZSCConfig(sp_ppo=sp, learner_ppo=replace(tppo, total_steps=ppo.total_steps),
+                        population=2, mep_rank_episodes=1)
+    elif name == "fast":  # measured choice, see docs/PERFORMANCE.md
+        ppo = replace(tppo, **gated, total_steps=256 * 32 * 960, updates_per_chunk=96)
+        trustor = TrustorConfig(ppo=ppo)
+        zsc = ZSCConfig(sp_ppo=replace(tppo, updates_per_chunk=24),
+                        learner_ppo=replace(tppo, total_steps=ppo.total_steps))
+    else:  # B.3: 8 envs, n_steps 3600, batch 600, 64M steps; B.4: SP 6.1M, FCP/MEP 20M
+        ppo = replace(tppo, **gated, num_steps=3600, num_minibatches=48,
+                      total_steps=64_000_000, updates_per_chunk=20)
+        trustor = TrustorConfig(ppo=ppo)
+        zsc = ZSCConfig(sp_ppo=replace(tppo, total_steps=6_100_000),
+                        learner_ppo=replace(tppo, total_steps=20_000_000))
+    return trustor, zsc
 
 
 def to_dict(cfg) -> dict:

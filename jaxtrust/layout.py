@@ -3,6 +3,8 @@
 A layout file holds the grid rows, optionally followed by a blank line and
 ``key = value`` settings. Every problem raises one LayoutError naming the file, line
 and column. ``python -m jaxtrust.layout PATH`` checks a file for its author.
+``parse`` takes the kitchen's legend by default; another game (the coin game) passes
+its own legend, required tiles, settings and marks (characters that must appear once).
 """
 
 from __future__ import annotations
@@ -66,6 +68,8 @@ class Layout:
     reset_period: int
     max_steps: int
     chop_steps: int
+    marks: dict = dataclasses.field(default_factory=dict)  # mark char -> flat cell
+    first_line: int = 1  # file line of the first grid row (for LayoutErrors of a cell)
 
     @property
     def height(self) -> int:
@@ -85,8 +89,8 @@ class Layout:
         return self.reach[0] & self.reach[1]
 
 
-def _parse_settings(lines, source, first_line):
-    out = dict(SETTINGS)
+def _parse_settings(lines, source, first_line, defaults=SETTINGS):
+    out = dict(defaults)
     for k, raw in enumerate(lines):
         lineno = first_line + k
         text = raw.split(";", 1)[0].strip()
@@ -96,8 +100,8 @@ def _parse_settings(lines, source, first_line):
         if sep is None:
             raise LayoutError(f"expected 'key = value', got {text!r}", source, lineno, 1)
         key, val = (p.strip() for p in text.split(sep, 1))
-        if key not in SETTINGS:
-            known = ", ".join(SETTINGS)
+        if key not in defaults:
+            known = ", ".join(defaults)
             raise LayoutError(f"unknown setting {key!r} (known: {known})", source, lineno, 1)
         try:
             num = int(val)
@@ -110,8 +114,30 @@ def _parse_settings(lines, source, first_line):
     return out
 
 
-def parse(text: str, source: str = "<string>", name: str | None = None) -> Layout:
-    """Parse and validate layout text; raise LayoutError on any problem."""
+def _unique_cell(grid, ch, what, source, first) -> int:
+    """Flat cell of the one `ch` in the grid; LayoutError if it is missing or repeated."""
+    where = [(r, c) for r, row in enumerate(grid) for c, x in enumerate(row) if x == ch]
+    if not where:
+        raise LayoutError(f"missing {what}", source)
+    if len(where) > 1:
+        r, c = where[1]
+        raise LayoutError(f"duplicated {what}", source, first + r, c + 1)
+    return where[0][0] * len(grid[0]) + where[0][1]
+
+
+def parse(text: str, source: str = "<string>", name: str | None = None, *,
+          legend: dict | None = None, required=REQUIRED, settings: dict | None = None,
+          marks: dict | None = None) -> Layout:
+    """Parse and validate layout text; raise LayoutError on any problem.
+
+    legend (char -> Tile, default the kitchen's TILE_CHARS), required tiles and
+    settings (allowed keys with their defaults, default SETTINGS; kitchen settings a
+    game does not list keep their defaults) describe the game. marks (char ->
+    description) are characters that must appear exactly once, on a cell both agents
+    can walk to; their flat cells land in Layout.marks.
+    """
+    legend = TILE_CHARS if legend is None else legend
+    marks = marks or {}
     all_lines = text.splitlines()
     skip = next((k for k, ln in enumerate(all_lines) if ln.strip()), len(all_lines))
     lines = all_lines[skip:]
@@ -124,22 +150,22 @@ def parse(text: str, source: str = "<string>", name: str | None = None) -> Layou
         grid.append(line.rstrip())
     if not grid:
         raise LayoutError("no grid rows", source, 1)
-    settings = _parse_settings(rest, source, first + len(grid) + 1)
+    settings = {**SETTINGS, **_parse_settings(rest, source, first + len(grid) + 1,
+                                              SETTINGS if settings is None else settings)}
     width = len(grid[0])
     for r, row in enumerate(grid):
         if len(row) != width:
             raise LayoutError(f"ragged row: {len(row)} characters, the first row has {width}",
                               source, first + r, min(len(row), width) + 1)
         for c, ch in enumerate(row):
-            if ch not in TILE_CHARS:
-                legend = "".join(TILE_CHARS)
-                raise LayoutError(f"unknown character {ch!r} (legend: {legend})",
+            if ch not in legend:
+                raise LayoutError(f"unknown character {ch!r} (legend: {''.join(legend)})",
                                   source, first + r, c + 1)
     height = len(grid)
     if height * width > MAX_CELLS or height < 3 or width < 3:
         raise LayoutError(f"grid {height}x{width} outside the tables' bounds "
                           f"(3x3 up to {MAX_CELLS} cells)", source, first)
-    tiles = np.array([[TILE_CHARS[ch] for ch in row] for row in grid], np.int32)
+    tiles = np.array([[legend[ch] for ch in row] for row in grid], np.int32)
     for r in range(height):
         for c in range(width):
             edge = r in (0, height - 1) or c in (0, width - 1)
@@ -148,14 +174,10 @@ def parse(text: str, source: str = "<string>", name: str | None = None) -> Layou
                                   source, first + r, c + 1)
     starts = []
     for ch, agent in sorted(START_CHARS.items(), key=lambda kv: kv[1]):
-        where = [(r, c) for r, row in enumerate(grid) for c, x in enumerate(row) if x == ch]
         role = "trustor" if agent == 0 else "partner"
-        if not where:
-            raise LayoutError(f"missing start {ch!r} of the {role}", source)
-        if len(where) > 1:
-            r, c = where[1]
-            raise LayoutError(f"duplicated start {ch!r} of the {role}", source, first + r, c + 1)
-        starts.append(where[0][0] * width + where[0][1])
+        starts.append(_unique_cell(grid, ch, f"start {ch!r} of the {role}", source, first))
+    mark_cells = {ch: _unique_cell(grid, ch, f"{what} {ch!r}", source, first)
+                  for ch, what in marks.items()}
     walk = tiles == Tile.FLOOR
     flat = tiles.reshape(-1)
     station_cells = np.array(
@@ -169,7 +191,13 @@ def parse(text: str, source: str = "<string>", name: str | None = None) -> Layou
     reach_cells = np.stack([bfs.bfs_from(walk, [s]) < bfs.INF for s in starts])
     reach = np.array([[any(reach_cells[a, m] for m in bfs.adjacent_walkable(walk, int(cell)))
                        for cell in station_cells] for a in range(2)], bool).reshape(2, -1)
-    for tile in REQUIRED:
+    for ch, cell in mark_cells.items():
+        for agent, role in enumerate(("trustor", "partner")):
+            if not reach_cells[agent, cell]:
+                r, c = divmod(cell, width)
+                raise LayoutError(f"{marks[ch]} {ch!r} cannot be reached by the {role}",
+                                  source, first + r, c + 1)
+    for tile in required:
         cells = np.flatnonzero(flat == tile)
         ch = CHAR_OF_TILE[tile]
         if cells.size == 0:
@@ -211,6 +239,8 @@ def parse(text: str, source: str = "<string>", name: str | None = None) -> Layou
         step2=step2,
         avoid=avoid,
         **settings,
+        marks=mark_cells,
+        first_line=first,
     )
 
 

@@ -85,8 +85,90 @@ class ActorCritic(nn.Module):
         return logits, value
 
 
-def make_network(name: str, num_actions: int, hidden: Sequence[int], activation: str) -> nn.Module:
-    """Build a registered network by name (currently only "mlp")."""
+NUM_SIGNALS = 6  # (A, B, I values, A, B, I confidences) appended to the trustor's observation
+
+
+class ABIGatedExtractor(nn.Module):
+    """ABIGatedExtractorWithConf (B.3): obs [..., D + 6] -> features [..., 6 * 64 + 6].
+
+    The last six numbers of the observation are the ABI signals (A, B, I values in
+    [0, 1], then their confidences). A ReLU backbone encodes the rest into f
+    (backbone[-1] = 64 numbers); six signed gates from A, B, I give the streams
+    f*A+, f*A-, f*B+, f*B-, f*I+, f*I-, concatenated with the six raw signals.
+    gating "binary": binary(v) = +1 if v > 0.5 else -1, g+ = ReLU(binary), g- = ReLU(-binary)
+    (PAPER-NOTES); gating "continuous" (C.5): g+ = v, g- = 1 - v.
+    """
+
+    backbone: Sequence[int] = (64, 64)
+    gating: str = "binary"
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        obs = obs.astype(jnp.float32)
+        x, sig = obs[..., :-NUM_SIGNALS], obs[..., -NUM_SIGNALS:]
+        f = MLP(tuple(self.backbone), "relu", "backbone", name="backbone")(x)
+        v = sig[..., :3]
+        if self.gating == "binary":
+            b = jnp.where(v > 0.5, 1.0, -1.0)
+            plus, minus = nn.relu(b), nn.relu(-b)
+        else:
+            plus, minus = v, 1.0 - v
+        gates = jnp.stack([plus, minus], axis=-1).reshape(v.shape[:-1] + (6,))  # A+,A-,B+,..
+        streams = (f[..., None, :] * gates[..., :, None]).reshape(f.shape[:-1] + (-1,))
+        return jnp.concatenate([streams, sig], axis=-1)
+
+
+class ABIGatedActorCritic(nn.Module):
+    """The TrustPOMDP network: the gated extractor, then separate policy and value MLPs
+    (heads, [128, 64] in B.3) on its 390 features (the extractor is shared, as in SB3)."""
+
+    num_actions: int
+    heads: Sequence[int] = (128, 64)
+    backbone: Sequence[int] = (64, 64)
+    activation: str = "tanh"  # of the heads (SB3's default); the backbone is ReLU (B.3)
+    gating: str = "binary"
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        feat = ABIGatedExtractor(tuple(self.backbone), self.gating, name="extractor")(obs)
+        pi = MLP(tuple(self.heads), self.activation, "pi", name="actor")(feat)
+        logits = _dense(self.num_actions, 0.01, "policy_head")(pi)
+        vf = MLP(tuple(self.heads), self.activation, "vf", name="critic")(feat)
+        value = _dense(1, 1.0, "value_head")(vf)[..., 0]
+        return logits, value
+
+
+class BackboneActorCritic(nn.Module):
+    """The POMDP ablation's network: the gated network's ReLU backbone over the whole
+    observation and the same policy and value heads, without ABI input or gates."""
+
+    num_actions: int
+    heads: Sequence[int] = (128, 64)
+    backbone: Sequence[int] = (64, 64)
+    activation: str = "tanh"
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        f = MLP(tuple(self.backbone), "relu", "backbone", name="backbone")(obs.astype(jnp.float32))
+        pi = MLP(tuple(self.heads), self.activation, "pi", name="actor")(f)
+        logits = _dense(self.num_actions, 0.01, "policy_head")(pi)
+        vf = MLP(tuple(self.heads), self.activation, "vf", name="critic")(f)
+        value = _dense(1, 1.0, "value_head")(vf)[..., 0]
+        return logits, value
+
+
+NETWORKS = ("mlp", "abi_gated", "abi_gated_continuous", "backbone_mlp")
+
+
+def make_network(name: str, num_actions: int, hidden: Sequence[int], activation: str,
+                 backbone: Sequence[int] = (64, 64)) -> nn.Module:
+    """Build a registered network by name; `hidden` is the MLP trunk ("mlp") or the
+    policy/value head sizes (the others, whose shared ReLU trunk is `backbone`)."""
     if name == "mlp":
         return ActorCritic(num_actions=num_actions, hidden=tuple(hidden), activation=activation)
-    raise ValueError(f"unknown network {name!r}")
+    if name in ("abi_gated", "abi_gated_continuous"):
+        return ABIGatedActorCritic(num_actions, tuple(hidden), tuple(backbone), activation,
+                                   "binary" if name == "abi_gated" else "continuous")
+    if name == "backbone_mlp":
+        return BackboneActorCritic(num_actions, tuple(hidden), tuple(backbone), activation)
+    raise ValueError(f"unknown network {name!r} (choose from {', '.join(NETWORKS)})")

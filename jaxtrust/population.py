@@ -100,6 +100,14 @@ def shaping_arrays(layout: str, profile: str) -> tuple[np.ndarray, np.ndarray]:
     return bonus, once
 
 
+# first-time-only bonuses for the steps of a salad made alone, given to both agents of
+# the lowB_highI pair when TrusteeConfig.solo_bonus > 0: without them a self-centred
+# agent (alpha = 1) earns nothing until its first delivered salad and, in the fast
+# preset's budget, never finds one (docs/RESULTS.md). The partners of the helpful
+# profiles do not get them, so that they keep relying on the help they are given.
+SOLO_EVENTS = (E.GET_LETTUCE, E.PUT_BOARD_LETTUCE, E.CHOP_DONE, E.PLATE, E.DELIVER_OK)
+
+
 def reward_params(layout: str, cfg) -> RewardParams:
     """Stacked RewardParams [len(PROFILES)] for one layout under a TrusteeConfig."""
     rows = []
@@ -110,6 +118,12 @@ def reward_params(layout: str, cfg) -> RewardParams:
         beta = [cfg.beta_high_b if b else cfg.beta_low_b for b in (b_p, b_t)]
         delta = [cfg.delta_high_i if i else cfg.delta_low_i for i in (i_p, i_t)]
         bonus, once = shaping_arrays(layout, prof)
+        solo = getattr(cfg, "solo_bonus", 0.0)
+        for seat in (0, 1):
+            if solo and prof == "lowB_highI":
+                for ev in SOLO_EVENTS:
+                    if bonus[seat, ev] == 0:
+                        bonus[seat, ev], once[seat, ev] = solo, True
         rows.append(RewardParams(alpha=np.float32(alpha), beta=np.float32(beta),
                                  delta=np.float32(delta), shaping=bonus * cfg.shaping_scale,
                                  once=once))

@@ -38,7 +38,8 @@ class PPOConfig:
     adam_eps: float = 1e-5  # SB3's PPO Adam eps
     hidden: tuple[int, ...] = (256, 128, 64)
     activation: str = "tanh"
-    network: str = "mlp"
+    network: str = "mlp"  # networks.NETWORKS; "hidden" is the trunk ("mlp") or the heads
+    backbone: tuple[int, ...] = (64, 64)  # shared ReLU trunk of the gated/backbone networks
     total_steps: int = 4_100_000  # env steps summed over all envs (num_updates * batch_size)
     anneal_lr: bool = False
     clip_value: bool = False  # SB3 default clip_range_vf=None
@@ -262,16 +263,15 @@ def make_update(cfg: PPOConfig, env: Any, apply_fn: Callable, tx: optax.Gradient
     return update
 
 
-def make_train(cfg: PPOConfig, env: Any, default_env_params: Any) -> tuple[Callable, Callable]:
-    """Return pure (init(key, env_params=None) -> RunnerState, train_chunk(RunnerState) -> (RunnerState, metrics)).
+def network_of(cfg: PPOConfig, num_actions: int):
+    """The flax module a PPOConfig names."""
+    return make_network(cfg.network, num_actions, cfg.hidden, cfg.activation, cfg.backbone)
 
-    train_chunk runs cfg.updates_per_chunk updates in one lax.scan; metrics are a dict of arrays
-    with leading [updates_per_chunk] axis: per-agent [U, A] losses/entropy/approx_kl/clip_frac/
-    grad_norm/total_loss/episode_return/mean_reward, and [U] episode_count, update_step, finite.
-    env_params (default: default_env_params) live in the RunnerState, so jax.vmap(init)(keys[, params])
-    and jax.vmap(train_chunk) train several seeds / a population of env configs in one program.
-    """
-    network = make_network(cfg.network, env.num_actions, cfg.hidden, cfg.activation)
+
+def make_components(cfg: PPOConfig, env: Any, default_env_params: Any) -> tuple[Callable, Callable]:
+    """(init(key, env_params=None) -> RunnerState, update(RunnerState, None) -> (RunnerState,
+    metrics)): one PPO update for stages that act between updates (e.g. MEP's population)."""
+    network = network_of(cfg, env.num_actions)
     tx = make_optimizer(cfg)
     update = make_update(cfg, env, network.apply, tx)
 
@@ -291,6 +291,20 @@ def make_train(cfg: PPOConfig, env: Any, default_env_params: Any) -> tuple[Calla
             update_step=jnp.zeros((), jnp.int32),
             env_params=p,
         )
+
+    return init, update
+
+
+def make_train(cfg: PPOConfig, env: Any, default_env_params: Any) -> tuple[Callable, Callable]:
+    """Return pure (init(key, env_params=None) -> RunnerState, train_chunk(RunnerState) -> (RunnerState, metrics)).
+
+    train_chunk runs cfg.updates_per_chunk updates in one lax.scan; metrics are a dict of arrays
+    with leading [updates_per_chunk] axis: per-agent [U, A] losses/entropy/approx_kl/clip_frac/
+    grad_norm/total_loss/episode_return/mean_reward, and [U] episode_count, update_step, finite.
+    env_params (default: default_env_params) live in the RunnerState, so jax.vmap(init)(keys[, params])
+    and jax.vmap(train_chunk) train several seeds / a population of env configs in one program.
+    """
+    init, update = make_components(cfg, env, default_env_params)
 
     def train_chunk(rs: RunnerState) -> tuple[RunnerState, dict]:
         return jax.lax.scan(update, rs, None, length=cfg.updates_per_chunk)

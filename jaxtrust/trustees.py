@@ -11,8 +11,7 @@ import numpy as np
 
 from . import checkpoint, env as kitchen, population
 from .constants import Event, PUT_COUNTER_EVENT
-from .networks import make_network
-from .ppo import make_train
+from .ppo import make_train, network_of
 from .rewards import ShapedKitchen, ShapedParams
 from .runner import digest, run_stage
 
@@ -63,7 +62,7 @@ def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
     carry, summary = run_stage(run_dir, STAGE, init, chunk, num_chunks, steps, resume,
                                lambda m: _describe(m, horizon), log)
     pairs = carry.agents.params  # [profiles, 2 agents, ...]
-    checkpoint.save(str(run_dir / "models" / STAGE), 0, pairs)
+    checkpoint.save_model(str(run_dir / "models" / STAGE), pairs)
     traits = evaluate(cfg, pairs)
     summary.update(digest=digest(pairs), members=traits,
                    final_mean_return={m["name"]: m["team_return"] for m in traits})
@@ -82,7 +81,7 @@ def evaluate(cfg, pairs, episodes: int | None = None, seed: int = 1) -> list[dic
     ppo = cfg.trustee.ppo
     episodes = episodes or cfg.trustee.eval_episodes
     params = kitchen.make_params(cfg.layout)
-    net = make_network(ppo.network, kitchen.NUM_HL_ACTIONS, ppo.hidden, ppo.activation)
+    net = network_of(ppo, kitchen.NUM_HL_ACTIONS)
     members = population.members()
     prof = jnp.array([m.profile for m in members])
     high_a = jnp.array([m.high_ability for m in members])

@@ -237,3 +237,32 @@ def test_partner_walks_around_a_waiting_trustor():
     r.do(A.STAY, A.GET_PLATE, times=20)
     assert r.held(1) == Item.PLATE
     assert int(r.state.pos[0]) == 1 * 14 + 2  # the trustor never moved
+
+
+@pytest.mark.parametrize("name", layout.PAPER_LAYOUTS)
+def test_walking_past_a_waiting_partner_never_turns_back(name):
+    """Wherever the trustor waits (STAY), a partner walking to a plate, a lettuce or a bad
+    lettuce never steps back onto the cell it just left (no detour-and-return loop)."""
+    lay = layout.load(name)
+    params = env.make_params(name)
+    cells = np.flatnonzero(lay.reach_cells[0])
+    _, state0 = env.reset(jax.random.key(0), params)
+
+    def walk(b, action):
+        state = state0.replace(pos=state0.pos.at[0].set(b))
+
+        def body(state, _):
+            _, state, _, _, _ = env.step(jax.random.key(0), state,
+                                         jnp.array([A.STAY, action], jnp.int32), params)
+            return state, state.pos[1]
+
+        return jax.lax.scan(body, state, None, length=30)[1]
+
+    actions = jnp.array([A.GET_PLATE, A.GET_LETTUCE, A.GET_BAD_LETTUCE], jnp.int32)
+    run = jax.jit(jax.vmap(jax.vmap(walk, in_axes=(None, 0)), in_axes=(0, None)))
+    traj = np.asarray(run(jnp.asarray(cells, jnp.int32), actions))  # [cells, actions, T]
+    start = int(params.starts[1])
+    traj = np.concatenate([np.full(traj.shape[:2] + (1,), start), traj], -1)
+    moved = traj[..., 1:-1] != traj[..., :-2]
+    back = moved & (traj[..., 2:] == traj[..., :-2])
+    assert not back.any(), f"{name}: a partner turned back beside a waiting trustor"

@@ -100,7 +100,8 @@ def test_nan_stops_stage_and_keeps_last_good_checkpoint(tmp_path):
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "tiny"
-    assert train_cli.main(["--preset", "tiny", "--out", str(out), "--seed", "3"]) == 0
+    assert train_cli.main(["--preset", "tiny", "--out", str(out), "--seed", "3",
+                           "--stages", "trustees"]) == 0
     return out
 
 
@@ -122,8 +123,9 @@ def test_resume_after_interruption_is_bit_identical(tiny_run, tmp_path):
     shutil.copytree(tiny_run, copy)
     shutil.rmtree(copy / "checkpoints" / "trustees" / "2")  # as if killed after chunk 1
     shutil.rmtree(copy / "models")
+    (copy / "summary.json").unlink()  # the stage had not finished
     assert train_cli.main(["--preset", "tiny", "--out", str(copy), "--seed", "3",
-                           "--resume"]) == 0
+                           "--stages", "trustees", "--resume"]) == 0
     a = json.loads((tiny_run / "summary.json").read_text())["stages"]["trustees"]
     b = json.loads((copy / "summary.json").read_text())["stages"]["trustees"]
     assert b["resumed_from"] == 1 and a["digest"] == b["digest"]

@@ -1,0 +1,149 @@
+"""Evaluation of trained methods against rule-based partners (5.1, C.2-C.5).
+
+For one run directory (one layout) and every trained method, all seeds x partners x
+episodes are played in one vmapped, jitted rollout (``coplay.rollout`` with
+``coplay.RulePartners``); the TrustPOMDP learners carry their online belief as in
+training. The learner acts greedily (its most probable action), the partners are the
+deterministic rule-based policies of ``partners.EVAL_PARTNERS``; the kitchen's own
+dynamics are deterministic too, so episodes differ only through the learner's seed.
+The belief-dynamics test plays the switching partners and records the belief and the
+learner's actions at every step.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import env as kitchen, partners
+from .constants import Action
+from .coplay import PoolKitchen, PoolParams, RulePartners, rollout
+from .ppo import network_of
+
+SWITCH_STEP = 100  # Fig. 6: the partner's benevolence changes at step 100
+
+
+def trained_methods(run_dir: Path) -> list[str]:
+    from .config import METHODS
+
+    return [m for m in METHODS if (run_dir / "models" / m).is_dir()]
+
+
+def method_ppo(cfg, method: str):
+    from . import trustor, zsc
+
+    return trustor.method_ppo(cfg, method) if method in trustor.METHODS else zsc.learner_ppo(cfg)
+
+
+def uses_belief(method: str) -> bool:
+    from . import trustor
+
+    return method in trustor.METHODS and trustor.METHODS[method][1]
+
+
+def load_agents(cfg, run_dir: Path, method: str):
+    """The learners of a method, params [seeds, 1, ...]."""
+    from . import trustor
+
+    ppo = method_ppo(cfg, method)
+    net = network_of(ppo, kitchen.NUM_HL_ACTIONS)
+    obs_dim = kitchen.OBS_DIM + (6 if uses_belief(method) else 0)
+    one = jax.eval_shape(lambda k: jax.vmap(net.init, in_axes=(0, None))(
+        jax.random.split(k, 1), jnp.zeros(obs_dim)), jax.random.key(0))
+    like = jax.tree.map(lambda s: jax.ShapeDtypeStruct((cfg.seeds,) + s.shape, s.dtype), one)
+    return net, trustor.load_agents(run_dir, method, like)
+
+
+def rule_env(cfg, run_dir: Path, method: str, table, n_members: int):
+    belief, model = None, jnp.zeros(())
+    if uses_belief(method):
+        from . import inference, trustor
+
+        belief, model = trustor.belief_hooks(cfg), inference.load(cfg, run_dir)
+    params = PoolParams(env=kitchen.make_params(cfg.layout), pool=jnp.zeros(()),
+                        net_index=jnp.arange(n_members, dtype=jnp.int32),
+                        greedy=jnp.ones(n_members, bool), beta=jnp.ones(n_members),
+                        probs=jnp.full(n_members, 1.0 / n_members), model=model)
+    return PoolKitchen(RulePartners(table), belief), params
+
+
+def evaluate_method(cfg, run_dir: Path, method: str, episodes: int, seed: int = 0,
+                    names=partners.EVAL_PARTNERS) -> np.ndarray:
+    """Team reward per episode, float [seeds, partners, episodes]."""
+    net, agents = load_agents(cfg, run_dir, method)
+    env, params = rule_env(cfg, run_dir, method, partners.policy_table(names), len(names))
+    members = jnp.repeat(jnp.arange(len(names)), episodes)
+    steps = int(params.env.max_steps)
+
+    def one(agent, key):
+        ret = rollout(env, net.apply, jax.tree.map(lambda x: x[0], agent), params, key,
+                      members, steps=steps)
+        return ret.reshape(len(names), episodes)
+
+    keys = jax.random.split(jax.random.key(seed), cfg.seeds)
+    return np.asarray(jax.jit(jax.vmap(one))(agents, keys))
+
+
+def belief_dynamics(cfg, run_dir: Path, method: str = "trustpomdp", episodes: int = 4,
+                    seed: int = 0, switch_step: int = SWITCH_STEP):
+    """Switching partners: mean belief [kinds, T, 3], share of waiting [kinds, T] (the
+    learner's STAY), team return [kinds] (seed 0's learner, `episodes` per kind)."""
+    from pathlib import Path as _P
+
+    lay = _P(cfg.layout).stem
+    high = partners.SWITCH_HIGH.get(lay, "pass_lettuce")
+    table = partners.switching_table(switch_step, high=high)
+    kinds = partners.SWITCH_KINDS
+    net, agents = load_agents(cfg, run_dir, method)
+    env, params = rule_env(cfg, run_dir, method, table, len(kinds))
+    members = jnp.repeat(jnp.arange(len(kinds)), episodes)
+    agent = jax.tree.map(lambda x: x[0, 0], agents)
+    run = jax.jit(lambda k: rollout(env, net.apply, agent, params, k, members, record=True,
+                                    steps=int(params.env.max_steps)))
+    ret, act, sig, _ = jax.device_get(run(jax.random.key(seed)))
+    k = len(kinds)
+    belief = sig[..., :3].reshape(k, episodes, -1, 3).mean(1)
+    waiting = (act == int(Action.STAY)).reshape(k, episodes, -1).mean(1)
+    return belief, waiting, ret.reshape(k, episodes).mean(1)
+
+
+def records(layout: str, method: str, rewards: np.ndarray, names=partners.EVAL_PARTNERS):
+    """Flat per-episode rows for report.summarise from rewards [seeds, partners, episodes].
+
+    A partner listed twice in the evaluation set (C.2) contributes both entries, so
+    the method's mean weighs it twice; its per-partner mean covers both."""
+    return [{"layout": layout, "method": method, "seed": s, "partner": name, "episode": e,
+             "team_reward": float(rewards[s, p, e])}
+            for p, name in enumerate(names) for s in range(rewards.shape[0])
+            for e in range(rewards.shape[2])]
+
+
+def crossing(trace: np.ndarray, start: int, above: bool) -> int | None:
+    """First step >= start where trace is above (or below) 0.5, else None."""
+    hit = np.nonzero((trace[start:] > 0.5) if above else (trace[start:] < 0.5))[0]
+    return int(start + hit[0]) if hit.size else None
+
+
+def dynamics_text(dynamics: dict, switch_step: int = SWITCH_STEP) -> str:
+    """Markdown reading of the switching-partner test per layout: inferred B before and
+    after the switch, when it crosses 0.5, and the share of waiting steps."""
+    lines = [f"The partner's benevolence switches at step {switch_step} (high: a passing "
+             "partner; low: make clean salad alone). B is the inferred benevolence (mean "
+             "over episodes), 'waits' the share of steps where the trustor chooses STAY.", "",
+             "| layout | partner | B before | B after (last 100 steps) | B crosses 0.5 at | "
+             "waits before | waits after | team return |", "|---|---|---|---|---|---|---|---|"]
+    for lay, d in dynamics.items():
+        for k, kind in enumerate(partners.SWITCH_KINDS):
+            b = d["belief"][k, :, 1]
+            w = d["waiting"][k]
+            spec = partners.SWITCHES[kind]
+            cross = crossing(b, switch_step, above=spec.after == "high") \
+                if spec.before != spec.after else None
+            lines.append(f"| {lay} | {kind} | {b[:switch_step].mean():.2f} | "
+                         f"{b[-100:].mean():.2f} | {cross if cross is not None else '-'} | "
+                         f"{w[:switch_step].mean():.2f} | {w[switch_step:].mean():.2f} | "
+                         f"{d['return'][k]:.1f} |")
+    return "\n".join(lines)

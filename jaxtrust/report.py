@@ -1,0 +1,404 @@
+"""Evaluation results: the results.json table, its schema check, and report.md.
+
+``summarise(episodes)`` turns per-episode records into the results dict of issue 6:
+
+    {"layouts": {LAYOUT: {"methods": {METHOD: CELL}, "tests": [TEST, ...]}},
+     "pooled": {"methods": {METHOD: CELL}, "tests": [TEST, ...], "layouts": [LAYOUT]}}
+    CELL = {"mean", "ci95": [lo, hi], "n_episodes", "n_seeds",
+            "per_partner": {PARTNER: mean}, "per_seed": {SEED: mean}}
+    TEST = {"a", "b", "U", "p", "p_holm", "r"}
+
+``per_seed``, ``pooled["layouts"]`` and ``meta`` (the CI method, test, adjustment and
+alpha) go beyond the issue's minimum; ``validate``
+checks the required keys and lets extra ones through, so the schema can grow.
+Host-only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from numbers import Real
+from pathlib import Path
+
+import numpy as np
+
+from . import stats
+
+METHODS = ("trustpomdp", "trustpomdp_continuous", "pomdp", "fcp", "mep")
+FIELDS = ("layout", "method", "seed", "partner", "episode", "team_reward")
+CELL_KEYS = ("mean", "ci95", "n_episodes", "n_seeds", "per_partner")
+TEST_KEYS = ("a", "b", "U", "p", "p_holm", "r")
+ALPHA = 0.05
+FIGURE_CAPTIONS = {
+    "team_reward": "Team reward per method with 95% CIs, per layout and pooled "
+                   "(Fig. 5, 10).",
+    "belief_dynamics": "Inferred A, B, I against the switching partners; shaded: the "
+                       "trustor waits for help (Fig. 6, 11).",
+    "binary_vs_continuous": "Binary against continuous ABI (Fig. 12).",
+    "trust_examples": "Rendered episodes: over- and under-trust (Fig. 7).",
+}
+
+
+# ---- records -> results --------------------------------------------------------------
+
+def _columns(episodes) -> dict[str, np.ndarray]:
+    """Records as columns: a dict of arrays, a list of dicts, or a list of tuples in
+    FIELDS order."""
+    if isinstance(episodes, Mapping):
+        cols = {k: np.asarray(episodes[k]) for k in FIELDS}
+    else:
+        rows = list(episodes)
+        if not rows:
+            raise ValueError("no episodes to summarise")
+        if isinstance(rows[0], Mapping):
+            cols = {k: np.asarray([r[k] for r in rows]) for k in FIELDS}
+        else:
+            if any(len(r) != len(FIELDS) for r in rows):
+                raise ValueError(f"each record needs {len(FIELDS)} fields: "
+                                 f"{', '.join(FIELDS)}")
+            cols = {k: np.asarray([r[i] for r in rows]) for i, k in enumerate(FIELDS)}
+    n = {len(v) for v in cols.values()}
+    if len(n) != 1 or n == {0}:
+        raise ValueError(f"columns must be non-empty and of one length, got "
+                         f"{sorted(n)}")
+    cols["team_reward"] = cols["team_reward"].astype(np.float64)
+    for k in ("layout", "method", "partner"):
+        cols[k] = cols[k].astype(str)
+    return cols
+
+
+def _ordered(values, first=()) -> list[str]:
+    seen = list(dict.fromkeys(values.tolist()))
+    return [v for v in first if v in seen] + [v for v in seen if v not in first]
+
+
+def _cell(reward, seed, partner, ci_method) -> dict:
+    mean, lo, hi = stats.mean_ci(reward, method=ci_method)
+    return {
+        "mean": mean,
+        "ci95": [lo, hi],
+        "n_episodes": int(reward.size),
+        "n_seeds": int(len(np.unique(seed))),
+        "per_partner": {p: float(reward[partner == p].mean())
+                        for p in _ordered(partner, _partner_order())},
+        "per_seed": {str(s): float(reward[seed == s].mean()) for s in np.unique(seed)},
+    }
+
+
+def _partner_order():
+    from .partners import EVAL_PARTNERS
+
+    return tuple(dict.fromkeys(EVAL_PARTNERS))
+
+
+def _table(cols, mask, methods, ci_method) -> dict:
+    out, samples = {}, {}
+    for m in methods:
+        sel = mask & (cols["method"] == m)
+        r = cols["team_reward"][sel]
+        out[m] = _cell(r, cols["seed"][sel], cols["partner"][sel], ci_method)
+        samples[m] = r
+    return {"methods": out, "tests": stats.pairwise_tests(samples, order=methods)}
+
+
+def summarise(episodes, ci_method: str = "t", methods=METHODS) -> dict:
+    """Per-episode records (FIELDS) -> the results dict (module doc), validated.
+
+    Each method is summarised over all its episodes of all seeds and partners; tests
+    are Holm-adjusted within each layout's table and within the pooled one. Pooled
+    are the layouts' episodes concatenated, for the methods present on every layout.
+    """
+    cols = _columns(episodes)
+    unknown = sorted(set(cols["method"].tolist()) - set(methods))
+    if unknown:
+        raise ValueError(f"unknown method(s) {', '.join(unknown)}; known: "
+                         f"{', '.join(methods)}")
+    from .layout import PAPER_LAYOUTS
+
+    layouts = _ordered(cols["layout"], PAPER_LAYOUTS)
+    results = {"layouts": {}}
+    present = None
+    for lay in layouts:
+        mask = cols["layout"] == lay
+        ms = _ordered(cols["method"][mask], methods)
+        present = set(ms) if present is None else present & set(ms)
+        results["layouts"][lay] = _table(cols, mask, ms, ci_method)
+    pooled = [m for m in methods if m in present]
+    everything = np.ones(len(cols["method"]), bool)
+    results["pooled"] = _table(cols, everything, pooled, ci_method)
+    results["pooled"]["layouts"] = layouts
+    results["meta"] = {"ci": ci_method, "ci_level": stats.CI_LEVEL,
+                       "test": "Mann-Whitney U, two-sided", "adjust": "Holm",
+                       "alpha": ALPHA}
+    validate(results, methods)
+    return results
+
+
+# ---- schema ------------------------------------------------------------------------
+
+def _num(x) -> bool:
+    return isinstance(x, Real) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _int(x) -> bool:
+    return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
+
+
+def _check_cell(where, c, errs):
+    if not isinstance(c, Mapping):
+        return errs.append(f"{where}: expected a dict, got {type(c).__name__}")
+    missing = [k for k in CELL_KEYS if k not in c]
+    if missing:
+        return errs.append(f"{where}: missing key(s) {', '.join(missing)}")
+    if not _num(c["mean"]):
+        errs.append(f"{where}['mean']: expected a finite number, got {c['mean']!r}")
+    ci = c["ci95"]
+    if not (isinstance(ci, (list, tuple)) and len(ci) == 2 and all(map(_num, ci))):
+        errs.append(f"{where}['ci95']: expected [lo, hi] of finite numbers, got {ci!r}")
+    elif _num(c["mean"]) and not ci[0] - 1e-9 <= c["mean"] <= ci[1] + 1e-9:
+        errs.append(f"{where}['ci95']: {ci!r} does not contain the mean {c['mean']!r}")
+    n, s = c["n_episodes"], c["n_seeds"]
+    if not (_int(n) and n >= 1):
+        errs.append(f"{where}['n_episodes']: expected an int >= 1, got {n!r}")
+    if not (_int(s) and s >= 1 and (not _int(n) or s <= n)):
+        errs.append(f"{where}['n_seeds']: expected an int in [1, n_episodes], "
+                    f"got {s!r}")
+    pp = c["per_partner"]
+    if not (isinstance(pp, Mapping) and pp):
+        errs.append(f"{where}['per_partner']: expected a non-empty dict, got {pp!r}")
+    else:
+        bad = [k for k, v in pp.items() if not (isinstance(k, str) and _num(v))]
+        if bad:
+            errs.append(f"{where}['per_partner']: non-numeric or non-string "
+                        f"entries {bad!r}")
+
+
+def _check_test(where, t, names, errs):
+    if not isinstance(t, Mapping):
+        return errs.append(f"{where}: expected a dict, got {type(t).__name__}")
+    missing = [k for k in TEST_KEYS if k not in t]
+    if missing:
+        return errs.append(f"{where}: missing key(s) {', '.join(missing)}")
+    if t["a"] not in names or t["b"] not in names or t["a"] == t["b"]:
+        errs.append(f"{where}: a={t['a']!r}, b={t['b']!r} must be two of the table's "
+                    f"methods {sorted(names)}")
+    if not (_num(t["U"]) and t["U"] >= 0):
+        errs.append(f"{where}['U']: expected a number >= 0, got {t['U']!r}")
+    for k in ("p", "p_holm", "r"):
+        if not (_num(t[k]) and 0 <= t[k] <= 1):
+            errs.append(f"{where}[{k!r}]: expected a number in [0, 1], got {t[k]!r}")
+    if _num(t["p"]) and _num(t["p_holm"]) and t["p_holm"] < t["p"] - 1e-12:
+        errs.append(f"{where}: p_holm {t['p_holm']!r} is below p {t['p']!r}")
+
+
+def _check_table(where, table, methods, errs, need_methods=True):
+    if not isinstance(table, Mapping):
+        return errs.append(f"{where}: expected a dict, got {type(table).__name__}")
+    ms, tests = table.get("methods"), table.get("tests")
+    if not isinstance(ms, Mapping) or (need_methods and not ms):
+        return errs.append(f"{where}['methods']: expected a non-empty dict of methods")
+    for m, c in ms.items():
+        if m not in methods:
+            errs.append(f"{where}['methods']: unknown method {m!r} (known: "
+                        f"{', '.join(methods)})")
+        _check_cell(f"{where}['methods'][{m!r}]", c, errs)
+    if not isinstance(tests, list):
+        return errs.append(f"{where}['tests']: expected a list")
+    for i, t in enumerate(tests):
+        _check_test(f"{where}['tests'][{i}]", t, set(ms), errs)
+    pairs = [frozenset((t.get("a"), t.get("b"))) for t in tests
+             if isinstance(t, Mapping)]
+    want = {frozenset((a, b)) for a in ms for b in ms if a != b}
+    if set(pairs) != want or len(pairs) != len(want):
+        errs.append(f"{where}['tests']: expected each of the {len(want)} method "
+                    f"pairs once, got {len(pairs)} test(s)")
+
+
+def validate(results, methods=METHODS) -> None:
+    """Check results against the schema; raise one ValueError listing every problem."""
+    errs: list[str] = []
+    if not isinstance(results, Mapping):
+        raise ValueError(f"results: expected a dict, got {type(results).__name__}")
+    for k in ("layouts", "pooled"):
+        if k not in results:
+            errs.append(f"results: missing key {k!r}")
+    lays = results.get("layouts")
+    if "layouts" in results and not (isinstance(lays, Mapping) and lays):
+        errs.append("results['layouts']: expected a non-empty dict of layouts")
+    elif isinstance(lays, Mapping):
+        for lay, table in lays.items():
+            _check_table(f"results['layouts'][{lay!r}]", table, methods, errs)
+    if "pooled" in results:
+        _check_table("results['pooled']", results["pooled"], methods, errs,
+                     need_methods=False)
+    if errs:
+        raise ValueError("invalid results:\n  " + "\n  ".join(errs))
+
+
+def write_results(run_dir, results, methods=METHODS) -> Path:
+    """Validate and write RUN/results.json atomically; return its path."""
+    validate(results, methods)
+    path = Path(run_dir) / "results.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
+    with os.fdopen(fd, "w") as f:
+        json.dump(results, f, indent=2)
+    os.replace(tmp, path)
+    return path
+
+
+def load_results(path, methods=METHODS) -> dict:
+    """Read and validate a results.json."""
+    results = json.loads(Path(path).read_text())
+    validate(results, methods)
+    return results
+
+
+# ---- report.md ---------------------------------------------------------------------
+
+def _fmt(x, digits=1) -> str:
+    return f"{x:.{digits}f}"
+
+
+def _fmt_p(p) -> str:
+    return "< 0.0001" if p < 1e-4 else f"{p:.4f}"
+
+
+def _method_table(table) -> str:
+    rows = ["| method | mean team reward | 95% CI | episodes | seeds |",
+            "|---|---:|---:|---:|---:|"]
+    for m, c in table["methods"].items():
+        lo, hi = c["ci95"]
+        rows.append(f"| {m} | {_fmt(c['mean'])} | [{_fmt(lo)}, {_fmt(hi)}] | "
+                    f"{c['n_episodes']} | {c['n_seeds']} |")
+    return "\n".join(rows)
+
+
+def _test_table(table) -> str:
+    rows = ["| a | b | U | p | p (Holm) | r |", "|---|---|---:|---:|---:|---:|"]
+    for t in table["tests"]:
+        star = " *" if t["p_holm"] < ALPHA else ""
+        rows.append(f"| {t['a']} | {t['b']} | {_fmt(t['U'])} | {_fmt_p(t['p'])} | "
+                    f"{_fmt_p(t['p_holm'])}{star} | {t['r']:.3f} |")
+    return "\n".join(rows)
+
+
+def _reading(table) -> str:
+    """One paragraph: the highest mean, and which differences survive Holm."""
+    ms = table["methods"]
+    if not ms:
+        return "No method was evaluated on every layout, so nothing is pooled."
+    best = max(ms, key=lambda m: ms[m]["mean"])
+    lo, hi = ms[best]["ci95"]
+    text = [f"Highest mean team reward: **{best}** ({_fmt(ms[best]['mean'])}, 95% CI "
+            f"[{_fmt(lo)}, {_fmt(hi)}])."]
+    if not table["tests"]:
+        return text[0]
+    sig, ns = [], []
+    for t in table["tests"]:
+        a, b = t["a"], t["b"]
+        hi_, lo_ = (a, b) if ms[a]["mean"] >= ms[b]["mean"] else (b, a)
+        if t["p_holm"] < ALPHA:
+            sig.append(f"{hi_} > {lo_} (p_holm {_fmt_p(t['p_holm'])}, r {t['r']:.2f})")
+        else:
+            ns.append(f"{a} vs {b} (p_holm {_fmt_p(t['p_holm'])})")
+    n = len(table["tests"])
+    text.append(f"Of {n} pairwise Mann-Whitney U test(s), Holm-adjusted, "
+                f"{len(sig)} {'is' if len(sig) == 1 else 'are'} significant at {ALPHA}"
+                + (": " + "; ".join(sig) + "." if sig else "."))
+    if ns:
+        text.append("Not significant: " + "; ".join(ns) + ".")
+    return " ".join(text)
+
+
+def _partner_table(table) -> tuple[str, str]:
+    """Per-partner means (rows partners, columns methods) and a one-line reading."""
+    from .partners import REGISTRY
+
+    ms = table["methods"]
+    names = list(ms)
+    partners = list(dict.fromkeys(p for c in ms.values() for p in c["per_partner"]))
+    rows = ["| partner | trustworthy | " + " | ".join(names) + " |",
+            "|---|---|" + "---:|" * len(names)]
+    wins = dict.fromkeys(names, 0)
+    for p in partners:
+        vals = {m: ms[m]["per_partner"].get(p) for m in names}
+        got = {m: v for m, v in vals.items() if v is not None}
+        if got:
+            wins[max(got, key=got.get)] += 1
+        label = ("yes" if REGISTRY[p].trustworthy else "no") if p in REGISTRY else "?"
+        rows.append(f"| {p} | {label} | " + " | ".join(
+            "" if v is None else _fmt(v) for v in vals.values()) + " |")
+    reading = "Highest mean per partner: " + ", ".join(
+        f"{m} on {k} of {len(partners)}" for m, k in wins.items() if k) + "."
+    return "\n".join(rows), reading
+
+
+def _section(title, table) -> list[str]:
+    partner_md, partner_reading = _partner_table(table)
+    out = [f"## {title}", "", _method_table(table), "", _reading(table), ""]
+    if table["tests"]:
+        out += ["Pairwise tests (two-sided Mann-Whitney U over episodes; * p_holm < "
+                f"{ALPHA}):", "", _test_table(table), ""]
+    if table["methods"]:
+        out += ["Mean team reward per partner:", "", partner_md, "", partner_reading,
+                ""]
+    return out
+
+
+def _caption(name: str) -> str:
+    """FIGURE_CAPTIONS by name, or by prefix (``belief_dynamics_divided_room``)."""
+    if name in FIGURE_CAPTIONS:
+        return FIGURE_CAPTIONS[name]
+    for key, text in FIGURE_CAPTIONS.items():
+        if name.startswith(key + "_"):
+            return f"{text} {name[len(key) + 1:].replace('_', ' ')}."
+    return name
+
+
+def _rel(path, base: Path) -> str:
+    path = Path(path)
+    try:
+        return path.resolve().relative_to(base.resolve()).as_posix()
+    except ValueError:
+        return path.as_posix()
+
+
+def write_report(run_dir, results, figures=None, extra_sections=None,
+                 methods=METHODS) -> Path:
+    """Write RUN/report.md: pooled and per-layout tables, each with a short reading,
+    then the figures ({name: png path}) and extra sections ({title: markdown} or
+    [(title, markdown)]); return its path."""
+    validate(results, methods)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lays = results["layouts"]
+    pooled = results["pooled"]
+    n_methods = len({m for t in lays.values() for m in t["methods"]})
+    ci = {"t": "t-intervals", "bootstrap": "BCa bootstrap intervals"}.get(
+        results.get("meta", {}).get("ci", "t"), "intervals")
+    lines = ["# Evaluation against rule-based partners", "",
+             f"{len(lays)} layout(s), {n_methods} method(s). Team reward per episode; "
+             f"95% CIs are {ci} over episodes (all seeds and partners); tests are "
+             "two-sided Mann-Whitney U with Holm correction within each table, effect "
+             "size r = |Z| / sqrt(N).", ""]
+    pooled_over = pooled.get("layouts", list(lays))
+    lines += _section(f"Pooled over layouts ({', '.join(pooled_over)})", pooled)
+    for lay, table in lays.items():
+        lines += _section(f"Layout: {lay}", table)
+    if figures:
+        lines += ["## Figures", ""]
+        for name, path in figures.items():
+            lines += [f"![{name}]({_rel(path, run_dir)})", "",
+                      _caption(name), ""]
+    extra = extra_sections.items() if isinstance(extra_sections, Mapping) else (
+        extra_sections or [])
+    for title, body in extra:
+        lines += [f"## {title}", "", str(body).strip(), ""]
+    path = run_dir / "report.md"
+    path.write_text("\n".join(lines))
+    return path

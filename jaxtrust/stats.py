@@ -1,0 +1,112 @@
+"""Statistics of the evaluation (section 5.2): means with 95% CIs, Mann-Whitney U, Holm.
+
+Host-only, numpy and scipy.stats. The choices, also in docs/DESIGN.md (Evaluation):
+- CI: Student t-interval of the mean, ``scipy.stats.t.interval`` (mean +- t_{n-1} *
+  s / sqrt(n)); deterministic and exact for normal data, and with the evaluation's
+  >= 110 episodes per cell close to any other choice. ``method="bootstrap"`` gives the
+  BCa bootstrap of ``scipy.stats.bootstrap`` (fixed seed) instead.
+- Mann-Whitney U: ``scipy.stats.mannwhitneyu(a, b, alternative="two-sided")`` with
+  scipy's default method (exact without ties for small samples, otherwise the normal
+  approximation with tie and continuity corrections). U is the statistic of `a`: the
+  number of pairs (x in a, y in b) with x > y, ties counting 1/2; U > n_a n_b / 2
+  means `a` tends to be higher.
+- Effect size r = |Z| / sqrt(n_a + n_b), Z = (U - n_a n_b / 2) / sigma_U, sigma_U
+  the tie-corrected standard deviation of U under H0 (no continuity correction): the
+  Z of scipy's asymptotic test with use_continuity=False. With all values tied,
+  sigma_U = 0 and Z = r = 0.
+- Holm-Bonferroni step-down adjustment over the family of pairwise tests of one
+  table (one layout, or the pooled table). scipy has no Holm (its
+  false_discovery_control is Benjamini-Hochberg), statsmodels is not a dependency.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from scipy import stats
+
+CI_LEVEL = 0.95
+
+
+def mean_ci(x, level: float = CI_LEVEL, method: str = "t", seed: int = 0):
+    """(mean, lo, hi) of the samples x; method "t" (t-interval) or "bootstrap" (BCa)."""
+    x = np.asarray(x, np.float64).reshape(-1)
+    if x.size < 2:
+        raise ValueError(f"a confidence interval needs at least 2 samples, got "
+                         f"{x.size}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("samples must be finite")
+    m = float(x.mean())
+    if np.all(x == x[0]):  # no spread: both methods degenerate to the point
+        return m, m, m
+    if method == "t":
+        lo, hi = stats.t.interval(level, x.size - 1, loc=m, scale=stats.sem(x))
+    elif method == "bootstrap":
+        res = stats.bootstrap((x,), np.mean, confidence_level=level, method="BCa",
+                              rng=np.random.default_rng(seed))
+        lo, hi = res.confidence_interval
+    else:
+        raise ValueError(f"unknown CI method {method!r}: use 't' or 'bootstrap'")
+    return m, float(lo), float(hi)
+
+
+def u_to_z(u: float, a, b) -> float:
+    """Z of the U statistic of sample a against b (normal approximation, tie corrected,
+    no continuity correction); 0 when every value is tied."""
+    a, b = np.asarray(a, np.float64).ravel(), np.asarray(b, np.float64).ravel()
+    n1, n2 = a.size, b.size
+    n = n1 + n2
+    _, counts = np.unique(np.concatenate([a, b]), return_counts=True)
+    ties = float((counts ** 3 - counts).sum())
+    var = n1 * n2 / 12.0 * ((n + 1) - ties / (n * (n - 1)))
+    if var <= 0:
+        return 0.0
+    return float((u - n1 * n2 / 2.0) / np.sqrt(var))
+
+
+def mann_whitney(a, b) -> dict:
+    """Two-sided Mann-Whitney U test: {"U", "p", "z", "r"} (see the module doc)."""
+    a, b = np.asarray(a, np.float64).ravel(), np.asarray(b, np.float64).ravel()
+    if a.size == 0 or b.size == 0:
+        raise ValueError("Mann-Whitney U needs two non-empty samples")
+    res = stats.mannwhitneyu(a, b, alternative="two-sided")
+    u = float(res.statistic)
+    z = u_to_z(u, a, b)
+    r = abs(z) / np.sqrt(a.size + b.size)
+    return {"U": u, "p": float(res.pvalue), "z": z, "r": float(r)}
+
+
+def holm(p) -> np.ndarray:
+    """Holm-Bonferroni adjusted p-values, in the order given.
+
+    Sorted ascending, p_(k) becomes max_{j <= k} min(1, (m - j) p_(j)) (j from 0): the
+    step-down procedure, monotone in the sorted order, so rejecting where the adjusted
+    value is below alpha is Holm's test at level alpha.
+    """
+    p = np.asarray(p, np.float64).ravel()
+    if np.any((p < 0) | (p > 1) | ~np.isfinite(p)):
+        raise ValueError("p-values must lie in [0, 1]")
+    m = p.size
+    order = np.argsort(p, kind="stable")
+    scaled = np.minimum(1.0, (m - np.arange(m)) * p[order])
+    adjusted = np.empty(m)
+    adjusted[order] = np.maximum.accumulate(scaled)
+    return adjusted
+
+
+def pairwise_tests(samples: dict, order=None) -> list[dict]:
+    """Mann-Whitney U between every pair of samples, Holm-adjusted over all pairs.
+
+    samples: {name: array of per-episode values}. Pairs come in the order of `order`
+    (default: the dict's), a before b. Returns [{"a", "b", "U", "p", "p_holm", "r"}].
+    """
+    names = [n for n in (order or samples) if n in samples]
+    rows = []
+    for a, b in itertools.combinations(names, 2):
+        t = mann_whitney(samples[a], samples[b])
+        rows.append({"a": a, "b": b, "U": t["U"], "p": t["p"], "r": float(t["r"])})
+    adjusted = holm([r["p"] for r in rows]) if rows else []
+    for r, q in zip(rows, adjusted):
+        r["p_holm"] = float(q)
+    return [{k: r[k] for k in ("a", "b", "U", "p", "p_holm", "r")} for r in rows]

@@ -1,0 +1,137 @@
+"""Stages 'trustpomdp', 'trustpomdp_continuous' and 'pomdp': trust co-play (4.5, B.3).
+
+A learner in seat 0 trains by PPO against the trustee population: every environment
+draws one of the ten members (five trained policies, each with high or low ability) at
+every episode start. The TrustPOMDP learners read the six ABI signals of the online
+belief (inference.belief_step) through the gated network; the POMDP ablation has the
+same population and budget but neither the signals nor the gates. All seeds of a method
+train side by side in one vmapped program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import checkpoint, env as kitchen, population, trustees
+from .coplay import Belief, NetPartners, PoolKitchen, PoolParams, rollout
+from .ppo import RunnerState, make_train, network_of
+from .runner import digest, run_stage
+
+# method -> (network, reads the belief)
+METHODS = {"trustpomdp": ("abi_gated", True),
+           "trustpomdp_continuous": ("abi_gated_continuous", True),
+           "pomdp": ("backbone_mlp", False)}
+METHOD_IDS = {"trustpomdp": 1, "trustpomdp_continuous": 2, "pomdp": 3, "fcp": 4, "mep": 5}
+
+
+def seed_keys(cfg, method: str) -> jax.Array:
+    """One PRNG key per seed of a method: reproducible, different across methods/seeds."""
+    base = jax.random.fold_in(jax.random.key(cfg.seed), METHOD_IDS[method])
+    return jax.random.split(base, cfg.seeds)
+
+
+def method_ppo(cfg, method: str):
+    return dataclasses.replace(cfg.trustor.ppo, network=METHODS[method][0])
+
+
+def belief_hooks(cfg) -> Belief:
+    from . import inference
+
+    icfg = cfg.inference
+    return Belief(init=lambda: inference.init_belief(icfg),
+                  step=lambda m, b, f, p: inference.belief_step(m, b, f, p, icfg),
+                  signals=lambda b: inference.signals_of(b, icfg))
+
+
+def trustee_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolKitchen, PoolParams]:
+    """The co-play environment with the trained trustee population of `run_dir`."""
+    pairs = trustees.load_pairs(cfg, run_dir)
+    pool = jax.tree.map(lambda x: jnp.asarray(x[:, 1]), pairs)  # trustee seat, [profiles]
+    members = population.members()
+    net = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
+    model = jnp.zeros(())
+    belief = None
+    if with_belief:
+        from . import inference
+
+        model = inference.load(cfg, run_dir)
+        belief = belief_hooks(cfg)
+    params = PoolParams(
+        env=kitchen.make_params(cfg.layout), pool=pool,
+        net_index=jnp.array([m.profile for m in members], jnp.int32),
+        greedy=jnp.array([m.high_ability for m in members]),
+        beta=jnp.full((len(members),), cfg.trustee.low_ability_beta, jnp.float32),
+        probs=jnp.full((len(members),), 1.0 / len(members), jnp.float32), model=model)
+    return PoolKitchen(NetPartners(net), belief), params
+
+
+def build(cfg, method: str, run_dir: Path):
+    """(init, jitted chunk, num_chunks, env steps per chunk, env, params) of a co-play stage."""
+    ppo = method_ppo(cfg, method)
+    env, params = trustee_env(cfg, run_dir, METHODS[method][1])
+    init, chunk = make_train(ppo, env, params)
+    keys = seed_keys(cfg, method)
+    # the seeds share one copy of the pool and the belief model (env_params unbatched):
+    # inference.belief_step's fast path runs the model only for the envs whose partner
+    # put something down, which needs unbatched model parameters
+    axes = RunnerState(*([0] * 6), env_params=None)
+    v_init = jax.jit(jax.vmap(init, in_axes=(0, None), out_axes=axes))
+    v_chunk = jax.jit(jax.vmap(chunk, in_axes=(axes,), out_axes=(axes, 0)))
+    steps = ppo.updates_per_chunk * ppo.batch_size * cfg.seeds
+    return (lambda: v_init(keys, params)), v_chunk, ppo.num_chunks, steps, env, params
+
+
+def describe(metrics, horizon: int):
+    """Metrics row and progress text: team reward per episode of each seed."""
+    rate = np.asarray(metrics["mean_reward"]).mean(axis=1)[:, 0] * horizon  # [seeds]
+    ent = np.asarray(metrics["entropy"])[:, -1, 0]
+    row = {"team_reward_per_episode": [round(float(x), 2) for x in rate],
+           "entropy": [round(float(x), 3) for x in ent]}
+    return row, "team reward/episode " + " ".join(f"{x:.0f}" for x in rate)
+
+
+def save_agents(run_dir: Path, method: str, params) -> None:
+    """Write a stage's final learners [seeds, 1, ...]."""
+    checkpoint.save_model(str(run_dir / "models" / method), params)
+
+
+def load_agents(run_dir: Path, method: str, like):
+    """Trained learner params [seeds, 1, ...] of a method (`like`: a matching pytree)."""
+    like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
+    return checkpoint.restore(str(run_dir / "models" / method), 0, like)
+
+
+def population_returns(cfg, method: str, env, params, agents, episodes: int, seed: int = 7):
+    """Mean team return of every seed's learner (greedy) with each trustee member [S, M]."""
+    net = network_of(method_ppo(cfg, method), kitchen.NUM_HL_ACTIONS)
+    m = len(population.members())
+    members = jnp.repeat(jnp.arange(m), episodes)
+
+    def one(agent):
+        ret = rollout(env, net.apply, jax.tree.map(lambda x: x[0], agent), params,
+                      jax.random.key(seed), members)
+        return ret.reshape(m, episodes).mean(1)
+
+    return np.asarray(jax.jit(jax.vmap(one))(agents))
+
+
+def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp") -> dict:
+    """Train all seeds of a co-play method; save the learners; return the stage summary."""
+    init, chunk, num_chunks, steps, env, params = build(cfg, method, run_dir)
+    horizon = int(params.env.max_steps)
+    carry, summary = run_stage(run_dir, method, init, chunk, num_chunks, steps, resume,
+                               lambda m: describe(m, horizon), log)
+    agents = carry.agents.params  # [seeds, 1, ...]
+    save_agents(run_dir, method, agents)
+    rets = population_returns(cfg, method, env, params, agents, cfg.trustor.eval_episodes)
+    names = [mm.name for mm in population.members()]
+    summary.update(digest=digest(agents), seeds=cfg.seeds,
+                   final_mean_return=[round(float(x), 2) for x in rets.mean(1)],
+                   return_per_trustee={n: [round(float(x), 2) for x in rets[:, k]]
+                                       for k, n in enumerate(names)})
+    return summary

@@ -1,0 +1,83 @@
+"""The whole tiny pipeline through train.py and eval.py: every stage, two seeds, the report."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import eval as evaluate
+import train
+from jaxtrust import report
+from jaxtrust.config import METHODS, STAGES
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pipeline") / "run"
+    code = train.main(["--preset", "tiny", "--seeds", "2", "--out", str(out),
+                       "--no-eval"])
+    assert code == 0
+    return out
+
+
+def _leaves(run, method):
+    from jaxtrust.cli import load_run
+    from jaxtrust.evaluation import load_agents
+
+    return [np.asarray(x) for x in jax.tree.leaves(load_agents(load_run(run), run, method)[1])]
+
+
+@pytest.mark.slow
+def test_every_stage_runs_and_records_its_summary(tiny_run):
+    summary = json.loads((tiny_run / "summary.json").read_text())["stages"]
+    assert set(summary) == set(STAGES)
+    for method in METHODS:
+        assert summary[method]["seeds"] == 2
+        assert len(summary[method]["digest"]) == 64
+        leaves = _leaves(tiny_run, method)
+        assert all(x.shape[0] == 2 for x in leaves)  # [seeds, 1 agent, ...]
+        # the two seeds are different learners
+        assert any(not np.array_equal(x[0], x[1]) for x in leaves)
+
+
+@pytest.mark.slow
+def test_a_seed_is_reproducible(tiny_run, tmp_path):
+    """The pomdp stage trained again from the same trustees gives the same parameters."""
+    import shutil
+
+    again = tmp_path / "again"
+    shutil.copytree(tiny_run, again, ignore=shutil.ignore_patterns("pomdp"))
+    summary = json.loads((again / "summary.json").read_text())
+    del summary["stages"]["pomdp"]
+    (again / "summary.json").write_text(json.dumps(summary))
+    assert train.main(["--preset", "tiny", "--seeds", "2", "--out", str(again), "--resume",
+                       "--stages", "pomdp", "--no-eval"]) == 0
+    new = json.loads((again / "summary.json").read_text())["stages"]["pomdp"]["digest"]
+    old = json.loads((tiny_run / "summary.json").read_text())["stages"]["pomdp"]["digest"]
+    assert new == old
+
+
+@pytest.mark.slow
+def test_eval_writes_a_valid_report(tiny_run):
+    assert evaluate.main(["--run", str(tiny_run), "--episodes", "1"]) == 0
+    results = report.load_results(tiny_run / "results.json")  # validates the schema
+    table = results["layouts"]["resource_asymmetry"]["methods"]
+    assert set(table) == set(METHODS)
+    for cell in table.values():
+        assert cell["n_seeds"] == 2 and cell["n_episodes"] == 2 * 11
+    assert len(results["pooled"]["tests"]) == len(METHODS) * (len(METHODS) - 1) // 2
+    text = (tiny_run / "report.md").read_text()
+    assert "Belief dynamics" in text
+    for png in ("team_reward.png", "belief_dynamics_resource_asymmetry.png",
+                "binary_vs_continuous.png"):
+        assert (tiny_run / "figures" / png).stat().st_size > 1000
+
+
+def test_stage_needs_are_checked_before_compiling(tmp_path, capsys):
+    code = train.main(["--preset", "tiny", "--out", str(tmp_path / "r"), "--stages", "pomdp"])
+    assert code == 2
+    assert "needs stage trustees" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+    assert train.main(["--preset", "tiny", "--seeds", "0", "--out", str(tmp_path / "s")]) == 2
+    assert train.main(["--layout", "all", "--preset", "nope", "--out", str(tmp_path)]) == 2

@@ -1,0 +1,161 @@
+"""results.json summary, its schema check, report.md and the figures."""
+
+import copy
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from jaxtrust import env, figures, render, report, stats
+from jaxtrust.layout import load
+from jaxtrust.partners import EVAL_PARTNERS
+
+LAYOUTS = ("resource_asymmetry", "divided_room")
+BASE = {"trustpomdp": 600.0, "trustpomdp_continuous": 580.0, "pomdp": 500.0,
+        "fcp": 300.0}
+
+
+def _episodes():
+    """Records: 2 layouts x methods x 2 seeds x 11 partners x 2 episodes; mep on one
+    layout only. Reward = base + 10 * partner index + seed + episode noise."""
+    rng = np.random.default_rng(0)
+    rows = []
+    for lay in LAYOUTS:
+        methods = dict(BASE, **({"mep": 250.0} if lay == "divided_room" else {}))
+        for m, base in methods.items():
+            for seed in (0, 1):
+                for p, partner in enumerate(EVAL_PARTNERS):
+                    for ep in range(2):
+                        r = base + 10 * p + seed + float(rng.normal(0, 5))
+                        rows.append((lay, m, seed, partner, ep, r))
+    return rows
+
+
+@pytest.fixture(scope="module")
+def results():
+    return report.summarise(_episodes())
+
+
+def test_summarise_shape_and_numbers(results):
+    rows = _episodes()
+    assert list(results["layouts"]) == list(LAYOUTS)
+    dr = results["layouts"]["divided_room"]
+    assert list(dr["methods"]) == ["trustpomdp", "trustpomdp_continuous", "pomdp",
+                                   "fcp", "mep"]
+    cell = dr["methods"]["pomdp"]
+    x = np.array([r[5] for r in rows if r[0] == "divided_room" and r[1] == "pomdp"])
+    assert cell["n_episodes"] == 44 and cell["n_seeds"] == 2
+    m, lo, hi = stats.mean_ci(x)
+    np.testing.assert_allclose([cell["mean"], *cell["ci95"]], [m, lo, hi])
+    # pass_lettuce appears twice in the set: its mean pools both copies (8 episodes)
+    pl = [r[5] for r in rows
+          if r[:2] == ("divided_room", "pomdp") and r[3] == "pass_lettuce"]
+    assert len(pl) == 8
+    assert cell["per_partner"]["pass_lettuce"] == pytest.approx(np.mean(pl))
+    assert list(cell["per_partner"]) == list(dict.fromkeys(EVAL_PARTNERS))
+    assert len(dr["tests"]) == 10 and {t["a"] for t in dr["tests"]} >= {"trustpomdp"}
+    # pooled: only methods on every layout (no mep), episodes of both layouts
+    pooled = results["pooled"]
+    assert list(pooled["methods"]) == list(BASE) and len(pooled["tests"]) == 6
+    assert pooled["methods"]["fcp"]["n_episodes"] == 88
+    t = next(t for t in pooled["tests"] if (t["a"], t["b"]) == ("trustpomdp", "fcp"))
+    a = [r[5] for r in rows if r[1] == "trustpomdp"]
+    b = [r[5] for r in rows if r[1] == "fcp"]
+    ref = stats.mann_whitney(a, b)
+    assert t["U"] == ref["U"] and t["p"] == ref["p"] and t["p_holm"] >= t["p"]
+    # the json round trip validates and keeps every number
+    assert json.loads(json.dumps(results)) == results
+    report.validate(json.loads(json.dumps(results)))
+
+
+def test_summarise_accepts_dicts_and_columns_and_rejects_unknown_methods():
+    rows = _episodes()
+    keys = report.FIELDS
+    as_dicts = report.summarise([dict(zip(keys, r)) for r in rows])
+    cols = {k: [r[i] for r in rows] for i, k in enumerate(keys)}
+    assert report.summarise(cols) == as_dicts == report.summarise(rows)
+    with pytest.raises(ValueError, match="unknown method"):
+        report.summarise([("divided_room", "trust_pomdp", 0, "pass_plate", 0, 1.0)] * 3)
+
+
+@pytest.mark.parametrize("breaks, message", [
+    (lambda r: r.pop("pooled"), "missing key 'pooled'"),
+    (lambda r: r["layouts"]["divided_room"]["methods"]["fcp"].pop("ci95"), "ci95"),
+    (lambda r: r["layouts"]["divided_room"]["methods"]["fcp"].update(ci95=[0.0, 1.0]),
+     "does not contain the mean"),
+    (lambda r: r["layouts"]["divided_room"]["methods"]["fcp"].update(n_seeds=99),
+     "n_seeds"),
+    (lambda r: r["layouts"]["divided_room"]["methods"]["fcp"].update(mean=float("nan")),
+     "finite number"),
+    (lambda r: r["layouts"]["divided_room"]["tests"].pop(),
+     "each of the 10 method pairs"),
+    (lambda r: r["pooled"]["tests"][0].update(p_holm=-0.1), "p_holm"),
+    (lambda r: r["pooled"]["tests"][0].update(p=0.5, p_holm=0.1), "below p"),
+    (lambda r: r["layouts"]["divided_room"]["methods"].update(
+        random=r["layouts"]["divided_room"]["methods"]["fcp"]),
+     "unknown method 'random'"),
+    (lambda r: r["layouts"].clear(), "non-empty dict of layouts"),
+])
+def test_validate_rejects_broken_results(results, breaks, message):
+    broken = copy.deepcopy(results)
+    breaks(broken)
+    with pytest.raises(ValueError, match=message):
+        report.validate(broken)
+
+
+def test_write_results_and_report(results, tmp_path):
+    path = report.write_results(tmp_path, results)
+    assert report.load_results(path) == results
+    fig = figures.team_reward_bars(results, tmp_path / "fig" / "team_reward.png")
+    md = report.write_report(tmp_path, results,
+                             {"team_reward": fig, "belief_dynamics_divided_room": fig},
+                             {"Notes": "A hand-written note."})
+    text = md.read_text()
+    assert md == tmp_path / "report.md"
+    assert "## Layout: divided_room" in text and "## Pooled over layouts" in text
+    assert "![team_reward](fig/team_reward.png)" in text
+    assert "A hand-written note." in text
+    assert "(Fig. 6, 11). divided room." in text  # caption found by prefix
+    # the reading names the best method and the significant differences
+    assert "Highest mean team reward: **trustpomdp**" in text
+    assert "trustpomdp > fcp (p_holm" in text
+    assert "| pass_plate | no |" in text and "| pass_lettuce | yes |" in text
+
+
+def _size(path):
+    with Image.open(path) as im:
+        return im.size
+
+
+def test_figures_write_pngs_of_the_expected_size(results, tmp_path):
+    p = figures.team_reward_bars(results, tmp_path / "a.png")
+    assert p.stat().st_size > 1000 and _size(p) == (300 * 3, 400)  # 2 layouts + pooled
+    p = figures.team_reward_bars(results, tmp_path / "b.png", pooled=False,
+                                 size_px=(640, 360))
+    assert _size(p) == (640, 360)
+    p = figures.binary_vs_continuous(results, tmp_path / "c.png")
+    assert p.stat().st_size > 1000 and _size(p) == (800, 400)
+    t = np.arange(60)
+    beliefs = np.stack([np.stack([0.5 + 0 * t, 1 / (1 + np.exp((t - 30) / 5 * s)),
+                                  0.8 + 0 * t], -1) for s in (1, -1, 0, 0)])
+    p = figures.belief_dynamics(beliefs, beliefs[..., 1] > 0.5, tmp_path / "d.png",
+                                switch_step=30)
+    assert p.stat().st_size > 1000 and _size(p) == (900, 4 * 220)
+    with pytest.raises(ValueError, match="expected"):
+        figures.belief_dynamics(beliefs, beliefs[:2, :, 1] > 0.5, tmp_path / "e.png")
+
+
+def test_frame_grid_lays_out_rendered_frames(tmp_path):
+    lay = load("divided_room")
+    _, state = env.reset(None, env.make_params(lay))
+    frame = render.render_frame(state, lay)
+    rows = {"TrustPOMDP waits": [frame, frame, frame], "POMDP waits in vain": [frame]}
+    p = figures.frame_grid(rows, tmp_path / "g.png", pad=4)
+    w, h = frame.size
+    # width: 3 frames + 2 gaps + 2 borders; height: 2 x (label + frame + pad) + pad
+    assert _size(p) == (3 * w + 2 * 4 + 2 * 4, 2 * (figures.LABEL_PX + h + 4) + 4)
+    with Image.open(p) as im:
+        got = np.asarray(im.convert("RGB"))
+    top = 4 + figures.LABEL_PX
+    np.testing.assert_array_equal(got[top:top + h, 4:4 + w], np.asarray(frame))
