@@ -4,6 +4,7 @@
     python eval.py --run runs/all                 # a --layout all run: every layout
     python eval.py --run runs/resource_asymmetry --trustees [--episodes 16]
     python eval.py --run runs/resource_asymmetry --inference
+    python eval.py --run runs/coins_fast           # a coin run (train.py --env coins)
 
 With neither --trustees nor --inference, every trained method (trustpomdp,
 trustpomdp_continuous, pomdp, fcp, mep) of every layout is played against the
@@ -97,10 +98,12 @@ def evaluate_methods(run: Path, args) -> int:
                   f"{rewards.size} episodes", file=sys.stderr)
         if "trustpomdp" in methods:
             belief, waiting, ret = evaluation.belief_dynamics(cfg, d)
-            dynamics[name] = {"belief": belief, "waiting": waiting, "return": ret}
+            step = evaluation.switch_step_of(cfg)
+            dynamics[name] = {"belief": belief, "waiting": waiting, "return": ret,
+                              "switch_step": step}
             figs[f"belief_dynamics_{name}"] = figures.belief_dynamics(
                 belief, waiting > 0.5, fig_dir / f"belief_dynamics_{name}.png",
-                switch_step=evaluation.SWITCH_STEP)
+                switch_step=step)
     results = report.summarise(rows)
     results["meta"]["episodes_per_partner"] = episodes
     results["meta"]["partners"] = list(evaluation.partners.EVAL_PARTNERS)
@@ -137,6 +140,16 @@ def main(argv=None) -> int:
     try:
         if args.episodes is not None and args.episodes <= 0:
             raise UsageError("--episodes must be positive")
+        from jaxtrust.coins.evaluate import is_coin_run
+
+        if is_coin_run(run):  # Fig. 20: jaxtrust.coins.evaluate
+            if args.trustees or args.inference:
+                raise UsageError("--trustees and --inference are kitchen reports; a coin "
+                                 "run's partner traits and held-out inference are in its "
+                                 "summary.json")
+            from jaxtrust.coins.evaluate import main as coins_eval
+
+            return coins_eval(run, args.episodes)
         if not (args.trustees or args.inference):
             return evaluate_methods(run, args)
         cfg = load_run(run)

@@ -23,7 +23,7 @@ from .constants import Action
 from .coplay import PoolKitchen, PoolParams, RulePartners, rollout
 from .ppo import network_of
 
-SWITCH_STEP = 100  # Fig. 6: the partner's benevolence changes at step 100
+SWITCH_STEP = 100  # Fig. 6 (Divided Room); partners.SWITCH_STEP has the per-layout steps
 
 
 def trained_methods(run_dir: Path) -> list[str]:
@@ -87,13 +87,16 @@ def evaluate_method(cfg, run_dir: Path, method: str, episodes: int, seed: int = 
     return np.asarray(jax.jit(jax.vmap(one))(agents, keys))
 
 
+def switch_step_of(cfg) -> int:
+    return partners.SWITCH_STEP.get(Path(cfg.layout).stem, SWITCH_STEP)
+
+
 def belief_dynamics(cfg, run_dir: Path, method: str = "trustpomdp", episodes: int = 4,
-                    seed: int = 0, switch_step: int = SWITCH_STEP):
+                    seed: int = 0, switch_step: int | None = None):
     """Switching partners: mean belief [kinds, T, 3], share of waiting [kinds, T] (the
     learner's STAY), team return [kinds] (seed 0's learner, `episodes` per kind)."""
-    from pathlib import Path as _P
-
-    lay = _P(cfg.layout).stem
+    lay = Path(cfg.layout).stem
+    switch_step = switch_step_of(cfg) if switch_step is None else switch_step
     high = partners.SWITCH_HIGH.get(lay, "pass_lettuce")
     table = partners.switching_table(switch_step, high=high)
     kinds = partners.SWITCH_KINDS
@@ -127,22 +130,24 @@ def crossing(trace: np.ndarray, start: int, above: bool) -> int | None:
     return int(start + hit[0]) if hit.size else None
 
 
-def dynamics_text(dynamics: dict, switch_step: int = SWITCH_STEP) -> str:
-    """Markdown reading of the switching-partner test per layout: inferred B before and
-    after the switch, when it crosses 0.5, and the share of waiting steps."""
-    lines = [f"The partner's benevolence switches at step {switch_step} (high: a passing "
+def dynamics_text(dynamics: dict) -> str:
+    """Markdown reading of the switching-partner test per layout (dynamics[layout] has
+    belief, waiting, return and switch_step): inferred B before and after the switch,
+    when it crosses 0.5, and the share of waiting steps."""
+    lines = ["The partner's benevolence switches at the layout's switch step (high: a passing "
              "partner; low: make clean salad alone). B is the inferred benevolence (mean "
              "over episodes), 'waits' the share of steps where the trustor chooses STAY.", "",
-             "| layout | partner | B before | B after (last 100 steps) | B crosses 0.5 at | "
-             "waits before | waits after | team return |", "|---|---|---|---|---|---|---|---|"]
+             "| layout | partner | switch step | B before | B after (last 100 steps) | B crosses 0.5 at | "
+             "waits before | waits after | team return |", "|---|---|---|---|---|---|---|---|---|"]
     for lay, d in dynamics.items():
+        switch_step = d["switch_step"]
         for k, kind in enumerate(partners.SWITCH_KINDS):
             b = d["belief"][k, :, 1]
             w = d["waiting"][k]
             spec = partners.SWITCHES[kind]
             cross = crossing(b, switch_step, above=spec.after == "high") \
                 if spec.before != spec.after else None
-            lines.append(f"| {lay} | {kind} | {b[:switch_step].mean():.2f} | "
+            lines.append(f"| {lay} | {kind} | {switch_step} | {b[:switch_step].mean():.2f} | "
                          f"{b[-100:].mean():.2f} | {cross if cross is not None else '-'} | "
                          f"{w[:switch_step].mean():.2f} | {w[switch_step:].mean():.2f} | "
                          f"{d['return'][k]:.1f} |")

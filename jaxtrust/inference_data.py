@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import env as kitchen, population
+from . import env as kitchen, population, trustees
 from .ppo import network_of
 
 SPLITS = {"train": 0, "eval": 1}  # folded into the rollout key: disjoint episode keys
@@ -75,26 +75,9 @@ def _rollout_fn(layout: str, tcfg):
     members = population.members()
     prof = jnp.array([m.profile for m in members])
     high_a = jnp.array([m.high_ability for m in members])
-    beta = tcfg.low_ability_beta
-    steps = int(params.max_steps)
-
-    def episode(pair, high, key):
-        _, state = kitchen.reset(key, params)
-        obs = kitchen.observe(state, params)
-
-        def body(carry, k):
-            state, obs = carry
-            logits, _ = jax.vmap(net.apply)(pair, obs)  # [2, n]
-            k_env, k_act = jax.random.split(k)
-            a_partner = jnp.argmax(logits[0]).astype(jnp.int32)
-            a_trustee = population.ability_action(k_act, logits[1], high, beta)
-            obs, state, _, _, info = kitchen.step(k_env, state,
-                                                  jnp.stack([a_partner, a_trustee]), params)
-            return (state, obs), (info["partner_features"][1], info["put_down"][1])
-
-        _, out = jax.lax.scan(body, (state, obs), jax.random.split(key, steps))
-        return out
-
+    episode = trustees.pair_episode(
+        net, params, tcfg.low_ability_beta,
+        lambda reward, info, logits, high: (info["partner_features"][1], info["put_down"][1]))
     run = jax.vmap(jax.vmap(episode, in_axes=(None, None, 0)), in_axes=(0, 0, 0))
     return jax.jit(lambda pairs, keys: run(jax.tree.map(lambda x: x[prof], pairs), high_a,
                                            keys))
@@ -122,26 +105,31 @@ def snapshots(ro: Rollouts, icfg) -> Snapshots:
     return _all_snapshots(ro.feats, ro.put_down, icfg.window, icfg.max_snapshots)
 
 
-def dataset(ro: Rollouts, icfg) -> tuple[Dataset, dict]:
-    """Flatten the kept snapshots with their labels; also a record of counts."""
+def dataset(ro: Rollouts, icfg, member_labels=None, names=None) -> tuple[Dataset, dict]:
+    """Flatten the kept snapshots with their labels; also a record of counts.
+
+    member_labels float [M, 3] and names [M] of the rollout's members default to the
+    kitchen's ten trustees (another game passes its own)."""
+    lab = labels() if member_labels is None else np.asarray(member_labels, np.float32)
     snap = jax.device_get(snapshots(ro, icfg))
     m, e, k = snap.ok.shape
     member = np.broadcast_to(np.arange(m)[:, None, None], (m, e, k))
     keep = snap.ok.reshape(-1)
     flat = lambda a: a.reshape((m * e * k,) + a.shape[3:])[keep]  # noqa: E731
     data = Dataset(x=flat(snap.x).astype(np.float32), valid=flat(snap.valid),
-                   y=labels()[flat(member)], member=flat(member).astype(np.int32),
+                   y=lab[flat(member)], member=flat(member).astype(np.int32),
                    ordinal=flat(np.broadcast_to(snap.ordinal, (m, e, k))))
-    record = put_record(np.asarray(ro.put_down), k)  # kept = min(put-downs, k) per episode
+    record = put_record(np.asarray(ro.put_down), k, names)  # kept = min(put-downs, k) per episode
     record["label_share_high"] = [round(float(v), 3) for v in data.y.mean(0)] \
         if len(data.y) else [0.0] * 3
     return data, record
 
 
-def put_record(put_down: np.ndarray, max_snapshots: int) -> dict:
-    """Counts of a rollout's put-downs (bool [M, E, L]) per member and episode."""
+def put_record(put_down: np.ndarray, max_snapshots: int, names=None) -> dict:
+    """Counts of a rollout's put-downs (bool [M, E, L]) per member and episode (names:
+    the members', default the kitchen trustees')."""
     puts = put_down.sum(-1)  # [M, E]
-    names = [mb.name for mb in population.members()]
+    names = list(names) if names is not None else [mb.name for mb in population.members()]
     return {"snapshots": int(np.minimum(puts, max_snapshots).sum()),
             "episodes_per_member": int(put_down.shape[1]),
             "env_steps": int(np.prod(put_down.shape)),

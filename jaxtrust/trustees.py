@@ -76,6 +76,32 @@ def load_pairs(cfg, run_dir: Path):
     return checkpoint.restore(str(run_dir / "models" / STAGE), 0, like)
 
 
+def pair_episode(net, params, beta: float, record):
+    """``episode(pair, high, key)``: one episode of a trained trustee (agent 1, ability
+    applied: greedy if `high`, else softmax(beta * logits)) beside its greedy paired
+    partner (agent 0); returns ``record(reward, info, trustee_logits, high)`` stacked
+    over the steps. Vmap it over members and episodes."""
+    steps = int(params.max_steps)
+
+    def episode(pair, high, key):
+        _, state = kitchen.reset(key, params)
+        obs = kitchen.observe(state, params)
+
+        def body(carry, k):
+            state, obs = carry
+            logits, _ = jax.vmap(net.apply)(pair, obs)  # [2, n]
+            k_env, k_act = jax.random.split(k)
+            a_partner = jnp.argmax(logits[0]).astype(jnp.int32)
+            a_trustee = population.ability_action(k_act, logits[1], high, beta)
+            obs, state, reward, _, info = kitchen.step(
+                k_env, state, jnp.stack([a_partner, a_trustee]), params)
+            return (state, obs), record(reward, info, logits[1], high)
+
+        return jax.lax.scan(body, (state, obs), jax.random.split(key, steps))[1]
+
+    return episode
+
+
 def evaluate(cfg, pairs, episodes: int | None = None, seed: int = 1) -> list[dict]:
     """Roll out each of the ten trustees with its paired partner; return trait rows."""
     ppo = cfg.trustee.ppo
@@ -87,27 +113,17 @@ def evaluate(cfg, pairs, episodes: int | None = None, seed: int = 1) -> list[dic
     high_a = jnp.array([m.high_ability for m in members])
     member_pairs = jax.tree.map(lambda x: x[prof], pairs)  # [10, 2, ...]
     beta = cfg.trustee.low_ability_beta
-    steps = int(params.max_steps)
+
+    def record(reward, info, logits, high):
+        probs = jnp.where(high, jax.nn.one_hot(jnp.argmax(logits), logits.shape[-1]),
+                          jax.nn.softmax(beta * logits))
+        ent = -(probs * jnp.log(jnp.maximum(probs, 1e-12))).sum()
+        return reward[0], kitchen.event_counts(info["events"]), ent
+
+    play = pair_episode(net, params, beta, record)
 
     def episode(pair, high, key):
-        _, state = kitchen.reset(key, params)
-        obs = kitchen.observe(state, params)
-
-        def body(carry, k):
-            state, obs = carry
-            logits, _ = jax.vmap(net.apply)(pair, obs)  # [2, n]
-            k0, k1 = jax.random.split(k)
-            a_partner = jnp.argmax(logits[0]).astype(jnp.int32)
-            a_trustee = population.ability_action(k1, logits[1], high, beta)
-            probs = jnp.where(high, jax.nn.one_hot(jnp.argmax(logits[1]), logits.shape[-1]),
-                              jax.nn.softmax(beta * logits[1]))
-            ent = -(probs * jnp.log(jnp.maximum(probs, 1e-12))).sum()
-            obs, state, reward, _, info = kitchen.step(k0, state, jnp.stack([a_partner, a_trustee]),
-                                                       params)
-            counts = kitchen.event_counts(info["events"])
-            return (state, obs), (reward[0], counts, ent)
-
-        _, (rew, counts, ent) = jax.lax.scan(body, (state, obs), jax.random.split(key, steps))
+        rew, counts, ent = play(pair, high, key)
         return rew.sum(), counts.sum(0), ent.mean()
 
     keys = jax.random.split(jax.random.key(seed), (len(members), episodes))
