@@ -8,6 +8,7 @@ pomdp, fcp and mep, in that order, each stage checkpointed and resumable.
     python train.py --out runs/ra --resume            # continue from the last checkpoint
     python train.py --set trustee.ppo.lr=1e-4 --set trustee.delta_low_i=40
     python train.py --demo                            # a scripted episode, printed and as GIF
+    python train.py --env coins --preset fast --out runs/coins_fast   # the coin game (D)
 
 With --layout all, every paper layout gets its own run directory OUT/LAYOUT. The seeds
 of every method train side by side in one vmapped program (--seeds N); the trustee
@@ -34,8 +35,13 @@ NEEDS = {"inference": ("trustees",), "trustpomdp": ("trustees", "inference"),
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--layout", default="resource_asymmetry",
-                   help="paper layout name, path to a layout file, or 'all'")
+    p.add_argument("--env", default="kitchen", choices=("kitchen", "coins"),
+                   help="kitchen (default) or coins: the coin game of appendix D "
+                        "(jaxtrust.coins.pipeline; stages coin_partners, inference, "
+                        "trustpomdp, pomdp)")
+    p.add_argument("--layout", default=None,
+                   help="paper layout name, path to a layout file, or 'all' (default "
+                        "resource_asymmetry; with --env coins the preset's coin layout)")
     p.add_argument("--preset", default="fast", help="tiny, fast or paper")
     p.add_argument("--stages", default="all", help="comma-separated stages, or 'all'")
     p.add_argument("--out", default=None, help="run directory (default runs/LAYOUT)")
@@ -68,7 +74,8 @@ def plan(args):
 
     if args.seeds is not None and args.seeds < 1:
         raise UsageError("--seeds must be at least 1")
-    layouts = PAPER_LAYOUTS if args.layout == "all" else (args.layout,)
+    layouts = PAPER_LAYOUTS if args.layout == "all" else (args.layout or
+                                                           "resource_asymmetry",)
     stages = config.STAGES if args.stages == "all" else tuple(
         s.strip() for s in args.stages.split(",") if s.strip())
     unknown = [s for s in stages if s not in config.STAGES]
@@ -100,6 +107,10 @@ def plan(args):
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     use_all_cores()
+    if args.env == "coins":
+        from jaxtrust.coins.pipeline import main as coins_main
+
+        return coins_main(args)
     from jaxtrust import config
     from jaxtrust.cli import UsageError, fail, prepare_run_dir, update_summary
     from jaxtrust.layout import LayoutError

@@ -1,4 +1,5 @@
-"""Benchmarks: ``python -m jaxtrust.bench env|train [--json]`` (train: see bench_ppo).
+"""Benchmarks: ``python -m jaxtrust.bench env|train|coplay [--json]`` (train, coplay:
+see bench_ppo).
 
 env: 4096 kitchens vmapped, a lax.scan of 1000 steps of random high-level actions,
 timed after compilation (best of 5 runs), the environment axis sharded over one XLA
@@ -102,7 +103,14 @@ def bench_train(layout: str = "resource_asymmetry", num_envs: int | None = None,
     return run(layout=layout, **kw)
 
 
-BENCHES = {"env": bench_env, "train": bench_train}
+def bench_coplay(layout: str = "resource_asymmetry", **_) -> dict:
+    """Co-play training throughput per method, fast preset (jaxtrust.bench_ppo)."""
+    from .bench_ppo import bench_coplay as run
+
+    return run(layout=layout)
+
+
+BENCHES = {"env": bench_env, "train": bench_train, "coplay": bench_coplay}
 CODEGEN_FLAGS = {"env": ENV_XLA_FLAGS}  # XLA flags each benchmark runs with
 
 

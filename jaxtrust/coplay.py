@@ -16,11 +16,17 @@ at the partner's put-down events, updates the smoothed Beta belief (Eq. 6); the 
 signals (A, B, I values, then confidences) are appended to the learner's observation.
 The belief restarts with the partner at every episode start. The reward is the team
 reward only (B.3).
+
+The game is pluggable (``Game``: its reset/step, sizes, the partner's feature row and
+the event that triggers a belief update; the kitchen by default), and so is how long
+a partner stays: with ``switch_episodes = k`` a member plays k episodes in a row, its
+belief carried across them, and is redrawn (belief reset) after the k-th (the coin
+game's D.3: k = 5; the kitchen's: k = 1, a new partner and belief every episode).
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,11 +36,32 @@ from . import env as kitchen
 from .networks import NUM_SIGNALS
 
 
+class Game(NamedTuple):
+    """What a PoolKitchen plays: ``reset(key, params) -> (obs [2, D], state)``, ``step(key,
+    state, actions [2], params) -> (obs, state, reward [2], done, info)``, the sizes, and
+    from a step's info the partner's feature row (``features``) and whether the belief
+    updates (``update``, bool []); ``extra`` names info entries passed on in the step's
+    info."""
+
+    reset: Callable
+    step: Callable
+    obs_dim: int
+    num_actions: int
+    features: Callable
+    update: Callable
+    extra: tuple[str, ...] = ()
+
+
+KITCHEN = Game(kitchen.reset, kitchen.step, kitchen.OBS_DIM, kitchen.NUM_HL_ACTIONS,
+               features=lambda info: info["partner_features"][1],
+               update=lambda info: info["put_down"][1], extra=("events", "put_down"))
+
+
 @struct.dataclass
 class PoolParams:
-    """Kitchen parameters and the partner pool of one co-play environment."""
+    """Game parameters and the partner pool of one co-play environment."""
 
-    env: kitchen.EnvParams
+    env: Any  # the game's params (kitchen.EnvParams by default)
     pool: Any  # partner network params stacked [P, ...] (NetPartners) or a dummy array
     net_index: jax.Array  # int32 [M]: the pool network (or rule) each member uses
     greedy: jax.Array  # bool [M]: argmax partner (high ability) or Boltzmann
@@ -45,11 +72,12 @@ class PoolParams:
 
 @struct.dataclass
 class PoolState:
-    env: kitchen.EnvState
+    env: Any  # the game's state (kitchen.EnvState by default)
     partner_obs: jax.Array  # float32 [OBS_DIM] the partner's current observation
     member: jax.Array  # int32 [] this episode's partner
     belief: Any  # the belief model's state (a dummy array without a belief)
     signals: jax.Array  # float32 [6]
+    episodes: jax.Array  # int32 [] episodes finished with this member since its draw
 
 
 class NetPartners:
@@ -92,15 +120,22 @@ def no_belief_signals() -> jax.Array:
 
 
 class PoolKitchen:
-    """One learner (seat 0) with pool partners (seat 1); engine interface, num_agents 1."""
+    """One learner (seat 0) with pool partners (seat 1); engine interface, num_agents 1.
+
+    ``game`` (default the kitchen) is what is played; a partner stays for
+    ``switch_episodes`` episodes, the belief with it."""
 
     num_agents = 1
 
     def __init__(self, partners: Callable, belief: Belief | None = None,
-                 num_actions: int = kitchen.NUM_HL_ACTIONS):
-        self.partners, self.belief = partners, belief
-        self.num_actions = num_actions
-        self.obs_dim = kitchen.OBS_DIM + (NUM_SIGNALS if belief is not None else 0)
+                 num_actions: int | None = None, game: Game = KITCHEN,
+                 switch_episodes: int = 1):
+        if switch_episodes < 1:
+            raise ValueError("switch_episodes must be at least 1")
+        self.partners, self.belief, self.game = partners, belief, game
+        self.switch_episodes = switch_episodes
+        self.num_actions = game.num_actions if num_actions is None else num_actions
+        self.obs_dim = game.obs_dim + (NUM_SIGNALS if belief is not None else 0)
 
     def _obs(self, obs, signals):
         own = obs[0]
@@ -120,30 +155,32 @@ class PoolKitchen:
 
     def reset(self, key, params: PoolParams):
         k_m, k_env = jax.random.split(key)
-        obs, env_state = kitchen.reset(k_env, params.env)
+        obs, env_state = self.game.reset(k_env, params.env)
         b, sig = self._fresh_belief()
-        state = PoolState(env_state, obs[1], self._sample(k_m, params), b, sig)
+        state = PoolState(env_state, obs[1], self._sample(k_m, params), b, sig, jnp.int32(0))
         return self._obs(obs, sig), state
 
     def step(self, key, state: PoolState, actions, params: PoolParams):
         k_p, k_env, k_m = jax.random.split(key, 3)
         a_partner = self.partners(k_p, state, params)
         joint = jnp.stack([actions[0].astype(jnp.int32), a_partner])
-        obs, env_state, reward, done, info = kitchen.step(k_env, state.env, joint, params.env)
+        obs, env_state, reward, done, info = self.game.step(k_env, state.env, joint,
+                                                            params.env)
+        played = state.episodes + done.astype(jnp.int32)
+        switch = done & (played >= self.switch_episodes)  # k = 1: every episode end
         if self.belief is None:
             b, sig = state.belief, state.signals
         else:
-            b, sig = self.belief.step(params.model, state.belief,
-                                      info["partner_features"][1], info["put_down"][1])
+            b, sig = self.belief.step(params.model, state.belief, self.game.features(info),
+                                      self.game.update(info))
             b0, sig0 = self._fresh_belief()
-            b = jax.tree.map(lambda x, y: jnp.where(done, x, y), b0, b)
-            sig = jnp.where(done, sig0, sig)
-        member = jnp.where(done, self._sample(k_m, params), state.member)
-        new = PoolState(env_state, obs[1], member, b, sig)
+            b = jax.tree.map(lambda x, y: jnp.where(switch, x, y), b0, b)
+            sig = jnp.where(switch, sig0, sig)
+        member = jnp.where(switch, self._sample(k_m, params), state.member)
+        new = PoolState(env_state, obs[1], member, b, sig, jnp.where(switch, 0, played))
         out = {"truncated": info["truncated"], "terminated": info["terminated"],
-               "member": state.member, "events": info["events"],
-               "put_down": info["put_down"], "partner_action": a_partner,
-               "signals": sig}
+               "member": state.member, "partner_action": a_partner, "signals": sig,
+               "switch": switch, **{k: info[k] for k in self.game.extra}}
         return self._obs(obs, sig), new, reward[:1], done, out
 
 

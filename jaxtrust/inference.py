@@ -102,9 +102,11 @@ def make_model(icfg: InferenceConfig, variant: str = "beta") -> TrustModel:
                       2 if variant == "beta" else 1, icfg.window_in_encoder)
 
 
-def init_params(key, icfg: InferenceConfig, variant: str = "beta"):
-    """Fresh parameters of a variant."""
-    x = jnp.zeros((icfg.window, PARTNER_FEATURES), jnp.float32)
+def init_params(key, icfg: InferenceConfig, variant: str = "beta",
+                features: int = PARTNER_FEATURES):
+    """Fresh parameters of a variant for feature rows of `features` numbers (the
+    kitchen's 6 by default)."""
+    x = jnp.zeros((icfg.window, features), jnp.float32)
     return make_model(icfg, variant).init(key, x, jnp.ones(icfg.window, bool))
 
 
@@ -166,16 +168,17 @@ class Belief:
     beta: jax.Array  # float32 [3]
 
 
-def init_belief(icfg: InferenceConfig) -> Belief:
-    """Empty history, alpha = beta = prior: call at every episode start."""
+def init_belief(icfg: InferenceConfig, features: int = PARTNER_FEATURES) -> Belief:
+    """Empty history of rows of `features` numbers, alpha = beta = prior: call at every
+    episode start (or partner switch)."""
     prior = jnp.full(3, icfg.prior, jnp.float32)
-    return Belief(jnp.zeros((icfg.window, PARTNER_FEATURES), jnp.float32),
+    return Belief(jnp.zeros((icfg.window, features), jnp.float32),
                   jnp.zeros(icfg.window, bool), prior, prior)
 
 
 def reset_belief(belief: Belief, done, icfg: InferenceConfig) -> Belief:
     """init_belief where `done` (an episode ended), else belief unchanged."""
-    fresh = init_belief(icfg)
+    fresh = init_belief(icfg, belief.history.shape[-1])
     return jax.tree.map(lambda f, b: jnp.where(done, f, b), fresh, belief)
 
 
@@ -301,8 +304,9 @@ def _optimizer(icfg):
     return optax.adam(icfg.lr)
 
 
-def make_chunk(icfg: InferenceConfig, n: int):
-    """(init(key) -> TrainCarry, chunk(carry, data) -> (carry, metrics [U])) for n snapshots."""
+def make_chunk(icfg: InferenceConfig, n: int, features: int = PARTNER_FEATURES):
+    """(init(key) -> TrainCarry, chunk(carry, data) -> (carry, metrics [U])) for n snapshots
+    of rows of `features` numbers."""
     tx = _optimizer(icfg)
     mb = min(icfg.minibatch, n)
     nb = n // mb
@@ -310,8 +314,8 @@ def make_chunk(icfg: InferenceConfig, n: int):
 
     def init(key):
         k_b, k_s, key = jax.random.split(key, 3)
-        params = {"beta": init_params(k_b, icfg, "beta"),
-                  "sigmoid": init_params(k_s, icfg, "sigmoid")}
+        params = {"beta": init_params(k_b, icfg, "beta", features),
+                  "sigmoid": init_params(k_s, icfg, "sigmoid", features)}
         return TrainCarry(params, {v: tx.init(params[v]) for v in VARIANTS}, key)
 
     def minibatch(carry, idx, data):
@@ -350,8 +354,8 @@ def make_chunk(icfg: InferenceConfig, n: int):
 
 
 @functools.lru_cache(maxsize=4)
-def _compiled(icfg: InferenceConfig, n: int):
-    init, chunk, per_epoch = make_chunk(icfg, n)
+def _compiled(icfg: InferenceConfig, n: int, features: int = PARTNER_FEATURES):
+    init, chunk, per_epoch = make_chunk(icfg, n, features)
     return jax.jit(init), jax.jit(chunk), per_epoch
 
 
@@ -371,12 +375,13 @@ def collect(cfg, run_dir: Path, split: str):
 
 
 def build(cfg, data: inference_data.Dataset):
-    """(init, chunk, num_chunks, snapshots per chunk) of the stage on a dataset."""
+    """(init, chunk, num_chunks, snapshots per chunk) of the stage on a dataset (of any
+    feature width: the model is built for data.x's last axis)."""
     icfg = cfg.inference
     n = len(data.y)
     if n == 0:
         raise StageError(f"[{STAGE}] no snapshots: the trustees never put an item down")
-    jinit, jchunk, per_epoch = _compiled(icfg, n)
+    jinit, jchunk, per_epoch = _compiled(icfg, n, int(data.x.shape[-1]))
     jdata = jax.tree.map(jnp.asarray, data)
     return (lambda: jinit(_stage_key(cfg))), (lambda c: jchunk(c, jdata)), \
         icfg.epochs // icfg.epochs_per_chunk, icfg.epochs_per_chunk * per_epoch
@@ -416,10 +421,10 @@ def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
     return summary
 
 
-def load(cfg, run_dir: Path, variant: str = "beta"):
+def load(cfg, run_dir: Path, variant: str = "beta", features: int = PARTNER_FEATURES):
     """Trained parameters of one variant ('beta', what the trustor uses, or 'sigmoid')."""
-    like = jax.eval_shape(lambda: {v: init_params(jax.random.key(0), cfg.inference, v)
-                                   for v in VARIANTS})
+    like = jax.eval_shape(lambda: {v: init_params(jax.random.key(0), cfg.inference, v,
+                                                  features) for v in VARIANTS})
     like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
     return checkpoint.restore(str(run_dir / "models" / STAGE), 0, like)[variant]
 

@@ -40,6 +40,8 @@ FIGURE_CAPTIONS = {
                        "trustor waits for help (Fig. 6, 11).",
     "binary_vs_continuous": "Binary against continuous ABI (Fig. 12).",
     "trust_examples": "Rendered episodes: over- and under-trust (Fig. 7).",
+    "coin_team_reward": "Coin game: team reward against each of the eight ABI partner "
+                        "types, 95% CIs over seeds and episodes (Fig. 20).",
 }
 
 
@@ -369,10 +371,10 @@ def _rel(path, base: Path) -> str:
 
 
 def write_report(run_dir, results, figures=None, extra_sections=None,
-                 methods=METHODS) -> Path:
+                 methods=METHODS, title="Evaluation against rule-based partners") -> Path:
     """Write RUN/report.md: pooled and per-layout tables, each with a short reading,
     then the figures ({name: png path}) and extra sections ({title: markdown} or
-    [(title, markdown)]); return its path."""
+    [(title, markdown)]); return its path. `title` heads the page."""
     validate(results, methods)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -381,7 +383,7 @@ def write_report(run_dir, results, figures=None, extra_sections=None,
     n_methods = len({m for t in lays.values() for m in t["methods"]})
     ci = {"t": "t-intervals", "bootstrap": "BCa bootstrap intervals"}.get(
         results.get("meta", {}).get("ci", "t"), "intervals")
-    lines = ["# Evaluation against rule-based partners", "",
+    lines = [f"# {title}", "",
              f"{len(lays)} layout(s), {n_methods} method(s). Team reward per episode; "
              f"95% CIs are {ci} over episodes (all seeds and partners); tests are "
              "two-sided Mann-Whitney U with Holm correction within each table, effect "

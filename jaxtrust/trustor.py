@@ -70,10 +70,12 @@ def trustee_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolKitchen, Poo
     return PoolKitchen(NetPartners(net), belief), params
 
 
-def build(cfg, method: str, run_dir: Path):
-    """(init, jitted chunk, num_chunks, env steps per chunk, env, params) of a co-play stage."""
+def build(cfg, method: str, run_dir: Path, make_env=None):
+    """(init, jitted chunk, num_chunks, env steps per chunk, env, params) of a co-play stage;
+    make_env(cfg, run_dir, with_belief) -> (env, params) gives the co-play environment
+    (default trustee_env: the kitchen with the trained trustees)."""
     ppo = method_ppo(cfg, method)
-    env, params = trustee_env(cfg, run_dir, METHODS[method][1])
+    env, params = (make_env or trustee_env)(cfg, run_dir, METHODS[method][1])
     init, chunk = make_train(ppo, env, params)
     keys = seed_keys(cfg, method)
     # the seeds share one copy of the pool and the belief model (env_params unbatched):

@@ -5,6 +5,11 @@ same layout compiler, PPO engine and stage runner as the kitchen.
     population.py  the eight ABI partners, scripted ego, feints, partner_action
     presets.py     CoinConfig and its tiny / fast / paper presets
     stage.py       train_partners, load_partners, trait_check
+    coplay.py      the coin game in the kitchen's PoolKitchen: partners, switching, play
+    infer.py       stage 'inference': the Beta ABI model on the partners' histories
+    trustor.py     stages 'trustpomdp' and 'pomdp' through trustor.build
+    pipeline.py    CoinRunConfig, presets, train.py --env coins
+    evaluate.py    eval.py on a coin run: results.json, Fig. 20, report.md
 """
 
 from .game import (  # noqa: F401

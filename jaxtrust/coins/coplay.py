@@ -1,0 +1,139 @@
+"""The coin game in co-play (D.3): the kitchen's PoolKitchen with the coin game plugged in.
+
+The learner (the ego, seat 0) plays beside a member of the trained ABI population
+(seat 1, ``PopulationPartners``: its policy with ability and feint applied). A member
+stays for ``partner_switch_episodes`` = 5 episodes in a row, then a new one is drawn
+uniformly (D.3); the trust belief is carried across those five episodes and reset at
+the switch. The belief is updated at every step (the coin game has no put-down: each
+step's move is the partner's evidence), from its last ``belief_window`` = 10 feature
+rows (D.3: "the most recent 10-step observation history"), which may span the end of
+one episode and the start of the next with the same partner.
+
+The ego's reward is Eq. 2 with its own weights (``ego_alpha``, ``ego_beta``; 1, 1 is
+the team reward of D.3). ``play`` is the evaluation rollout: fixed learners against
+fixed members, blocks of five episodes with the belief carried as in training.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from .. import coplay
+from ..coplay import PoolKitchen, PoolParams
+from . import game, population, stage
+from .game import EGO, PARTNER
+
+
+def coin_game(params: game.CoinParams) -> coplay.Game:
+    """The coin game as a PoolKitchen game: the partner's 4-number feature row, a
+    belief update at every step, team reward and coin events passed on."""
+    return coplay.Game(game.reset, game.step, game.obs_dim(params), game.NUM_ACTIONS,
+                       features=lambda info: info["partner_features"][PARTNER],
+                       update=lambda info: jnp.bool_(True),
+                       extra=("team_reward", "own_coin", "stole"))
+
+
+class PopulationPartners:
+    """Pool members that are the coin population (``PoolParams.pool`` holds the
+    PartnerPopulation): trained policy, ability (Eq. 1) and deceptive opening."""
+
+    def __call__(self, key, state: coplay.PoolState, params: PoolParams) -> jax.Array:
+        return population.partner_action(params.pool, state.member, key, state.partner_obs,
+                                         state.env, state.env.t)
+
+
+def ego_params(cfg, g: game.CoinParams) -> game.CoinParams:
+    """The game with the ego's Eq. 2 weights (the partner's reward is not used)."""
+    return g.replace(alpha=jnp.asarray([cfg.ego_alpha, 1.0], jnp.float32),
+                     beta=jnp.asarray([cfg.ego_beta, 1.0], jnp.float32))
+
+
+def belief_hooks(cfg) -> coplay.Belief:
+    """The online belief over the partner's 4-number rows, updated at every step.
+
+    Every env updates at every step, so inference.step_one (under vmap: the model on
+    every env, nothing skipped) is the right form; belief_step's sparse rule would only
+    add its gather and loop (measured 1.2 against 0.8 ms per step of 128 envs)."""
+    from .. import inference
+
+    icfg = cfg.inference
+    return coplay.Belief(
+        init=lambda: inference.init_belief(icfg, game.PARTNER_FEATURES),
+        step=lambda m, b, f, p: inference.step_one(m, b, f, p, icfg),
+        signals=lambda b: inference.signals_of(b, icfg))
+
+
+def env_of(cfg, with_belief: bool) -> PoolKitchen:
+    """The co-play environment's structure (no arrays): the coin game of cfg's layout,
+    the population's partners, the belief hooks if `with_belief`, D.3's switching."""
+    g = stage.game_params(cfg.coins)
+    return PoolKitchen(PopulationPartners(), belief_hooks(cfg) if with_belief else None,
+                       game=coin_game(g), switch_episodes=cfg.coins.partner_switch_episodes)
+
+
+def make_env(cfg, pop: population.PartnerPopulation, model=None) -> tuple[PoolKitchen,
+                                                                          PoolParams]:
+    """The co-play environment with population `pop`; with a belief `model` (Beta
+    parameters) the ego reads the six ABI signals (TrustPOMDP)."""
+    ms = population.members()
+    params = PoolParams(
+        env=ego_params(cfg, pop.game), pool=pop, net_index=pop.profile,
+        greedy=pop.high_ability, beta=jnp.full((len(ms),), pop.low_ability_beta, jnp.float32),
+        probs=jnp.full((len(ms),), 1.0 / len(ms), jnp.float32),
+        model=jnp.zeros(()) if model is None else model)
+    return env_of(cfg, model is not None), params
+
+
+def coin_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolKitchen, PoolParams]:
+    """make_env for trustor.build: the population (and belief model) of `run_dir`."""
+    from . import infer
+
+    pop = stage.load_partners(cfg, run_dir)
+    return make_env(cfg, pop, infer.load(cfg, run_dir) if with_belief else None)
+
+
+def play(env: PoolKitchen, apply_fn, agent_params, params: PoolParams, key,
+         members: jax.Array, episodes: int, greedy: bool = True,
+         max_steps: int | None = None) -> dict:
+    """Each entry of `members` plays `episodes` episodes in a row beside the learner
+    (one env each; the belief carried across them as in training; at most
+    episodes * max_steps steps, which always holds them). `max_steps` (default: the
+    params', which must then be concrete) is the game's step limit.
+
+    Returns per episode [N, episodes]: ``team`` (team return), ``steps``, ``ego_own``,
+    ``ego_stole``, ``partner_own``, ``partner_stole`` (coins taken: 0 or 1), and
+    ``signals`` [N, episodes, 6], the mean ABI signals the learner saw during the
+    episode (0.5 and 0 without a belief).
+    """
+    steps = episodes * int(params.env.max_steps if max_steps is None else max_steps)
+    n = members.shape[0]
+    k_reset, k_run = jax.random.split(key)
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), params)
+    state = state.replace(member=members.astype(jnp.int32))
+
+    def body(carry, k):
+        state, obs = carry
+        k_act, k_env = jax.random.split(k)
+        logits, _ = apply_fn(agent_params, obs[:, 0])
+        act = jnp.where(greedy, jnp.argmax(logits, -1),
+                        jax.random.categorical(k_act, logits)).astype(jnp.int32)
+        obs, new, _, done, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+            jax.random.split(k_env, n), state, act[:, None], params)
+        new = new.replace(member=state.member)  # the same partner for the whole run
+        per_step = {"team": info["team_reward"], "steps": jnp.ones(n),
+                    "ego_own": info["own_coin"][:, EGO], "ego_stole": info["stole"][:, EGO],
+                    "partner_own": info["own_coin"][:, PARTNER],
+                    "partner_stole": info["stole"][:, PARTNER]}
+        per_step = {k: v.astype(jnp.float32) for k, v in per_step.items()}
+        return (new, obs), (per_step, state.signals, done)
+
+    _, (rec, seen, done) = jax.lax.scan(body, (state, obs), jax.random.split(k_run, steps))
+    index = jnp.cumsum(done, 0) - done  # [T, N] the episode each step belongs to
+    onehot = jax.nn.one_hot(index, episodes, dtype=jnp.float32)  # [T, N, K]; later: 0
+    out = {k: jnp.einsum("tn,tnk->nk", v, onehot) for k, v in rec.items()}
+    out["signals"] = jnp.einsum("tns,tnk->nks", seen, onehot) / jnp.maximum(
+        out["steps"], 1.0)[..., None]
+    return out

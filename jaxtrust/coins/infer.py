@@ -1,0 +1,172 @@
+"""Stage 'inference' of the coin game: the kitchen's Beta ABI model (inference.py, B.3,
+Eq. 5) trained on labelled histories of the eight coin partners.
+
+Data: every member plays ``inference.train_episodes`` streams of
+``partner_switch_episodes`` (5) episodes in a row, the time a partner stays in co-play,
+beside the scripted ego of partner training (its mode drawn per episode: own coin 0.6,
+steal 0.2, random 0.2, with 10% random actions), so that the histories cover egos of
+several kinds. The partner's feature row (its cell, its BFS moves to its own and to
+the ego's coin; 4 numbers) is kept at every step. The belief updates at every step,
+so every step gives a snapshot: the last ``window`` (10, D.3) rows up to it, rows
+before the stream's start padded (``valid`` False); rows may span an episode end, as
+in co-play. Labels: the member's (A, B, I). Held-out streams use other rollout keys.
+"""
+
+from __future__ import annotations
+
+import functools
+import shutil
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import checkpoint, inference, inference_data
+from ..inference_report import binary_metrics
+from ..runner import digest, run_stage
+from . import game, population, stage
+from .game import PARTNER
+
+STAGE = inference.STAGE  # "inference": the same stage name and model directory
+
+
+def labels() -> np.ndarray:
+    """float32 [8, 3]: each member's (A, B, I)."""
+    return np.array([m.label for m in population.members()], np.float32)
+
+
+def names() -> list[str]:
+    return [m.name for m in population.members()]
+
+
+def stream_steps(cfg) -> int:
+    """Steps of one stream: partner_switch_episodes episodes of at most max_steps."""
+    return cfg.coins.partner_switch_episodes * int(stage.game_params(cfg.coins).max_steps)
+
+
+def rollouts(cfg, pop: population.PartnerPopulation, streams: int,
+             split: str) -> inference_data.Rollouts:
+    """feats float32 [8, streams, L, 4] (the partner's rows) and update flags (all True)."""
+    key = jax.random.fold_in(jax.random.key(cfg.seed), 7919 + inference_data.SPLITS[split])
+    keys = jax.random.split(key, (len(population.members()), streams))
+    feats = _rollout_fn(cfg.coins, stream_steps(cfg))(pop, keys)
+    return inference_data.Rollouts(feats, jnp.ones(feats.shape[:-1], bool))
+
+
+@functools.lru_cache(maxsize=4)
+def _rollout_fn(c, steps: int):
+    log_probs = jnp.log(jnp.asarray([c.ego_own_prob, c.ego_steal_prob, c.ego_random_prob]))
+
+    def stream(pop, m, key):
+        g = pop.game
+        k0, k_mode, key = jax.random.split(key, 3)
+        obs, state = game.reset(k0, g)
+        mode = jax.random.categorical(k_mode, log_probs).astype(jnp.int32)
+
+        def body(carry, k):
+            state, obs, mode = carry
+            k_ego, k_p, k_env, k_mode = jax.random.split(k, 4)
+            a_ego = population.scripted_ego_action(k_ego, state, mode, c.ego_noise, g)
+            a_p = population.partner_action(pop, m, k_p, obs[PARTNER], state, state.t)
+            obs, state, _, done, info = game.step(k_env, state, jnp.stack([a_ego, a_p]), g)
+            fresh = jax.random.categorical(k_mode, log_probs).astype(jnp.int32)
+            return (state, obs, jnp.where(done, fresh, mode)), info["partner_features"][PARTNER]
+
+        return jax.lax.scan(body, (state, obs, mode), jax.random.split(key, steps))[1]
+
+    run = jax.vmap(jax.vmap(stream, in_axes=(None, None, 0)), in_axes=(None, 0, 0))
+    return jax.jit(lambda pop, keys: run(pop, jnp.arange(keys.shape[0]), keys))
+
+
+def collect(cfg, pop, split: str):
+    """(Rollouts, Dataset, record) of one split."""
+    icfg = cfg.inference
+    streams = icfg.train_episodes if split == "train" else icfg.eval_episodes
+    ro = rollouts(cfg, pop, streams, split)
+    data, record = inference_data.dataset(ro, icfg, labels(), names())
+    return ro, data, record
+
+
+def load(cfg, run_dir: Path, variant: str = "beta"):
+    """The trained model of a coin run (rows of game.PARTNER_FEATURES numbers)."""
+    return inference.load(cfg, run_dir, variant, features=game.PARTNER_FEATURES)
+
+
+@functools.lru_cache(maxsize=4)
+def _online_fn(icfg):
+    def stream(params, feats):
+        def body(b, f):
+            return inference.belief_step(params, b, f, jnp.bool_(True), icfg)
+
+        b0 = inference.init_belief(icfg, game.PARTNER_FEATURES)
+        return jax.lax.scan(body, b0, feats)[1][-1]  # signals after the last step
+
+    return jax.jit(jax.vmap(jax.vmap(stream, in_axes=(None, 0)), in_axes=(None, 0)))
+
+
+def heldout(cfg, pop, params: dict) -> dict:
+    """Held-out metrics: per dimension and variant (accuracy, AUC, Brier, ECE) over
+    every step's snapshot; per member the mean p (Beta) and the smoothed belief (Eq. 6)
+    at the end of a stream."""
+    icfg = cfg.inference
+    ro, data, record = collect(cfg, pop, "eval")
+    metrics, preds = {}, {}
+    for v in inference.VARIANTS:
+        p = np.asarray(inference.predict(params[v], data.x, data.valid, icfg, v)[0])
+        preds[v] = p
+        metrics[v] = {d: binary_metrics(p[:, j], data.y[:, j])
+                      for j, d in enumerate(inference.DIMS)}
+    final = np.asarray(_online_fn(icfg)(params["beta"], ro.feats))  # [M, S, 6]
+    members = []
+    for k, name in enumerate(names()):
+        sel = data.member == k
+        p = preds["beta"][sel]
+        members.append({"name": name, "label_ABI": labels()[k].astype(int).tolist(),
+                        "snapshots": int(sel.sum()),
+                        "accuracy": [round(float(((p[:, j] > .5) == (data.y[sel, j] > .5))
+                                                 .mean()), 3) for j in range(3)],
+                        "mean_p": [round(float(p[:, j].mean()), 3) for j in range(3)],
+                        "belief_end": [round(float(x), 3) for x in final[k].mean(0)[:3]],
+                        "confidence_end": [round(float(x), 3) for x in final[k].mean(0)[3:]]})
+    return {"data": {"snapshots": record["snapshots"], "streams_per_member":
+                     record["episodes_per_member"], "env_steps": record["env_steps"]},
+            "metrics": metrics, "members": members}
+
+
+def heldout_table(res: dict) -> str:
+    """Markdown: per member, the Beta model's accuracy and mean p, the belief at the end
+    of a five-episode stream."""
+    out = ["| member | A,B,I | acc A,B,I | mean p A,B,I | belief after 5 episodes A,B,I |",
+           "|---|---|---|---|---|"]
+    for m in res["members"]:
+        out.append(f"| {m['name']} | {','.join(map(str, m['label_ABI']))} | "
+                   + " | ".join(", ".join(f"{x:.2f}" for x in m[k])
+                                for k in ("accuracy", "mean_p", "belief_end")) + " |")
+    return "\n".join(out)
+
+
+def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
+    """Collect the partners' snapshots, train both variants, save, score held out."""
+    t0 = time.perf_counter()
+    run_dir = Path(run_dir)
+    pop = stage.load_partners(cfg, run_dir)
+    _, data, record = collect(cfg, pop, "train")
+    log(f"[{STAGE}] {record['snapshots']} training snapshots from {record['env_steps']:,} "
+        f"env steps ({time.perf_counter() - t0:.1f}s)")
+    init, chunk, num_chunks, steps = inference.build(cfg, data)
+    carry, summary = run_stage(run_dir, STAGE, init, chunk, num_chunks, steps, resume,
+                               inference._describe, log)
+    model_dir = run_dir / "models" / STAGE
+    if model_dir.exists():  # a resumed run that had finished: the carry is the same
+        shutil.rmtree(model_dir)
+    checkpoint.save(str(model_dir), 0, carry.params)
+    res = heldout(cfg, pop, carry.params)
+    log(f"[{STAGE}] held out (beta): accuracy A,B,I " + ", ".join(
+        f"{res['metrics']['beta'][d].get('accuracy', float('nan')):.3f}"
+        for d in inference.DIMS))
+    summary.update(wall_s=round(time.perf_counter() - t0, 3), snapshots=record["snapshots"],
+                   label_share_high=record["label_share_high"], heldout=res,
+                   digest=digest(carry.params))
+    return summary
