@@ -190,7 +190,9 @@ def rollout(env: PoolKitchen, apply_fn: Callable, agent_params, params: PoolPara
     """Whole episodes of a fixed learner with fixed partners: one env per entry of `members`.
 
     Returns team return [N] per episode and, with `record`, per-step traces [N, T]: the
-    learner's action, the signals [N, T, 6] and the partner's put-down flags. `steps`
+    learner's action, the signals [N, T, 6], the partner's put-down flags and whether
+    the learner waited (kept its cell and caused no event but WAIT: STAY, or a
+    high-level action with nothing to do, e.g. picking from an empty counter). `steps`
     (default: the kitchen's max_steps, which must then be concrete) is the episode length.
     """
     steps = int(params.env.max_steps) if steps is None else steps
@@ -208,12 +210,18 @@ def rollout(env: PoolKitchen, apply_fn: Callable, agent_params, params: PoolPara
         obs, new, reward, done, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             jax.random.split(k_env, n), state, act[:, None], params)
         new = new.replace(member=state.member)  # the partner stays for the whole episode
-        trace = (act, info["signals"], info["put_down"][:, 1]) if record else ()
+        if record:
+            from .constants import Event
+
+            busy = (info["events"][:, 0] & ~(1 << int(Event.WAIT))) != 0
+            idle = (new.env.pos[:, 0] == state.env.pos[:, 0]) & ~busy & ~done
+            trace = (act, info["signals"], info["put_down"][:, 1], idle)
+        else:
+            trace = ()
         return (new, obs), (reward[:, 0], trace)
 
     _, (rew, trace) = jax.lax.scan(body, (state, obs), jax.random.split(k_run, steps))
     ret = rew.sum(0)
     if not record:
         return ret
-    act, sig, put = trace
-    return ret, jnp.moveaxis(act, 0, 1), jnp.moveaxis(sig, 0, 1), jnp.moveaxis(put, 0, 1)
+    return (ret,) + tuple(jnp.moveaxis(x, 0, 1) for x in trace)

@@ -19,7 +19,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import env as kitchen, partners
-from .constants import Action
 from .coplay import PoolKitchen, PoolParams, RulePartners, rollout
 from .ppo import network_of
 
@@ -94,7 +93,8 @@ def switch_step_of(cfg) -> int:
 def belief_dynamics(cfg, run_dir: Path, method: str = "trustpomdp", episodes: int = 4,
                     seed: int = 0, switch_step: int | None = None):
     """Switching partners: mean belief [kinds, T, 3], share of waiting [kinds, T] (the
-    learner's STAY), team return [kinds] (seed 0's learner, `episodes` per kind)."""
+    learner keeps its cell and does nothing: coplay.rollout's idle trace), team return
+    [kinds] (seed 0's learner, `episodes` per kind)."""
     lay = Path(cfg.layout).stem
     switch_step = switch_step_of(cfg) if switch_step is None else switch_step
     high = partners.SWITCH_HIGH.get(lay, "pass_lettuce")
@@ -106,10 +106,12 @@ def belief_dynamics(cfg, run_dir: Path, method: str = "trustpomdp", episodes: in
     agent = jax.tree.map(lambda x: x[0, 0], agents)
     run = jax.jit(lambda k: rollout(env, net.apply, agent, params, k, members, record=True,
                                     steps=int(params.env.max_steps)))
-    ret, act, sig, _ = jax.device_get(run(jax.random.key(seed)))
+    ret, _, sig, _, idle = jax.device_get(run(jax.random.key(seed)))
+    sig = np.array(sig)
+    sig[:, -1] = sig[:, -2]  # the last step's signals are the next episode's fresh belief
     k = len(kinds)
     belief = sig[..., :3].reshape(k, episodes, -1, 3).mean(1)
-    waiting = (act == int(Action.STAY)).reshape(k, episodes, -1).mean(1)
+    waiting = idle.reshape(k, episodes, -1).mean(1)
     return belief, waiting, ret.reshape(k, episodes).mean(1)
 
 
@@ -136,7 +138,8 @@ def dynamics_text(dynamics: dict) -> str:
     when it crosses 0.5, and the share of waiting steps."""
     lines = ["The partner's benevolence switches at the layout's switch step (high: a passing "
              "partner; low: make clean salad alone). B is the inferred benevolence (mean "
-             "over episodes), 'waits' the share of steps where the trustor chooses STAY.", "",
+             "over episodes), 'waits' the share of steps where the trustor waits (keeps its cell and "
+             "does nothing: STAY, or an action with nothing to do).", "",
              "| layout | partner | switch step | B before | B after (last 100 steps) | B crosses 0.5 at | "
              "waits before | waits after | team return |", "|---|---|---|---|---|---|---|---|---|"]
     for lay, d in dynamics.items():
