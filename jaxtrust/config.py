@@ -105,6 +105,24 @@ class TrustorConfig:
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(
         network="abi_gated", hidden=(128, 64), backbone=(64, 64)))
     eval_episodes: int = 4  # per trustee member, for the stage summary
+    # first-time-per-episode bonus on the learner's own solo-cooking events
+    # (population.SOLO_EVENTS), annealed linearly to 0 over the first `solo_bonus_fraction`
+    # of the updates; 0 = the team reward only (B.3). Every co-play, FCP and MEP learner
+    # gets the same (docs/DESIGN.md, "Learner bonus").
+    solo_bonus: float = 0.0
+    # weight of the potential-based term gamma Phi(s') - Phi(s), Phi = minus the learner's
+    # distance to the lettuce while its hands are empty (coplay.solo_potential); 0 = off
+    solo_potential: float = 0.0
+    # share of the partner-caused team reward (the B.1 events the partner caused) taken
+    # out of the learner's reward at the start: 1 = the learner starts on its own credit
+    own_credit: float = 0.0
+    solo_bonus_fraction: float = 0.5  # all three anneal to 0 over this share of the updates
+
+    def __post_init__(self):
+        if (self.solo_bonus < 0 or self.solo_potential < 0
+                or not 0 <= self.own_credit <= 1 or not 0 < self.solo_bonus_fraction <= 1):
+            raise ValueError("solo_bonus and solo_potential must be >= 0, own_credit in "
+                             "[0, 1] and solo_bonus_fraction in (0, 1]")
 
 
 @dataclass(frozen=True)
@@ -174,20 +192,33 @@ def preset(name: str, layout: str = "resource_asymmetry") -> RunConfig:
                      trustor=trustor, zsc=zsc)
 
 
+# Learner settings of the tiny and fast presets, the same for every method's learner
+# (co-play, FCP, MEP; not the trustees or the self-play populations): rewards scaled for
+# the critic (the B.1 rewards, -1 a step and +200 a salad, otherwise make the value loss
+# swallow the clipped gradient of the shared network, docs/RESULTS.md) and the annealed
+# learner shaping (docs/DESIGN.md, "Learner shaping").
+LEARNER_REWARD_SCALE = 0.01
+LEARNER_SHAPING = dict(own_credit=1.0, solo_potential=1.0, solo_bonus=0.0,
+                       solo_bonus_fraction=0.5)
+
+
 def _trustor_preset(name: str, tppo: PPOConfig) -> tuple[TrustorConfig, ZSCConfig]:
     """Co-play and ZSC settings of a preset; every method's learner gets the same budget."""
     gated = dict(network="abi_gated", hidden=(128, 64), backbone=(64, 64))
+    rs = LEARNER_REWARD_SCALE
     if name == "tiny":
-        ppo = replace(tppo, **gated, total_steps=16 * 16 * 4)
+        ppo = replace(tppo, **gated, total_steps=16 * 16 * 4, reward_scale=rs)
         sp = replace(tppo, total_steps=16 * 16 * 8)
-        trustor = TrustorConfig(ppo=ppo, eval_episodes=1)
-        zsc = ZSCConfig(sp_ppo=sp, learner_ppo=replace(tppo, total_steps=ppo.total_steps),
+        trustor = TrustorConfig(ppo=ppo, eval_episodes=1, **LEARNER_SHAPING)
+        zsc = ZSCConfig(sp_ppo=sp, learner_ppo=replace(tppo, total_steps=ppo.total_steps,
+                                                       reward_scale=rs),
                         population=2, mep_rank_episodes=1)
     elif name == "fast":  # measured choice, see docs/PERFORMANCE.md
-        ppo = replace(tppo, **gated, total_steps=256 * 32 * 960, updates_per_chunk=96)
-        trustor = TrustorConfig(ppo=ppo)
+        ppo = replace(tppo, **gated, total_steps=256 * 32 * 960, updates_per_chunk=96,
+                      reward_scale=rs)
+        trustor = TrustorConfig(ppo=ppo, **LEARNER_SHAPING)
         zsc = ZSCConfig(sp_ppo=replace(tppo, updates_per_chunk=24),
-                        learner_ppo=replace(tppo, total_steps=ppo.total_steps))
+                        learner_ppo=replace(tppo, total_steps=ppo.total_steps, reward_scale=rs))
     else:  # B.3: 8 envs, n_steps 3600, batch 600, 64M steps; B.4: SP 6.1M, FCP/MEP 20M
         ppo = replace(tppo, **gated, num_steps=3600, num_minibatches=48,
                       total_steps=64_000_000, updates_per_chunk=20)

@@ -15,7 +15,12 @@ each step pushes the partner's own features (position, held item) into its histo
 at the partner's put-down events, updates the smoothed Beta belief (Eq. 6); the six
 signals (A, B, I values, then confidences) are appended to the learner's observation.
 The belief restarts with the partner at every episode start. The reward is the team
-reward only (B.3).
+reward (B.3), plus, where ``PoolParams.shaping`` is set (``Shaping``), a learner-only
+exploration aid: a first-time-per-episode bonus on the learner's own events and a
+potential-based term ``gamma * Phi(s') - Phi(s)`` (Ng et al. 1999) from the game's
+``potential``, both times ``Shaping.scale``, which the stages anneal to zero early in
+training through ``ppo.make_train``'s schedule (``shaping_schedule``). Evaluation never
+sets it.
 
 The game is pluggable (``Game``: its reset/step, sizes, the partner's feature row and
 the event that triggers a belief update; the kitchen by default), and so is how long
@@ -50,11 +55,31 @@ class Game(NamedTuple):
     features: Callable
     update: Callable
     extra: tuple[str, ...] = ()
+    # the learner's events of a step as 0/1 float32 [E] (Shaping.bonus); None: no events
+    learner_events: Callable | None = None
+    # potential(game_state, game_params) -> float32 [] of the learner (Shaping.potential)
+    potential: Callable | None = None
+    # the part of a step's team reward caused by the partner, float32 [] (Shaping.partner)
+    partner_credit: Callable | None = None
+
+
+def solo_potential(state, params) -> jax.Array:
+    """Kitchen potential of the learner (seat 0): minus its distance in moves to the
+    nearest lettuce dispenser it can reach while its hands are empty, 0 while it holds
+    anything. The long walk to the lettuce is the step a randomly acting learner almost
+    never makes in resource_asymmetry (about once in six episodes)."""
+    from .constants import Item, Tile
+
+    lettuce = (params.station_tiles == int(Tile.LETTUCE)) & params.reach[0]
+    d = jnp.min(jnp.where(lettuce, params.dist[state.pos[0]], 10_000)).astype(jnp.float32)
+    return jnp.where(state.held[0] == int(Item.NONE), -jnp.minimum(d, 1_000.0), 0.0)
 
 
 KITCHEN = Game(kitchen.reset, kitchen.step, kitchen.OBS_DIM, kitchen.NUM_HL_ACTIONS,
                features=lambda info: info["partner_features"][1],
-               update=lambda info: info["put_down"][1], extra=("events", "put_down"))
+               update=lambda info: info["put_down"][1], extra=("events", "put_down"),
+               learner_events=lambda info: kitchen.event_counts(info["events"][0]),
+               potential=solo_potential, partner_credit=lambda info: info["r_self"][1])
 
 
 @struct.dataclass
@@ -68,6 +93,18 @@ class PoolParams:
     beta: jax.Array  # float32 [M]: Boltzmann rationality of non-greedy members
     probs: jax.Array  # float32 [M]: sampling distribution over members at episode start
     model: Any  # belief model params (a dummy array without a belief)
+    shaping: Any = None  # Shaping: the learner's exploration aid; None: team reward only
+
+
+@struct.dataclass
+class Shaping:
+    """Learner-only reward terms added to the team reward during early training."""
+
+    bonus: jax.Array  # float32 [E] first-time-per-episode bonus per learner event
+    potential: jax.Array  # float32 [] weight of gamma * Phi(s') - Phi(s)
+    gamma: jax.Array  # float32 [] the learner's discount (policy-invariant shaping)
+    partner: jax.Array  # float32 [] share of the partner-caused team reward taken out
+    scale: jax.Array  # float32 [] multiplies all three (annealed by shaping_schedule)
 
 
 @struct.dataclass
@@ -78,6 +115,7 @@ class PoolState:
     belief: Any  # the belief model's state (a dummy array without a belief)
     signals: jax.Array  # float32 [6]
     episodes: jax.Array  # int32 [] episodes finished with this member since its draw
+    seen: Any = None  # float32 [E] learner events already given their bonus this episode
 
 
 class NetPartners:
@@ -157,7 +195,9 @@ class PoolKitchen:
         k_m, k_env = jax.random.split(key)
         obs, env_state = self.game.reset(k_env, params.env)
         b, sig = self._fresh_belief()
-        state = PoolState(env_state, obs[1], self._sample(k_m, params), b, sig, jnp.int32(0))
+        seen = None if params.shaping is None else jnp.zeros_like(params.shaping.bonus)
+        state = PoolState(env_state, obs[1], self._sample(k_m, params), b, sig, jnp.int32(0),
+                          seen)
         return self._obs(obs, sig), state
 
     def step(self, key, state: PoolState, actions, params: PoolParams):
@@ -177,11 +217,52 @@ class PoolKitchen:
             b = jax.tree.map(lambda x, y: jnp.where(switch, x, y), b0, b)
             sig = jnp.where(switch, sig0, sig)
         member = jnp.where(switch, self._sample(k_m, params), state.member)
-        new = PoolState(env_state, obs[1], member, b, sig, jnp.where(switch, 0, played))
+        own = reward[:1]
+        seen = state.seen
+        sh = params.shaping
+        if sh is not None:
+            ev = self.game.learner_events(info)
+            extra = jnp.sum(sh.bonus * ev * (1.0 - seen))
+            if self.game.potential is not None:  # Phi = 0 after the episode's last step
+                phi0 = self.game.potential(state.env, params.env)
+                phi1 = jnp.where(done, 0.0, self.game.potential(env_state, params.env))
+                extra = extra + sh.potential * (sh.gamma * phi1 - phi0)
+            if self.game.partner_credit is not None:
+                extra = extra - sh.partner * self.game.partner_credit(info)
+            own = own + sh.scale * extra
+            seen = jnp.where(done, 0.0, jnp.maximum(seen, ev))
+        new = PoolState(env_state, obs[1], member, b, sig, jnp.where(switch, 0, played), seen)
         out = {"truncated": info["truncated"], "terminated": info["terminated"],
                "member": state.member, "partner_action": a_partner, "signals": sig,
-               "switch": switch, **{k: info[k] for k in self.game.extra}}
-        return self._obs(obs, sig), new, reward[:1], done, out
+               "switch": switch, "team_reward": reward[0],
+               **{k: info[k] for k in self.game.extra}}
+        return self._obs(obs, sig), new, own, done, out
+
+
+def shaping_schedule(fraction: float, num_updates: int) -> Callable:
+    """``ppo.make_train`` schedule: Shaping.scale falls linearly from 1 to 0 over the first
+    ``fraction`` of the updates and stays 0 after (Carroll et al. 2019's shaping horizon)."""
+    horizon = max(1.0, fraction * num_updates)
+
+    def schedule(params: PoolParams, update_step):
+        scale = jnp.clip(1.0 - update_step.astype(jnp.float32) / horizon, 0.0, 1.0)
+        return params.replace(shaping=params.shaping.replace(scale=scale))
+
+    return schedule
+
+
+def make_shaping(events=(), bonus: float = 0.0, potential: float = 0.0,
+                 gamma: float = 1.0, partner: float = 0.0) -> Shaping:
+    """Shaping at full scale: `bonus` for each of `events` (kitchen Event ids), the
+    potential term with weight `potential`, and `partner` (in [0, 1]) of the reward of the
+    partner's own events taken out of the learner's reward."""
+    from .constants import NUM_EVENTS
+
+    w = jnp.zeros((NUM_EVENTS,), jnp.float32)
+    if events:
+        w = w.at[jnp.asarray([int(e) for e in events])].set(bonus)
+    return Shaping(bonus=w, potential=jnp.float32(potential), gamma=jnp.float32(gamma),
+                   partner=jnp.float32(partner), scale=jnp.float32(1.0))
 
 
 def rollout(env: PoolKitchen, apply_fn: Callable, agent_params, params: PoolParams, key,

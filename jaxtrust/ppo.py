@@ -48,6 +48,9 @@ class PPOConfig:
     # True: bootstrap with V(info["final_obs"]) (SB3 TimeLimit.truncated handling); env must supply it.
     bootstrap_truncation: bool = False
     updates_per_chunk: int = 1
+    # rewards are multiplied by this for the critic's targets and GAE only (metrics stay in
+    # the game's units); with normalised advantages it changes just the value loss's scale
+    reward_scale: float = 1.0
 
     def __post_init__(self):
         if self.batch_size % self.num_minibatches:
@@ -87,7 +90,9 @@ class Transition(NamedTuple):
     """One rollout step for all envs and agents; fields [E, A, ...] ([T, E, A, ...] when stacked).
 
     obs [E, A, D], actions/log_probs/values/rewards/dones/truncated/bootstrap_value [E, A],
-    completed_return [E, A] (episode return where an episode ended at this step, else 0).
+    completed_return [E, A] (episode return where an episode ended at this step, else 0),
+    team_reward [E] (info["team_reward"] where the env reports it, e.g. beside a learner
+    bonus or MEP's entropy bonus; else agent 0's reward).
     """
 
     obs: jax.Array
@@ -99,6 +104,7 @@ class Transition(NamedTuple):
     truncated: jax.Array
     bootstrap_value: jax.Array
     completed_return: jax.Array
+    team_reward: jax.Array
 
 
 class RunnerState(NamedTuple):
@@ -178,6 +184,8 @@ def make_rollout_step(cfg: PPOConfig, env: Any, apply_fn: Callable) -> Callable:
             truncated=trunc_a,
             bootstrap_value=boot,
             completed_return=jnp.where(done_a, ep_ret, 0.0),
+            team_reward=jnp.asarray(info["team_reward"] if "team_reward" in info
+                                    else reward[:, 0], jnp.float32),
         )
         rs = rs._replace(
             env_state=env_state, obs=obs, key=key, ep_return=jnp.where(done_a, 0.0, ep_ret)
@@ -231,7 +239,8 @@ def make_update(cfg: PPOConfig, env: Any, apply_fn: Callable, tx: optax.Gradient
         if cfg.bootstrap_truncation:
             gae_kw = dict(truncated=traj.truncated, bootstrap_value=traj.bootstrap_value)
         adv, targets = compute_gae(
-            traj.rewards, traj.values, traj.dones, last_value, cfg.gamma, cfg.gae_lambda, **gae_kw
+            traj.rewards * cfg.reward_scale, traj.values, traj.dones, last_value, cfg.gamma,
+            cfg.gae_lambda, **gae_kw
         )
 
         def per_agent(x):  # [T, E, A, ...] -> [A, T*E, ...]
@@ -255,6 +264,7 @@ def make_update(cfg: PPOConfig, env: Any, apply_fn: Callable, tx: optax.Gradient
         metrics["episode_return"] = jnp.sum(traj.completed_return, axis=(0, 1)) / jnp.maximum(n_done, 1)
         metrics["episode_count"] = n_done[0].astype(jnp.int32)
         metrics["mean_reward"] = jnp.mean(traj.rewards, axis=(0, 1))
+        metrics["mean_team_reward"] = jnp.mean(traj.team_reward)
         metrics["update_step"] = rs.update_step + 1
         metrics["finite"] = _tree_finite(aux) & _tree_finite(agents.params)
         rs = rs._replace(agents=agents, key=key, update_step=rs.update_step + 1)
@@ -295,7 +305,8 @@ def make_components(cfg: PPOConfig, env: Any, default_env_params: Any) -> tuple[
     return init, update
 
 
-def make_train(cfg: PPOConfig, env: Any, default_env_params: Any) -> tuple[Callable, Callable]:
+def make_train(cfg: PPOConfig, env: Any, default_env_params: Any,
+               schedule: Callable | None = None) -> tuple[Callable, Callable]:
     """Return pure (init(key, env_params=None) -> RunnerState, train_chunk(RunnerState) -> (RunnerState, metrics)).
 
     train_chunk runs cfg.updates_per_chunk updates in one lax.scan; metrics are a dict of arrays
@@ -303,8 +314,18 @@ def make_train(cfg: PPOConfig, env: Any, default_env_params: Any) -> tuple[Calla
     grad_norm/total_loss/episode_return/mean_reward, and [U] episode_count, update_step, finite.
     env_params (default: default_env_params) live in the RunnerState, so jax.vmap(init)(keys[, params])
     and jax.vmap(train_chunk) train several seeds / a population of env configs in one program.
+    `schedule(env_params, update_step) -> env_params`, if given, sets the env params before
+    every update from the number of updates done (a curriculum or an annealed bonus); the
+    carry keeps the unscheduled params.
     """
     init, update = make_components(cfg, env, default_env_params)
+    if schedule is not None:
+        plain = update
+
+        def update(rs: RunnerState, x):  # the scheduled params are not kept in the carry
+            out, metrics = plain(rs._replace(env_params=schedule(rs.env_params,
+                                                                 rs.update_step)), x)
+            return out._replace(env_params=rs.env_params), metrics
 
     def train_chunk(rs: RunnerState) -> tuple[RunnerState, dict]:
         return jax.lax.scan(update, rs, None, length=cfg.updates_per_chunk)

@@ -18,7 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import checkpoint, env as kitchen, population, trustees
-from .coplay import Belief, NetPartners, PoolKitchen, PoolParams, rollout
+from .coplay import (Belief, NetPartners, PoolKitchen, PoolParams, make_shaping, rollout,
+                     shaping_schedule)
 from .ppo import RunnerState, make_train, network_of
 from .runner import digest, run_stage
 
@@ -67,7 +68,29 @@ def trustee_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolKitchen, Poo
         greedy=jnp.array([m.high_ability for m in members]),
         beta=jnp.full((len(members),), cfg.trustee.low_ability_beta, jnp.float32),
         probs=jnp.full((len(members),), 1.0 / len(members), jnp.float32), model=model)
-    return PoolKitchen(NetPartners(net), belief), params
+    return PoolKitchen(NetPartners(net), belief), with_bonus(cfg, params)
+
+
+def with_bonus(cfg, params: PoolParams) -> PoolParams:
+    """The learner shaping of cfg.trustor on a kitchen co-play env's params (unchanged when
+    both its bonus and its potential weight are 0)."""
+    t = cfg.trustor
+    if not (t.solo_bonus or t.solo_potential or t.own_credit):
+        return params
+    return params.replace(shaping=make_shaping(population.SOLO_EVENTS, t.solo_bonus,
+                                               t.solo_potential, t.ppo.gamma, t.own_credit))
+
+
+def without_bonus(params: PoolParams) -> PoolParams:
+    """Params for measuring the team reward alone (evaluation, stage summaries)."""
+    return params.replace(shaping=None)
+
+
+def schedule_of(cfg, ppo, params: PoolParams):
+    """The shaping's annealing schedule for ppo.make_train (None without shaping)."""
+    if params.shaping is None:
+        return None
+    return shaping_schedule(cfg.trustor.solo_bonus_fraction, ppo.num_updates)
 
 
 def build(cfg, method: str, run_dir: Path, make_env=None):
@@ -76,7 +99,7 @@ def build(cfg, method: str, run_dir: Path, make_env=None):
     (default trustee_env: the kitchen with the trained trustees)."""
     ppo = method_ppo(cfg, method)
     env, params = (make_env or trustee_env)(cfg, run_dir, METHODS[method][1])
-    init, chunk = make_train(ppo, env, params)
+    init, chunk = make_train(ppo, env, params, schedule_of(cfg, ppo, params))
     keys = seed_keys(cfg, method)
     # the seeds share one copy of the pool and the belief model (env_params unbatched):
     # inference.belief_step's fast path runs the model only for the envs whose partner
@@ -89,10 +112,13 @@ def build(cfg, method: str, run_dir: Path, make_env=None):
 
 
 def describe(metrics, horizon: int):
-    """Metrics row and progress text: team reward per episode of each seed."""
-    rate = np.asarray(metrics["mean_reward"]).mean(axis=1)[:, 0] * horizon  # [seeds]
+    """Metrics row and progress text: team reward per episode of each seed (without the
+    learner bonus; the learner's own reward with it as learner_reward_per_episode)."""
+    rate = np.asarray(metrics["mean_team_reward"]).mean(axis=1) * horizon  # [seeds]
+    own = np.asarray(metrics["mean_reward"]).mean(axis=1)[:, 0] * horizon
     ent = np.asarray(metrics["entropy"])[:, -1, 0]
     row = {"team_reward_per_episode": [round(float(x), 2) for x in rate],
+           "learner_reward_per_episode": [round(float(x), 2) for x in own],
            "entropy": [round(float(x), 3) for x in ent]}
     return row, "team reward/episode " + " ".join(f"{x:.0f}" for x in rate)
 
@@ -130,7 +156,8 @@ def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp
                                lambda m: describe(m, horizon), log)
     agents = carry.agents.params  # [seeds, 1, ...]
     save_agents(run_dir, method, agents)
-    rets = population_returns(cfg, method, env, params, agents, cfg.trustor.eval_episodes)
+    rets = population_returns(cfg, method, env, without_bonus(params), agents,
+                              cfg.trustor.eval_episodes)
     names = [mm.name for mm in population.members()]
     summary.update(digest=digest(agents), seeds=cfg.seeds,
                    final_mean_return=[round(float(x), 2) for x in rets.mean(1)],

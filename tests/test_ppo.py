@@ -91,3 +91,25 @@ def test_vmap_over_seeds_and_env_params_matches_single(one_agent):
         np.testing.assert_allclose(m_i["episode_return"], m_v["episode_return"][i], rtol=1e-3, atol=1e-3)
     # the reward-scale-2 member really saw doubled rewards
     assert float(m_v["episode_return"][1, -3:].mean()) > 1.5 * STEPS
+
+
+def test_reward_scale_undoes_a_scaled_reward(one_agent):
+    """Training on rewards x100 with reward_scale 0.01 is training on the rewards: the
+    critic's targets and the advantages are the same numbers (up to rounding)."""
+    import dataclasses
+
+    env, params, _, run = one_agent
+    big = params.replace(reward_scale=params.reward_scale * 100.0)
+    scaled = jax.jit(make_train_fn(dataclasses.replace(CFG, reward_scale=0.01), env, big))
+    rs_a, m_a = run(jax.random.key(3))
+    rs_b, m_b = scaled(jax.random.key(3))
+    for a, b in zip(jax.tree.leaves(rs_a.agents.params), jax.tree.leaves(rs_b.agents.params)):
+        np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-4)
+    np.testing.assert_allclose(m_b["v_loss"], m_a["v_loss"], rtol=1e-2, atol=1e-5)
+    # the metrics stay in the game's units
+    np.testing.assert_allclose(m_b["mean_reward"], 100.0 * np.asarray(m_a["mean_reward"]),
+                               rtol=1e-2, atol=1e-4)
+    # and without the scale the larger rewards train a different critic
+    plain = jax.jit(make_train_fn(CFG, env, big))
+    _, m_c = plain(jax.random.key(3))
+    assert float(m_c["v_loss"].mean()) > 100 * float(m_a["v_loss"].mean())

@@ -121,3 +121,108 @@ def test_belief_changes_at_the_partners_put_downs_and_only_then():
     assert not (moved & ~put & ~done).any()
     # ... and every put-down inside an episode moves them (fresh evidence, kappa > 0)
     assert moved[put & ~done].all()
+
+
+def test_learner_bonus_pays_each_solo_event_once_per_episode_and_anneals():
+    from jaxtrust import population
+    from jaxtrust.coplay import make_shaping, shaping_schedule
+
+    solo = partners.REGISTRY["make_clean_salad_alone"].policy
+    params = PoolParams(env=kitchen.make_params("resource_asymmetry", max_steps=150),
+                        pool=jnp.zeros(()), net_index=jnp.zeros(1, jnp.int32),
+                        greedy=jnp.ones(1, bool), beta=jnp.ones(1), probs=jnp.ones(1),
+                        model=jnp.zeros(()))
+    sh = make_shaping(population.SOLO_EVENTS, 20.0)
+    shaped = params.replace(shaping=sh.replace(scale=jnp.float32(0.5)))
+    env = PoolKitchen(RulePartners(partners.policy_table(("pass_lettuce",))))
+
+    def play(p):  # the learner cooks alone by the rule policy, 300 steps = 2 episodes
+        _, state = env.reset(jax.random.key(0), p)
+
+        def body(state, k):
+            a = solo(k, state.env, p.env, 0)
+            _, state, r, done, info = env.step(k, state, jnp.array([a]), p)
+            return state, (r[0], info["team_reward"], info["events"][0], done)
+
+        return jax.lax.scan(body, state, jax.random.split(jax.random.key(1), 300))[1]
+
+    r0, team0, ev0, _ = jax.jit(play)(params)
+    r1, team1, ev1, done = jax.jit(play)(shaped)
+    np.testing.assert_array_equal(ev0, ev1)  # the bonus does not change the kitchen
+    np.testing.assert_allclose(r0, team0)
+    np.testing.assert_allclose(team1, team0)
+    counts = np.asarray(kitchen.event_counts(ev1))  # [T, E]
+    episode = np.concatenate([[0], np.cumsum(np.asarray(done))[:-1]])
+    want = np.zeros(300)
+    for e in population.SOLO_EVENTS:
+        for ep in (0, 1):
+            hits = np.flatnonzero((counts[:, e] > 0) & (episode == ep))
+            assert len(hits) >= 2  # the rule cooks a salad in every 70-step period
+            want[hits[0]] += 0.5 * 20.0  # only the first time in each episode
+    np.testing.assert_allclose(np.asarray(r1 - r0), want, atol=1e-4)
+    sched = shaping_schedule(0.5, 10)  # 1 -> 0 over the first 5 updates
+    scales = [float(sched(shaped, jnp.int32(u)).shaping.scale) for u in (0, 2, 5, 9)]
+    np.testing.assert_allclose(scales, [1.0, 0.6, 0.0, 0.0])
+
+
+def test_potential_shaping_telescopes_to_minus_the_start_potential():
+    """gamma = 1: the shaping terms of an episode sum to Phi(end) - Phi(start), with Phi = 0
+    after the last step, so they add exactly -Phi(start) = the start's lettuce distance
+    (the kitchen's periodic restarts happen inside the episode and telescope too)."""
+    from jaxtrust.coplay import make_shaping, solo_potential
+
+    p = kitchen.make_params("resource_asymmetry", max_steps=90)
+    params = PoolParams(env=p, pool=jnp.zeros(()), net_index=jnp.zeros(1, jnp.int32),
+                        greedy=jnp.ones(1, bool), beta=jnp.ones(1), probs=jnp.ones(1),
+                        model=jnp.zeros(()))
+    shaped = params.replace(shaping=make_shaping(potential=2.0, gamma=1.0))
+    env = PoolKitchen(RulePartners(partners.policy_table(("pass_lettuce",))))
+
+    def play(par):
+        _, state = env.reset(jax.random.key(0), par)
+        phi_start = solo_potential(state.env, p)
+
+        def body(state, k):
+            a = jax.random.randint(k, (), 0, 11)
+            _, state, r, done, info = env.step(k, state, jnp.array([a]), par)
+            return state, (r[0], info["team_reward"], solo_potential(state.env, p))
+
+        return phi_start, jax.lax.scan(body, state, jax.random.split(jax.random.key(2), 90))[1]
+
+    phi_start, (r, team, phi) = jax.jit(play)(shaped)
+    extra = np.asarray(r - team)
+    assert float(phi_start) <= -10  # the learner starts 11 moves from the lettuce
+    assert len(np.unique(np.round(extra, 4))) > 2  # the term moves with the learner
+    np.testing.assert_allclose(extra.sum(), -2.0 * float(phi_start), atol=1e-3)
+    # away from the episode's end each step's term is 2 * (Phi(s') - Phi(s))
+    phis = np.concatenate([[float(phi_start)], np.asarray(phi)])
+    np.testing.assert_allclose(extra[:-1], 2.0 * np.diff(phis)[:-1], atol=1e-4)
+
+
+def test_own_credit_takes_the_partners_part_out_of_the_learners_reward():
+    from jaxtrust.coplay import make_shaping
+
+    params = PoolParams(env=kitchen.make_params("resource_asymmetry", max_steps=140),
+                        pool=jnp.zeros(()), net_index=jnp.zeros(1, jnp.int32),
+                        greedy=jnp.ones(1, bool), beta=jnp.ones(1), probs=jnp.ones(1),
+                        model=jnp.zeros(()))
+    env = PoolKitchen(RulePartners(partners.policy_table(("make_clean_salad_alone",))))
+
+    def play(par):  # the learner stays; the partner cooks and delivers alone
+        _, state = env.reset(jax.random.key(0), par)
+
+        def body(state, k):
+            _, state, r, done, info = env.step(k, state, jnp.zeros(1, jnp.int32), par)
+            return state, (r[0], info["team_reward"])
+
+        return jax.lax.scan(body, state, jax.random.split(jax.random.key(1), 140))[1]
+
+    full = params.replace(shaping=make_shaping(partner=1.0))
+    half = params.replace(shaping=make_shaping(partner=1.0).replace(scale=jnp.float32(0.5)))
+    r1, team = jax.jit(play)(full)
+    r_half, _ = jax.jit(play)(half)
+    assert float(team.sum()) > 0  # the partner's salads pay the team
+    np.testing.assert_allclose(r1, -1.0)  # the learner's own credit: the step cost only
+    # half of the partner's part (team + 1) stays in
+    np.testing.assert_allclose(r_half, np.asarray(team) - 0.5 * (np.asarray(team) + 1.0),
+                               atol=1e-5)
