@@ -104,6 +104,8 @@ def evaluate_methods(run: Path, args) -> int:
             figs[f"belief_dynamics_{name}"] = figures.belief_dynamics(
                 belief, waiting > 0.5, fig_dir / f"belief_dynamics_{name}.png",
                 switch_step=step)
+            figs[f"trust_examples_{name}"] = figures.frame_grid(
+                evaluation.trust_episodes(cfg, d), fig_dir / f"trust_examples_{name}.png")
     results = report.summarise(rows)
     results["meta"]["episodes_per_partner"] = episodes
     results["meta"]["partners"] = list(evaluation.partners.EVAL_PARTNERS)

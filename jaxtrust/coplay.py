@@ -267,7 +267,7 @@ def make_shaping(events=(), bonus: float = 0.0, potential: float = 0.0,
 
 def rollout(env: PoolKitchen, apply_fn: Callable, agent_params, params: PoolParams, key,
             members: jax.Array, greedy: bool = True, record: bool = False,
-            steps: int | None = None):
+            steps: int | None = None, states: bool = False):
     """Whole episodes of a fixed learner with fixed partners: one env per entry of `members`.
 
     Returns team return [N] per episode and, with `record`, per-step traces [N, T]: the
@@ -275,6 +275,8 @@ def rollout(env: PoolKitchen, apply_fn: Callable, agent_params, params: PoolPara
     the learner waited (kept its cell and caused no event but WAIT: STAY, or a
     high-level action with nothing to do, e.g. picking from an empty counter). `steps`
     (default: the kitchen's max_steps, which must then be concrete) is the episode length.
+    With `record` and `states` the traces end with the game state before each step
+    (a pytree [N, T, ...], for rendering).
     """
     steps = int(params.env.max_steps) if steps is None else steps
     n = members.shape[0]
@@ -297,6 +299,8 @@ def rollout(env: PoolKitchen, apply_fn: Callable, agent_params, params: PoolPara
             busy = (info["events"][:, 0] & ~(1 << int(Event.WAIT))) != 0
             idle = (new.env.pos[:, 0] == state.env.pos[:, 0]) & ~busy & ~done
             trace = (act, info["signals"], info["put_down"][:, 1], idle)
+            if states:
+                trace = trace + (state.env,)
         else:
             trace = ()
         return (new, obs), (reward[:, 0], trace)
@@ -305,4 +309,4 @@ def rollout(env: PoolKitchen, apply_fn: Callable, agent_params, params: PoolPara
     ret = rew.sum(0)
     if not record:
         return ret
-    return (ret,) + tuple(jnp.moveaxis(x, 0, 1) for x in trace)
+    return (ret,) + tuple(jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1), x) for x in trace)

@@ -115,6 +115,52 @@ def belief_dynamics(cfg, run_dir: Path, method: str = "trustpomdp", episodes: in
     return belief, waiting, ret.reshape(k, episodes).mean(1)
 
 
+# Fig. 7: (method, partner) pairs whose episodes show appropriate, over- and under-trust
+TRUST_EPISODES = (("trustpomdp", "pass_lettuce"), ("trustpomdp", "pass_dirty_lettuce"),
+                  ("trustpomdp", "make_clean_salad_alone"), ("pomdp", "pass_lettuce"),
+                  ("fcp", "pass_lettuce"))
+
+
+def trust_episodes(cfg, run_dir: Path, pairs=TRUST_EPISODES, frames: int = 6,
+                   every: int = 12, seed: int = 0):
+    """Rendered frames of one greedy episode per (method, partner) pair, seed 0's learner:
+    {label: [PIL frames]} for figures.frame_grid (Fig. 7). Frames at steps every * k
+    (k < frames); each caption gives the step, what the learner did (wait or its action)
+    and what both agents hold. Pairs whose method was not trained are left out."""
+    from . import render
+    from .constants import Action
+    from .layout import load
+
+    lay = load(cfg.layout)
+    trained = set(trained_methods(run_dir))
+    by_method: dict[str, list[str]] = {}
+    for method, partner in pairs:
+        if method in trained:
+            by_method.setdefault(method, []).append(partner)
+    rows = {}
+    for method, names in by_method.items():  # one rollout (one compile) per method
+        net, agents = load_agents(cfg, run_dir, method)
+        env, params = rule_env(cfg, run_dir, method, partners.policy_table(names), len(names))
+        agent = jax.tree.map(lambda x: x[0, 0], agents)
+        members = jnp.arange(len(names), dtype=jnp.int32)
+        run = jax.jit(lambda k: rollout(env, net.apply, agent, params, k, members,
+                                        record=True, states=True,
+                                        steps=int(params.env.max_steps)))
+        ret, act, _, _, idle, st = jax.device_get(run(jax.random.key(seed)))
+        for i, partner in enumerate(names):
+            shown = []
+            for k in range(frames):
+                t = min(every * k, act.shape[1] - 1)
+                one = jax.tree.map(lambda x: x[i, t], st)
+                did = "waits" if idle[i, t] else Action(int(act[i, t])).name.lower()
+                shown.append(render.render_frame(one, lay, caption=f"t={t} A: {did}"))
+            trust = "trustworthy" if partners.REGISTRY[partner].trustworthy else "untrustworthy"
+            label = (f"{method} with {partner} ({trust}): waits {idle[i].mean():.0%} of the "
+                     f"steps, team return {float(ret[i]):.0f}")
+            rows[label] = shown
+    return rows
+
+
 def records(layout: str, method: str, rewards: np.ndarray, names=partners.EVAL_PARTNERS):
     """Flat per-episode rows for report.summarise from rewards [seeds, partners, episodes].
 

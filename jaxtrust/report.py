@@ -39,7 +39,11 @@ FIGURE_CAPTIONS = {
     "belief_dynamics": "Inferred A, B, I against the switching partners; shaded: the "
                        "trustor waits for help (Fig. 6, 11).",
     "binary_vs_continuous": "Binary against continuous ABI (Fig. 12).",
-    "trust_examples": "Rendered episodes: over- and under-trust (Fig. 7).",
+    "trust_examples": "Rendered episodes of seed 0's greedy learners with trustworthy and "
+                      "untrustworthy partners, a frame every 12 steps (A: the trustor, H: "
+                      "the partner; the caption names A's action): waiting for an "
+                      "untrustworthy partner is over-trust, fetching one's own beside a "
+                      "helper under-trust (Fig. 7).",
     "coin_team_reward": "Coin game: team reward against each of the eight ABI partner "
                         "types, 95% CIs over seeds and episodes (Fig. 20).",
 }

@@ -70,8 +70,26 @@ def test_eval_writes_a_valid_report(tiny_run):
     text = (tiny_run / "report.md").read_text()
     assert "Belief dynamics" in text
     for png in ("team_reward.png", "belief_dynamics_resource_asymmetry.png",
-                "binary_vs_continuous.png"):
+                "binary_vs_continuous.png", "trust_examples_resource_asymmetry.png"):
         assert (tiny_run / "figures" / png).stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_trust_episodes_render_one_row_per_trained_pair(tiny_run):
+    import numpy as np
+
+    from jaxtrust import evaluation
+    from jaxtrust.config import from_dict
+
+    cfg = from_dict(json.loads((tiny_run / "config.json").read_text()))
+    pairs = evaluation.TRUST_EPISODES + (("not_a_method", "pass_lettuce"),)
+    rows = evaluation.trust_episodes(cfg, tiny_run, pairs=pairs, frames=3, every=20)
+    assert len(rows) == len(evaluation.TRUST_EPISODES)  # untrained methods are left out
+    for label, frames in rows.items():
+        assert "waits" in label and "team return" in label
+        assert len(frames) == 3 and frames[0].size == frames[2].size
+        pix = [np.asarray(f) for f in frames]
+        assert any((pix[0] != p).any() for p in pix[1:])  # the agents moved
 
 
 def test_stage_needs_are_checked_before_compiling(tmp_path, capsys):
