@@ -108,7 +108,7 @@ class TrustorConfig:
     # first-time-per-episode bonus on the learner's own solo-cooking events
     # (population.SOLO_EVENTS), annealed linearly to 0 over the first `solo_bonus_fraction`
     # of the updates; 0 = the team reward only (B.3). Every co-play, FCP and MEP learner
-    # gets the same (docs/DESIGN.md, "Learner bonus").
+    # gets the same (docs/DESIGN.md, "Learner shaping").
     solo_bonus: float = 0.0
     # weight of the potential-based term gamma Phi(s') - Phi(s), Phi = minus the learner's
     # distance to the lettuce while its hands are empty (coplay.solo_potential); 0 = off

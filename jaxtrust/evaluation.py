@@ -125,8 +125,9 @@ def trust_episodes(cfg, run_dir: Path, pairs=TRUST_EPISODES, frames: int = 6,
                    every: int = 12, seed: int = 0):
     """Rendered frames of one greedy episode per (method, partner) pair, seed 0's learner:
     {label: [PIL frames]} for figures.frame_grid (Fig. 7). Frames at steps every * k
-    (k < frames); each caption gives the step, what the learner did (wait or its action)
-    and what both agents hold. Pairs whose method was not trained are left out."""
+    (k < frames); each caption gives the step and what the learner did there (waits, or
+    its action); the frame shows what both agents hold. Pairs whose method was not
+    trained are left out."""
     from . import render
     from .constants import Action
     from .layout import load

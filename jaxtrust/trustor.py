@@ -68,10 +68,10 @@ def trustee_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolKitchen, Poo
         greedy=jnp.array([m.high_ability for m in members]),
         beta=jnp.full((len(members),), cfg.trustee.low_ability_beta, jnp.float32),
         probs=jnp.full((len(members),), 1.0 / len(members), jnp.float32), model=model)
-    return PoolKitchen(NetPartners(net), belief), with_bonus(cfg, params)
+    return PoolKitchen(NetPartners(net), belief), with_shaping(cfg, params)
 
 
-def with_bonus(cfg, params: PoolParams) -> PoolParams:
+def with_shaping(cfg, params: PoolParams) -> PoolParams:
     """The learner shaping of cfg.trustor on a kitchen co-play env's params (unchanged when
     both its bonus and its potential weight are 0)."""
     t = cfg.trustor
@@ -81,7 +81,7 @@ def with_bonus(cfg, params: PoolParams) -> PoolParams:
                                                t.solo_potential, t.ppo.gamma, t.own_credit))
 
 
-def without_bonus(params: PoolParams) -> PoolParams:
+def without_shaping(params: PoolParams) -> PoolParams:
     """Params for measuring the team reward alone (evaluation, stage summaries)."""
     return params.replace(shaping=None)
 
@@ -156,7 +156,7 @@ def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp
                                lambda m: describe(m, horizon), log)
     agents = carry.agents.params  # [seeds, 1, ...]
     save_agents(run_dir, method, agents)
-    rets = population_returns(cfg, method, env, without_bonus(params), agents,
+    rets = population_returns(cfg, method, env, without_shaping(params), agents,
                               cfg.trustor.eval_episodes)
     names = [mm.name for mm in population.members()]
     summary.update(digest=digest(agents), seeds=cfg.seeds,

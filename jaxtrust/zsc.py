@@ -31,7 +31,7 @@ from . import checkpoint, env as kitchen
 from .coplay import NetPartners, PoolKitchen, PoolParams, rollout
 from .ppo import make_components, make_train, network_of
 from .runner import digest, run_stage
-from .trustor import schedule_of, seed_keys, with_bonus, without_bonus
+from .trustor import schedule_of, seed_keys, with_shaping, without_shaping
 
 
 @struct.dataclass
@@ -165,7 +165,7 @@ def partner_env(cfg, snaps, mep: bool) -> tuple[PoolKitchen, PoolParams]:
         greedy=jnp.full((m,), cfg.zsc.partner_greedy),
         beta=jnp.ones((m,), jnp.float32), probs=jnp.full((m,), 1.0 / m, jnp.float32),
         model=jnp.zeros(()))
-    return PoolKitchen(NetPartners(net)), with_bonus(cfg, params)
+    return PoolKitchen(NetPartners(net)), with_shaping(cfg, params)
 
 
 def learner_ppo(cfg):
@@ -188,7 +188,7 @@ def build_learner(cfg, method: str, snaps):
         def prioritised(rs):
             key, k_eval = jax.random.split(rs.key)
             agent = jax.tree.map(lambda x: x[0], rs.agents.params)
-            ret = rollout(env, apply, agent, without_bonus(rs.env_params), k_eval, members,
+            ret = rollout(env, apply, agent, without_shaping(rs.env_params), k_eval, members,
                           greedy=False, steps=horizon)
             ret = ret.reshape(m, -1).mean(1)
             # rank 1 = highest return (easiest) ... m = lowest return (hardest)
