@@ -31,6 +31,8 @@ game's D.3: k = 5; the kitchen's: k = 1, a new partner and belief every episode)
 
 from __future__ import annotations
 
+import functools
+
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -265,24 +267,38 @@ def make_shaping(events=(), bonus: float = 0.0, potential: float = 0.0,
                    partner=jnp.float32(partner), scale=jnp.float32(1.0))
 
 
+def kitchen_trace(state, new, act, reward, done, info, states: bool = False) -> tuple:
+    """rollout's per-step record in the kitchen: the learner's action, the signals [6],
+    the partner's put-down flag and whether the learner waited (kept its cell and caused
+    no event but WAIT: STAY, or a high-level action with nothing to do, e.g. picking from
+    an empty counter); with `states`, the game state before the step."""
+    from .constants import Event
+
+    busy = (info["events"][:, 0] & ~(1 << int(Event.WAIT))) != 0
+    idle = (new.env.pos[:, 0] == state.env.pos[:, 0]) & ~busy & ~done
+    out = (act, info["signals"], info["put_down"][:, 1], idle)
+    return out + (state.env,) if states else out
+
+
 def rollout(env: PoolKitchen, apply_fn: Callable, agent_params, params: PoolParams, key,
             members: jax.Array, greedy: bool = True, record: bool = False,
-            steps: int | None = None, states: bool = False):
-    """Whole episodes of a fixed learner with fixed partners: one env per entry of `members`.
+            steps: int | None = None, states: bool = False, trace: Callable | None = None):
+    """Episodes of a fixed learner with fixed partners: one env per entry of `members`,
+    `steps` steps (default: the game's max_steps, which must then be concrete; an env
+    that finishes an episode resets and goes on with the same partner).
 
-    Returns team return [N] per episode and, with `record`, per-step traces [N, T]: the
-    learner's action, the signals [N, T, 6], the partner's put-down flags and whether
-    the learner waited (kept its cell and caused no event but WAIT: STAY, or a
-    high-level action with nothing to do, e.g. picking from an empty counter). `steps`
-    (default: the kitchen's max_steps, which must then be concrete) is the episode length.
-    With `record` and `states` the traces end with the game state before each step
-    (a pytree [N, T, ...], for rendering).
+    Returns the learner's summed reward [N] and, with `record`, the kitchen's per-step
+    traces [N, T] (``kitchen_trace``: action, signals [N, T, 6], partner put-downs,
+    waits, and with `states` the game state before each step, a pytree [N, T, ...], for
+    rendering). A `trace` function ``(state, new_state, action, reward, done, info) ->
+    pytree`` of [N, ...] leaves records anything else: then (return, pytree [N, T, ...]).
     """
     steps = int(params.env.max_steps) if steps is None else steps
     n = members.shape[0]
     k_reset, k_run = jax.random.split(key)
     obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), params)
     state = state.replace(member=members.astype(jnp.int32))  # the observation is the same
+    record_fn = trace or (functools.partial(kitchen_trace, states=states) if record else None)
 
     def body(carry, k):
         state, obs = carry
@@ -292,21 +308,13 @@ def rollout(env: PoolKitchen, apply_fn: Callable, agent_params, params: PoolPara
                         jax.random.categorical(k_act, logits)).astype(jnp.int32)
         obs, new, reward, done, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             jax.random.split(k_env, n), state, act[:, None], params)
-        new = new.replace(member=state.member)  # the partner stays for the whole episode
-        if record:
-            from .constants import Event
+        new = new.replace(member=state.member)  # the partner stays for the whole rollout
+        out = () if record_fn is None else record_fn(state, new, act, reward, done, info)
+        return (new, obs), (reward[:, 0], out)
 
-            busy = (info["events"][:, 0] & ~(1 << int(Event.WAIT))) != 0
-            idle = (new.env.pos[:, 0] == state.env.pos[:, 0]) & ~busy & ~done
-            trace = (act, info["signals"], info["put_down"][:, 1], idle)
-            if states:
-                trace = trace + (state.env,)
-        else:
-            trace = ()
-        return (new, obs), (reward[:, 0], trace)
-
-    _, (rew, trace) = jax.lax.scan(body, (state, obs), jax.random.split(k_run, steps))
+    _, (rew, out) = jax.lax.scan(body, (state, obs), jax.random.split(k_run, steps))
     ret = rew.sum(0)
-    if not record:
-        return ret
-    return (ret,) + tuple(jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1), x) for x in trace)
+    out = jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1), out)
+    if trace is not None:
+        return ret, out
+    return (ret,) + out if record else ret

@@ -109,31 +109,19 @@ def play(env: PoolKitchen, apply_fn, agent_params, params: PoolParams, key,
     episode (0.5 and 0 without a belief).
     """
     steps = episodes * int(params.env.max_steps if max_steps is None else max_steps)
-    n = members.shape[0]
-    k_reset, k_run = jax.random.split(key)
-    obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), params)
-    state = state.replace(member=members.astype(jnp.int32))
 
-    def body(carry, k):
-        state, obs = carry
-        k_act, k_env = jax.random.split(k)
-        logits, _ = apply_fn(agent_params, obs[:, 0])
-        act = jnp.where(greedy, jnp.argmax(logits, -1),
-                        jax.random.categorical(k_act, logits)).astype(jnp.int32)
-        obs, new, _, done, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-            jax.random.split(k_env, n), state, act[:, None], params)
-        new = new.replace(member=state.member)  # the same partner for the whole run
-        per_step = {"team": info["team_reward"], "steps": jnp.ones(n),
+    def trace(state, new, act, reward, done, info):
+        per_step = {"team": info["team_reward"], "steps": jnp.ones_like(done),
                     "ego_own": info["own_coin"][:, EGO], "ego_stole": info["stole"][:, EGO],
                     "partner_own": info["own_coin"][:, PARTNER],
                     "partner_stole": info["stole"][:, PARTNER]}
-        per_step = {k: v.astype(jnp.float32) for k, v in per_step.items()}
-        return (new, obs), (per_step, state.signals, done)
+        return {k: v.astype(jnp.float32) for k, v in per_step.items()}, state.signals, done
 
-    _, (rec, seen, done) = jax.lax.scan(body, (state, obs), jax.random.split(k_run, steps))
-    index = jnp.cumsum(done, 0) - done  # [T, N] the episode each step belongs to
-    onehot = jax.nn.one_hot(index, episodes, dtype=jnp.float32)  # [T, N, K]; later: 0
-    out = {k: jnp.einsum("tn,tnk->nk", v, onehot) for k, v in rec.items()}
-    out["signals"] = jnp.einsum("tns,tnk->nks", seen, onehot) / jnp.maximum(
+    _, (rec, seen, done) = coplay.rollout(env, apply_fn, agent_params, params, key, members,
+                                          greedy=greedy, steps=steps, trace=trace)
+    index = jnp.cumsum(done, 1) - done  # [N, T] the episode each step belongs to
+    onehot = jax.nn.one_hot(index, episodes, dtype=jnp.float32)  # [N, T, K]; later: 0
+    out = {k: jnp.einsum("nt,ntk->nk", v, onehot) for k, v in rec.items()}
+    out["signals"] = jnp.einsum("nts,ntk->nks", seen, onehot) / jnp.maximum(
         out["steps"], 1.0)[..., None]
     return out
