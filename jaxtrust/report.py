@@ -321,14 +321,20 @@ def _reading(table) -> str:
     return " ".join(text)
 
 
-def _partner_table(table) -> tuple[str, str]:
-    """Per-partner means (rows partners, columns methods) and a one-line reading."""
+def _partner_table(table, labels=None) -> tuple[str, str]:
+    """Per-partner means (rows partners, columns methods) and a one-line reading.
+    `labels` = (column title, {partner: text}); default: the kitchen partners'
+    trustworthy flag."""
     from .partners import REGISTRY
 
+    if labels is None:
+        labels = ("trustworthy", {p: "yes" if r.trustworthy else "no"
+                                  for p, r in REGISTRY.items()})
+    column, label_of = labels
     ms = table["methods"]
     names = list(ms)
     partners = list(dict.fromkeys(p for c in ms.values() for p in c["per_partner"]))
-    rows = ["| partner | trustworthy | " + " | ".join(names) + " |",
+    rows = [f"| partner | {column} | " + " | ".join(names) + " |",
             "|---|---|" + "---:|" * len(names)]
     wins = dict.fromkeys(names, 0)
     for p in partners:
@@ -336,7 +342,7 @@ def _partner_table(table) -> tuple[str, str]:
         got = {m: v for m, v in vals.items() if v is not None}
         if got:
             wins[max(got, key=got.get)] += 1
-        label = ("yes" if REGISTRY[p].trustworthy else "no") if p in REGISTRY else "?"
+        label = label_of.get(p, "?")
         rows.append(f"| {p} | {label} | " + " | ".join(
             "" if v is None else _fmt(v) for v in vals.values()) + " |")
     reading = "Highest mean per partner: " + ", ".join(
@@ -344,8 +350,8 @@ def _partner_table(table) -> tuple[str, str]:
     return "\n".join(rows), reading
 
 
-def _section(title, table) -> list[str]:
-    partner_md, partner_reading = _partner_table(table)
+def _section(title, table, labels=None) -> list[str]:
+    partner_md, partner_reading = _partner_table(table, labels)
     out = [f"## {title}", "", _method_table(table), "", _reading(table), ""]
     if table["tests"]:
         out += ["Pairwise tests (two-sided Mann-Whitney U over episodes; * p_holm < "
@@ -375,10 +381,13 @@ def _rel(path, base: Path) -> str:
 
 
 def write_report(run_dir, results, figures=None, extra_sections=None,
-                 methods=METHODS, title="Evaluation against rule-based partners") -> Path:
+                 methods=METHODS, title="Evaluation against rule-based partners",
+                 partner_labels=None) -> Path:
     """Write RUN/report.md: pooled and per-layout tables, each with a short reading,
     then the figures ({name: png path}) and extra sections ({title: markdown} or
-    [(title, markdown)]); return its path. `title` heads the page."""
+    [(title, markdown)]); return its path. `title` heads the page; `partner_labels`
+    = (column title, {partner: text}) labels the per-partner rows (default: the
+    kitchen partners' trustworthy flag)."""
     validate(results, methods)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -393,9 +402,10 @@ def write_report(run_dir, results, figures=None, extra_sections=None,
              "two-sided Mann-Whitney U with Holm correction within each table, effect "
              "size r = |Z| / sqrt(N).", ""]
     pooled_over = pooled.get("layouts", list(lays))
-    lines += _section(f"Pooled over layouts ({', '.join(pooled_over)})", pooled)
+    lines += _section(f"Pooled over layouts ({', '.join(pooled_over)})", pooled,
+                      partner_labels)
     for lay, table in lays.items():
-        lines += _section(f"Layout: {lay}", table)
+        lines += _section(f"Layout: {lay}", table, partner_labels)
     if figures:
         lines += ["## Figures", ""]
         for name, path in figures.items():

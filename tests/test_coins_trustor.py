@@ -152,6 +152,9 @@ def test_eval_writes_a_valid_coin_report(tiny_run):
     assert len(results["layouts"]["tiny"]["tests"]) == 1
     text = (tiny_run / "report.md").read_text()
     assert "Fig. 20" in text and "Adaptation within a block" in text
+    # partner rows carry the member's A,B,I label, not the kitchen's trustworthy flag
+    assert "| partner | A,B,I |" in text and "| highA_lowB_lowI | 1,0,0 |" in text
+    assert "| ? |" not in text
     assert (tiny_run / "figures" / "coin_team_reward.png").stat().st_size > 1000
     # a resumed run skips every finished stage
     assert train.main(["--env", "coins", "--preset", "tiny", "--seeds", "2", "--out",

@@ -239,6 +239,9 @@ def main(run, episodes: int | None = None) -> int:
              "Adaptation within a block of five episodes": adaptation(recs, k),
              "Who takes which coin (share of episodes)": behaviour(recs),
              **stage_sections(run)}
-    path = report.write_report(run, results, figs, extra, methods=METHODS, title=TITLE)
+    labels = ("A,B,I", {m.name: ",".join(str(int(x)) for x in m.label)
+                        for m in population.members()})
+    path = report.write_report(run, results, figs, extra, methods=METHODS, title=TITLE,
+                               partner_labels=labels)
     print(f"results: {run / 'results.json'}; report: {path}")
     return 0
