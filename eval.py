@@ -106,7 +106,7 @@ def evaluate_methods(run: Path, args) -> int:
                 switch_step=step)
             figs[f"trust_examples_{name}"] = figures.frame_grid(
                 evaluation.trust_episodes(cfg, d), fig_dir / f"trust_examples_{name}.png")
-    results = report.summarise(rows)
+    results = report.summarise(rows, unit=args.unit)
     results["meta"]["episodes_per_partner"] = episodes
     results["meta"]["partners"] = list(evaluation.partners.EVAL_PARTNERS)
     report.write_results(run, results)
@@ -133,6 +133,10 @@ def main(argv=None) -> int:
                    help="episodes per partner (default 10) or per trustee (--trustees)")
     p.add_argument("--layouts", default=None,
                    help="comma-separated layouts of a multi-layout run (default: all)")
+    p.add_argument("--unit", default="cell", choices=("cell", "episode"),
+                   help="statistical unit of the CIs and tests: 'cell' (default), the mean "
+                        "of each (layout, seed, partner), or 'episode' (right only when "
+                        "the episodes differ; see jaxtrust.report)")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     use_all_cores()
     from jaxtrust import checkpoint, trustees

@@ -8,10 +8,18 @@
             "per_partner": {PARTNER: mean}, "per_seed": {SEED: mean}}
     TEST = {"a", "b", "U", "p", "p_holm", "r"}
 
-``per_seed``, ``pooled["layouts"]`` and ``meta`` (the CI method, test, adjustment and
-alpha) go beyond the issue's minimum; ``validate``
-checks the required keys and lets extra ones through, so the schema can grow.
-Host-only.
+``per_seed``, ``n_units``, ``pooled["layouts"]`` and ``meta`` (the CI method, test,
+adjustment, alpha, statistical unit and the share of cells whose episodes were all the
+same) go beyond the issue's minimum; ``validate`` checks the required keys and lets
+extra ones through, so the schema can grow.
+
+The statistical unit (``unit``): "cell" (default) is the mean over the episodes of one
+(layout, seed, partner): the mean, the CI and the tests are over those cells, so that
+episodes which repeat one outcome (greedy learners beside scripted partners in a
+deterministic kitchen play the same episode every time) are not counted as independent
+samples, and a partner listed twice in the evaluation set counts once. "episode" treats
+every episode as a sample (the paper's "10 simulations" per combination), which is only
+right when the episodes differ. Host-only.
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ from . import stats
 METHODS = ("trustpomdp", "trustpomdp_continuous", "pomdp", "fcp", "mep")
 FIELDS = ("layout", "method", "seed", "partner", "episode", "team_reward")
 CELL_KEYS = ("mean", "ci95", "n_episodes", "n_seeds", "per_partner")
+UNITS = ("cell", "episode")
 TEST_KEYS = ("a", "b", "U", "p", "p_holm", "r")
 ALPHA = 0.05
 FIGURE_CAPTIONS = {
@@ -82,11 +91,27 @@ def _ordered(values, first=()) -> list[str]:
     return [v for v in first if v in seen] + [v for v in seen if v not in first]
 
 
-def _cell(reward, seed, partner, ci_method) -> dict:
-    mean, lo, hi = stats.mean_ci(reward, method=ci_method)
+def _units(reward, layout, seed, partner, unit) -> tuple[np.ndarray, int, int]:
+    """(the samples of the statistics, the number of cells whose episodes all had one
+    value, the number of cells): the samples are the episodes themselves, or the mean
+    of each (layout, seed, partner) cell in order of first appearance."""
+    keys = [(a, str(b), c) for a, b, c in zip(layout.tolist(), seed.tolist(), partner.tolist())]
+    groups: dict = {}
+    for k, r in zip(keys, reward.tolist()):
+        groups.setdefault(k, []).append(r)
+    same = sum(len(v) > 1 and min(v) == max(v) for v in groups.values())
+    if unit == "episode":
+        return reward, same, len(groups)
+    return np.array([np.mean(v) for v in groups.values()], np.float64), same, len(groups)
+
+
+def _cell(reward, seed, partner, ci_method, samples=None) -> dict:
+    samples = reward if samples is None else samples
+    mean, lo, hi = stats.mean_ci(samples, method=ci_method)
     return {
         "mean": mean,
         "ci95": [lo, hi],
+        "n_units": int(samples.size),
         "n_episodes": int(reward.size),
         "n_seeds": int(len(np.unique(seed))),
         "per_partner": {p: float(reward[partner == p].mean())
@@ -101,23 +126,31 @@ def _partner_order():
     return tuple(dict.fromkeys(EVAL_PARTNERS))
 
 
-def _table(cols, mask, methods, ci_method) -> dict:
-    out, samples = {}, {}
+def _table(cols, mask, methods, ci_method, unit) -> tuple[dict, int, int]:
+    """(table, cells with one repeated outcome, cells) of the selected records."""
+    out, samples, same, cells = {}, {}, 0, 0
     for m in methods:
         sel = mask & (cols["method"] == m)
         r = cols["team_reward"][sel]
-        out[m] = _cell(r, cols["seed"][sel], cols["partner"][sel], ci_method)
-        samples[m] = r
-    return {"methods": out, "tests": stats.pairwise_tests(samples, order=methods)}
+        x, k, n = _units(r, cols["layout"][sel], cols["seed"][sel], cols["partner"][sel],
+                         unit)
+        same, cells = same + k, cells + n
+        out[m] = _cell(r, cols["seed"][sel], cols["partner"][sel], ci_method, x)
+        samples[m] = x
+    table = {"methods": out, "tests": stats.pairwise_tests(samples, order=methods)}
+    return table, same, cells
 
 
-def summarise(episodes, ci_method: str = "t", methods=METHODS) -> dict:
+def summarise(episodes, ci_method: str = "t", methods=METHODS, unit: str = "cell") -> dict:
     """Per-episode records (FIELDS) -> the results dict (module doc), validated.
 
-    Each method is summarised over all its episodes of all seeds and partners; tests
-    are Holm-adjusted within each layout's table and within the pooled one. Pooled
-    are the layouts' episodes concatenated, for the methods present on every layout.
+    Each method is summarised over its units (`unit`: "cell", the mean of each layout,
+    seed and partner; or "episode") of all seeds and partners; tests are Holm-adjusted
+    within each layout's table and within the pooled one. Pooled are the layouts' units
+    together, for the methods present on every layout.
     """
+    if unit not in UNITS:
+        raise ValueError(f"unknown statistical unit {unit!r}: use {' or '.join(UNITS)}")
     cols = _columns(episodes)
     unknown = sorted(set(cols["method"].tolist()) - set(methods))
     if unknown:
@@ -132,14 +165,17 @@ def summarise(episodes, ci_method: str = "t", methods=METHODS) -> dict:
         mask = cols["layout"] == lay
         ms = _ordered(cols["method"][mask], methods)
         present = set(ms) if present is None else present & set(ms)
-        results["layouts"][lay] = _table(cols, mask, ms, ci_method)
+        results["layouts"][lay] = _table(cols, mask, ms, ci_method, unit)[0]
     pooled = [m for m in methods if m in present]
     everything = np.ones(len(cols["method"]), bool)
-    results["pooled"] = _table(cols, everything, pooled, ci_method)
+    _, same, cells = _table(cols, everything, _ordered(cols["method"], methods), ci_method,
+                            unit)
+    results["pooled"] = _table(cols, everything, pooled, ci_method, unit)[0]
     results["pooled"]["layouts"] = layouts
     results["meta"] = {"ci": ci_method, "ci_level": stats.CI_LEVEL,
                        "test": "Mann-Whitney U, two-sided", "adjust": "Holm",
-                       "alpha": ALPHA}
+                       "alpha": ALPHA, "unit": unit,
+                       "cells_with_identical_episodes": round(same / max(cells, 1), 4)}
     validate(results, methods)
     return results
 
@@ -275,12 +311,13 @@ def _fmt_p(p) -> str:
 
 
 def _method_table(table) -> str:
-    rows = ["| method | mean team reward | 95% CI | episodes | seeds |",
-            "|---|---:|---:|---:|---:|"]
+    rows = ["| method | mean team reward | 95% CI | units | episodes | seeds |",
+            "|---|---:|---:|---:|---:|---:|"]
     for m, c in table["methods"].items():
         lo, hi = c["ci95"]
         rows.append(f"| {m} | {_fmt(c['mean'])} | [{_fmt(lo)}, {_fmt(hi)}] | "
-                    f"{c['n_episodes']} | {c['n_seeds']} |")
+                    f"{c.get('n_units', c['n_episodes'])} | {c['n_episodes']} | "
+                    f"{c['n_seeds']} |")
     return "\n".join(rows)
 
 
@@ -350,11 +387,15 @@ def _partner_table(table, labels=None) -> tuple[str, str]:
     return "\n".join(rows), reading
 
 
-def _section(title, table, labels=None) -> list[str]:
+UNIT_TEXT = {"cell": "(layout, seed, partner) cells, each the mean of its episodes",
+             "episode": "episodes"}
+
+
+def _section(title, table, labels=None, unit_text="episodes") -> list[str]:
     partner_md, partner_reading = _partner_table(table, labels)
     out = [f"## {title}", "", _method_table(table), "", _reading(table), ""]
     if table["tests"]:
-        out += ["Pairwise tests (two-sided Mann-Whitney U over episodes; * p_holm < "
+        out += [f"Pairwise tests (two-sided Mann-Whitney U over {unit_text}; * p_holm < "
                 f"{ALPHA}):", "", _test_table(table), ""]
     if table["methods"]:
         out += ["Mean team reward per partner:", "", partner_md, "", partner_reading,
@@ -396,16 +437,21 @@ def write_report(run_dir, results, figures=None, extra_sections=None,
     n_methods = len({m for t in lays.values() for m in t["methods"]})
     ci = {"t": "t-intervals", "bootstrap": "BCa bootstrap intervals"}.get(
         results.get("meta", {}).get("ci", "t"), "intervals")
+    meta = results.get("meta", {})
+    unit_text = UNIT_TEXT.get(meta.get("unit", "episode"), "episodes")
+    same = meta.get("cells_with_identical_episodes")
     lines = [f"# {title}", "",
              f"{len(lays)} layout(s), {n_methods} method(s). Team reward per episode; "
-             f"95% CIs are {ci} over episodes (all seeds and partners); tests are "
-             "two-sided Mann-Whitney U with Holm correction within each table, effect "
-             "size r = |Z| / sqrt(N).", ""]
+             f"the means, 95% CIs ({ci}) and tests are over {unit_text} (all seeds and "
+             "partners); tests are two-sided Mann-Whitney U with Holm correction within "
+             "each table, effect size r = |Z| / sqrt(N)."
+             + ("" if same is None else f" Share of cells whose episodes all had the "
+                f"same team reward: {same:.0%}."), ""]
     pooled_over = pooled.get("layouts", list(lays))
     lines += _section(f"Pooled over layouts ({', '.join(pooled_over)})", pooled,
-                      partner_labels)
+                      partner_labels, unit_text)
     for lay, table in lays.items():
-        lines += _section(f"Layout: {lay}", table, partner_labels)
+        lines += _section(f"Layout: {lay}", table, partner_labels, unit_text)
     if figures:
         lines += ["## Figures", ""]
         for name, path in figures.items():

@@ -37,6 +37,15 @@ def results():
     return report.summarise(_episodes())
 
 
+def _cell_means(rows, keep):
+    """Mean of each (layout, seed, partner) cell of the rows kept, in first-seen order."""
+    cells = {}
+    for r in rows:
+        if keep(r):
+            cells.setdefault((r[0], r[2], r[3]), []).append(r[5])
+    return np.array([np.mean(v) for v in cells.values()])
+
+
 def test_summarise_shape_and_numbers(results):
     rows = _episodes()
     assert list(results["layouts"]) == list(LAYOUTS)
@@ -44,8 +53,9 @@ def test_summarise_shape_and_numbers(results):
     assert list(dr["methods"]) == ["trustpomdp", "trustpomdp_continuous", "pomdp",
                                    "fcp", "mep"]
     cell = dr["methods"]["pomdp"]
-    x = np.array([r[5] for r in rows if r[0] == "divided_room" and r[1] == "pomdp"])
-    assert cell["n_episodes"] == 44 and cell["n_seeds"] == 2
+    # the statistics are over (layout, seed, partner) cells: 2 seeds x 9 distinct partners
+    x = _cell_means(rows, lambda r: r[:2] == ("divided_room", "pomdp"))
+    assert cell["n_episodes"] == 44 and cell["n_seeds"] == 2 and cell["n_units"] == 18
     m, lo, hi = stats.mean_ci(x)
     np.testing.assert_allclose([cell["mean"], *cell["ci95"]], [m, lo, hi])
     # pass_lettuce appears twice in the set: its mean pools both copies (8 episodes)
@@ -55,18 +65,54 @@ def test_summarise_shape_and_numbers(results):
     assert cell["per_partner"]["pass_lettuce"] == pytest.approx(np.mean(pl))
     assert list(cell["per_partner"]) == list(dict.fromkeys(EVAL_PARTNERS))
     assert len(dr["tests"]) == 10 and {t["a"] for t in dr["tests"]} >= {"trustpomdp"}
-    # pooled: only methods on every layout (no mep), episodes of both layouts
+    # pooled: only methods on every layout (no mep), the cells of both layouts
     pooled = results["pooled"]
     assert list(pooled["methods"]) == list(BASE) and len(pooled["tests"]) == 6
     assert pooled["methods"]["fcp"]["n_episodes"] == 88
+    assert pooled["methods"]["fcp"]["n_units"] == 36
     t = next(t for t in pooled["tests"] if (t["a"], t["b"]) == ("trustpomdp", "fcp"))
-    a = [r[5] for r in rows if r[1] == "trustpomdp"]
-    b = [r[5] for r in rows if r[1] == "fcp"]
-    ref = stats.mann_whitney(a, b)
+    ref = stats.mann_whitney(_cell_means(rows, lambda r: r[1] == "trustpomdp"),
+                             _cell_means(rows, lambda r: r[1] == "fcp"))
     assert t["U"] == ref["U"] and t["p"] == ref["p"] and t["p_holm"] >= t["p"]
+    assert results["meta"]["unit"] == "cell"
+    assert results["meta"]["cells_with_identical_episodes"] == 0.0  # noisy episodes
     # the json round trip validates and keeps every number
     assert json.loads(json.dumps(results)) == results
     report.validate(json.loads(json.dumps(results)))
+
+
+def test_episode_unit_treats_every_episode_as_a_sample():
+    rows = _episodes()
+    res = report.summarise(rows, unit="episode")
+    cell = res["layouts"]["divided_room"]["methods"]["pomdp"]
+    x = [r[5] for r in rows if r[:2] == ("divided_room", "pomdp")]
+    np.testing.assert_allclose([cell["mean"], *cell["ci95"]], stats.mean_ci(x))
+    assert cell["n_units"] == 44
+    with pytest.raises(ValueError, match="unknown statistical unit"):
+        report.summarise(rows, unit="seed")
+
+
+def test_repeated_identical_episodes_add_no_evidence_in_cells():
+    """Deterministic episodes: every episode of a cell repeats one outcome. Repeating
+    them 10 times must not change the cell statistics, while treating the repeats as
+    samples makes the same difference look far more significant."""
+    rng = np.random.default_rng(1)
+    base = {(m, s, p): 100.0 * (m == "trustpomdp") + float(rng.normal(0, 300))
+            for m in ("trustpomdp", "fcp") for s in (0, 1) for p in EVAL_PARTNERS}
+
+    def rows(k):
+        return [("divided_room", m, s, p, e, v) for (m, s, p), v in base.items()
+                for e in range(k)]
+
+    once, ten = report.summarise(rows(2)), report.summarise(rows(20))
+    t1 = once["layouts"]["divided_room"]["tests"][0]
+    t10 = ten["layouts"]["divided_room"]["tests"][0]
+    assert t1["U"] == t10["U"] and t1["p"] == pytest.approx(t10["p"])
+    np.testing.assert_allclose(once["pooled"]["methods"]["fcp"]["ci95"],
+                               ten["pooled"]["methods"]["fcp"]["ci95"])
+    assert ten["meta"]["cells_with_identical_episodes"] == 1.0
+    by_episode = report.summarise(rows(20), unit="episode")["layouts"]["divided_room"]
+    assert by_episode["tests"][0]["p"] < t1["p"] / 10
 
 
 def test_summarise_accepts_dicts_and_columns_and_rejects_unknown_methods():
