@@ -5,6 +5,7 @@
     python eval.py --run runs/resource_asymmetry --trustees [--episodes 16]
     python eval.py --run runs/resource_asymmetry --inference
     python eval.py --run runs/coins_fast           # a coin run (train.py --env coins)
+    python eval.py --run runs/all --sample --unit episode   # sampled actions, per episode
 
 With neither --trustees nor --inference, every trained method (trustpomdp,
 trustpomdp_continuous, pomdp, fcp, mep) of every layout is played against the
@@ -12,6 +13,9 @@ rule-based partners (all seeds, partners and episodes of a method in one vmapped
 rollout), and RUN/results.json, RUN/figures/*.png and RUN/report.md are written:
 team reward with 95% CIs, Mann-Whitney U tests with Holm correction, per layout and
 pooled, and the belief dynamics with switching partners.
+The statistics are over (layout, seed, partner) cells by default: with greedy learners
+(the default; --sample makes them sample) every episode of a cell is the same, so
+episodes are not independent samples (--unit episode treats them as such).
 
 --trustees rolls out each of the ten trustees (ability applied) with its paired partner
 and prints, per trustee, its team return, how often it puts items on a counter and how
@@ -92,7 +96,8 @@ def evaluate_methods(run: Path, args) -> int:
     fig_dir = run / "figures"
     for name, d, cfg, methods in plan:
         for method in methods:
-            rewards = evaluation.evaluate_method(cfg, d, method, episodes)
+            rewards = evaluation.evaluate_method(cfg, d, method, episodes,
+                                                 greedy=not args.sample)
             rows += evaluation.records(name, method, rewards)
             print(f"[eval] {name} {method}: mean team reward {rewards.mean():.1f} over "
                   f"{rewards.size} episodes", file=sys.stderr)
@@ -108,6 +113,7 @@ def evaluate_methods(run: Path, args) -> int:
                 evaluation.trust_episodes(cfg, d), fig_dir / f"trust_examples_{name}.png")
     results = report.summarise(rows, unit=args.unit)
     results["meta"]["episodes_per_partner"] = episodes
+    results["meta"]["greedy_learner"] = not args.sample
     results["meta"]["partners"] = list(evaluation.partners.EVAL_PARTNERS)
     report.write_results(run, results)
     figs = {"team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png"),
@@ -133,6 +139,9 @@ def main(argv=None) -> int:
                    help="episodes per partner (default 10) or per trustee (--trustees)")
     p.add_argument("--layouts", default=None,
                    help="comma-separated layouts of a multi-layout run (default: all)")
+    p.add_argument("--sample", action="store_true",
+                   help="learners sample their actions (default: greedy, which makes every "
+                        "episode of a seed and partner the same)")
     p.add_argument("--unit", default="cell", choices=("cell", "episode"),
                    help="statistical unit of the CIs and tests: 'cell' (default), the mean "
                         "of each (layout, seed, partner), or 'episode' (right only when "

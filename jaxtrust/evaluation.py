@@ -70,8 +70,10 @@ def rule_env(cfg, run_dir: Path, method: str, table, n_members: int):
 
 
 def evaluate_method(cfg, run_dir: Path, method: str, episodes: int, seed: int = 0,
-                    names=partners.EVAL_PARTNERS) -> np.ndarray:
-    """Team reward per episode, float [seeds, partners, episodes]."""
+                    names=partners.EVAL_PARTNERS, greedy: bool = True) -> np.ndarray:
+    """Team reward per episode, float [seeds, partners, episodes]. `greedy` learners
+    take their most likely action (then the episodes of one seed and partner are all
+    the same: the partners and the kitchen are deterministic); otherwise they sample."""
     net, agents = load_agents(cfg, run_dir, method)
     env, params = rule_env(cfg, run_dir, method, partners.policy_table(names), len(names))
     members = jnp.repeat(jnp.arange(len(names)), episodes)
@@ -79,7 +81,7 @@ def evaluate_method(cfg, run_dir: Path, method: str, episodes: int, seed: int = 
 
     def one(agent, key):
         ret = rollout(env, net.apply, jax.tree.map(lambda x: x[0], agent), params, key,
-                      members, steps=steps)
+                      members, greedy=greedy, steps=steps)
         return ret.reshape(len(names), episodes)
 
     keys = jax.random.split(jax.random.key(seed), cfg.seeds)

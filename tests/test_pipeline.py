@@ -75,6 +75,21 @@ def test_eval_writes_a_valid_report(tiny_run):
 
 
 @pytest.mark.slow
+def test_greedy_episodes_repeat_and_sampled_ones_differ(tiny_run):
+    """The evaluation is deterministic for greedy learners (which is why the statistics
+    are over cells) and not when the learners sample."""
+    from jaxtrust import evaluation
+    from jaxtrust.cli import load_run
+
+    cfg = load_run(tiny_run)
+    greedy = evaluation.evaluate_method(cfg, tiny_run, "pomdp", 3)
+    sampled = evaluation.evaluate_method(cfg, tiny_run, "pomdp", 3, greedy=False)
+    assert greedy.shape == sampled.shape == (2, 11, 3)
+    assert (greedy == greedy[..., :1]).all()
+    assert (sampled != sampled[..., :1]).any()
+
+
+@pytest.mark.slow
 def test_trust_episodes_render_one_row_per_trained_pair(tiny_run):
     import numpy as np
 
