@@ -8,7 +8,8 @@
             "per_partner": {PARTNER: mean}, "per_seed": {SEED: mean}}
     TEST = {"a", "b", "U", "p", "p_holm", "r"}
 
-``per_seed``, ``n_units``, ``pooled["layouts"]`` and ``meta`` (the CI method, test,
+``paired_tests`` (per table: Wilcoxon signed-rank over the partners, {"a", "b", "n",
+"W", "p", "p_holm", "mean_diff"}), ``per_seed``, ``n_units``, ``pooled["layouts"]`` and ``meta`` (the CI method, test,
 adjustment, alpha, statistical unit and the share of cells whose episodes were all the
 same) go beyond the issue's minimum; ``validate`` checks the required keys and lets
 extra ones through, so the schema can grow.
@@ -128,17 +129,26 @@ def _partner_order():
 
 def _table(cols, mask, methods, ci_method, unit) -> tuple[dict, int, int]:
     """(table, cells with one repeated outcome, cells) of the selected records."""
-    out, samples, same, cells = {}, {}, 0, 0
+    out, samples, items, same, cells = {}, {}, {}, 0, 0
     for m in methods:
         sel = mask & (cols["method"] == m)
         r = cols["team_reward"][sel]
+        items[m] = _partner_means(r, cols["layout"][sel], cols["partner"][sel])
         x, k, n = _units(r, cols["layout"][sel], cols["seed"][sel], cols["partner"][sel],
                          unit)
         same, cells = same + k, cells + n
         out[m] = _cell(r, cols["seed"][sel], cols["partner"][sel], ci_method, x)
         samples[m] = x
-    table = {"methods": out, "tests": stats.pairwise_tests(samples, order=methods)}
+    table = {"methods": out, "tests": stats.pairwise_tests(samples, order=methods),
+             "paired_tests": stats.paired_tests(items, order=methods)}
     return table, same, cells
+
+
+def _partner_means(reward, layout, partner) -> dict:
+    """{"layout/partner": mean over every seed and episode}: the matched items of the
+    paired tests (the same partners for every method)."""
+    keys = np.char.add(np.char.add(layout.astype(str), "/"), partner.astype(str))
+    return {k: float(reward[keys == k].mean()) for k in dict.fromkeys(keys.tolist())}
 
 
 def summarise(episodes, ci_method: str = "t", methods=METHODS, unit: str = "cell") -> dict:
@@ -321,6 +331,16 @@ def _method_table(table) -> str:
     return "\n".join(rows)
 
 
+def _paired_table(table) -> str:
+    rows = ["| a | b | partners | mean a - b | W | p | p (Holm) |",
+            "|---|---|---:|---:|---:|---:|---:|"]
+    for t in table["paired_tests"]:
+        star = " *" if t["p_holm"] < ALPHA else ""
+        rows.append(f"| {t['a']} | {t['b']} | {t['n']} | {_fmt(t['mean_diff'])} | "
+                    f"{_fmt(t['W'])} | {_fmt_p(t['p'])} | {_fmt_p(t['p_holm'])}{star} |")
+    return "\n".join(rows)
+
+
 def _test_table(table) -> str:
     rows = ["| a | b | U | p | p (Holm) | r |", "|---|---|---:|---:|---:|---:|"]
     for t in table["tests"]:
@@ -397,6 +417,10 @@ def _section(title, table, labels=None, unit_text="episodes") -> list[str]:
     if table["tests"]:
         out += [f"Pairwise tests (two-sided Mann-Whitney U over {unit_text}; * p_holm < "
                 f"{ALPHA}):", "", _test_table(table), ""]
+    if table.get("paired_tests"):
+        out += ["Paired over partners (Wilcoxon signed-rank, two-sided, each method's "
+                "mean per layout and partner over its seeds; Holm-adjusted; * p_holm < "
+                f"{ALPHA}):", "", _paired_table(table), ""]
     if table["methods"]:
         out += ["Mean team reward per partner:", "", partner_md, "", partner_reading,
                 ""]

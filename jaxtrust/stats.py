@@ -17,6 +17,9 @@ Host-only, numpy and scipy.stats. The choices, also in docs/DESIGN.md (Evaluatio
 - Holm-Bonferroni step-down adjustment over the family of pairwise tests of one
   table (one layout, or the pooled table). scipy has no Holm (its
   false_discovery_control is Benjamini-Hochberg), statsmodels is not a dependency.
+- Paired comparison: ``scipy.stats.wilcoxon(x, y)`` (two-sided, zero differences
+  dropped, scipy's default method) over matched items, here the partners of a layout,
+  each method's value the mean over its seeds; no non-zero difference gives p = 1.
 """
 
 from __future__ import annotations
@@ -110,3 +113,32 @@ def pairwise_tests(samples: dict, order=None) -> list[dict]:
     for r, q in zip(rows, adjusted):
         r["p_holm"] = float(q)
     return [{k: r[k] for k in ("a", "b", "U", "p", "p_holm", "r")} for r in rows]
+
+
+def paired_tests(samples: dict, order=None) -> list[dict]:
+    """Wilcoxon signed-rank between every pair of methods over the items both have,
+    Holm-adjusted over all pairs.
+
+    samples: {name: {item: value}}. Returns [{"a", "b", "n", "W", "p", "p_holm",
+    "mean_diff"}] with n the number of matched items, W scipy's statistic (the smaller
+    rank sum) and mean_diff the mean of a - b.
+    """
+    names = [n for n in (order or samples) if n in samples]
+    rows = []
+    for a, b in itertools.combinations(names, 2):
+        items = [k for k in samples[a] if k in samples[b]]
+        if not items:
+            continue
+        x = np.array([samples[a][k] for k in items], np.float64)
+        y = np.array([samples[b][k] for k in items], np.float64)
+        if np.all(x == y):
+            w, p = 0.0, 1.0
+        else:
+            res = stats.wilcoxon(x, y)
+            w, p = float(res.statistic), float(res.pvalue)
+        rows.append({"a": a, "b": b, "n": len(items), "W": w, "p": p,
+                     "mean_diff": float((x - y).mean())})
+    adjusted = holm([r["p"] for r in rows]) if rows else []
+    for r, q in zip(rows, adjusted):
+        r["p_holm"] = float(q)
+    return [{k: r[k] for k in ("a", "b", "n", "W", "p", "p_holm", "mean_diff")} for r in rows]

@@ -74,6 +74,21 @@ def test_summarise_shape_and_numbers(results):
     ref = stats.mann_whitney(_cell_means(rows, lambda r: r[1] == "trustpomdp"),
                              _cell_means(rows, lambda r: r[1] == "fcp"))
     assert t["U"] == ref["U"] and t["p"] == ref["p"] and t["p_holm"] >= t["p"]
+    # paired: each method's mean per (layout, partner) over seeds and episodes, matched
+    pt = next(t for t in pooled["paired_tests"] if (t["a"], t["b"]) == ("trustpomdp", "fcp"))
+    assert pt["n"] == 18  # 2 layouts x 9 distinct partners
+
+    def per_partner(m):
+        cells = {}
+        for r in rows:
+            if r[1] == m:
+                cells.setdefault((r[0], r[3]), []).append(r[5])
+        return [np.mean(v) for v in cells.values()]
+
+    ref = stats.paired_tests({"a": dict(enumerate(per_partner("trustpomdp"))),
+                              "b": dict(enumerate(per_partner("fcp")))})[0]
+    assert pt["W"] == ref["W"] and pt["p"] == pytest.approx(ref["p"])
+    assert pt["mean_diff"] == pytest.approx(300.0, abs=5)  # base 600 against 300
     assert results["meta"]["unit"] == "cell"
     assert results["meta"]["cells_with_identical_episodes"] == 0.0  # noisy episodes
     # the json round trip validates and keeps every number

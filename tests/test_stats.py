@@ -86,3 +86,19 @@ def test_pairwise_tests_cover_every_pair_with_holm():
     np.testing.assert_allclose([r["p_holm"] for r in rows],
                                stats.holm([r["p"] for r in rows]))
     assert rows[1]["p_holm"] < 1e-6 and rows[1]["r"] > 0.7
+
+
+def test_paired_tests_match_scipy_wilcoxon_over_the_common_items():
+    a = {"p1": 5.0, "p2": 7.0, "p3": 1.0, "p4": 9.0, "p5": 4.0, "only_a": 100.0}
+    b = {"p1": 4.0, "p2": 3.0, "p3": 2.0, "p4": 1.0, "p5": 4.5}
+    c = dict(b)  # identical to b: no non-zero difference
+    rows = stats.paired_tests({"a": a, "b": b, "c": c})
+    assert [(r["a"], r["b"]) for r in rows] == [("a", "b"), ("a", "c"), ("b", "c")]
+    ref = sps.wilcoxon([5, 7, 1, 9, 4], [4, 3, 2, 1, 4.5])
+    ab = rows[0]
+    assert ab["n"] == 5 and ab["W"] == ref.statistic and ab["p"] == pytest.approx(ref.pvalue)
+    assert ab["mean_diff"] == pytest.approx(np.mean([1, 4, -1, 8, -0.5]))
+    bc = rows[2]
+    assert bc["p"] == 1.0 and bc["W"] == 0.0 and bc["mean_diff"] == 0.0
+    np.testing.assert_allclose([r["p_holm"] for r in rows],
+                               stats.holm([r["p"] for r in rows]))
