@@ -341,6 +341,15 @@ def _paired_table(table) -> str:
     return "\n".join(rows)
 
 
+def _paired_reading(table) -> str:
+    sig = [f"{t['a']} {'>' if t['mean_diff'] > 0 else '<'} {t['b']} (mean difference "
+           f"{_fmt(t['mean_diff'])}, p_holm {_fmt_p(t['p_holm'])})"
+           for t in table["paired_tests"] if t["p_holm"] < ALPHA]
+    n = len(table["paired_tests"])
+    return (f"Of {n} paired test(s), {len(sig)} {'is' if len(sig) == 1 else 'are'} "
+            f"significant at {ALPHA}" + (": " + "; ".join(sig) + "." if sig else "."))
+
+
 def _test_table(table) -> str:
     rows = ["| a | b | U | p | p (Holm) | r |", "|---|---|---:|---:|---:|---:|"]
     for t in table["tests"]:
@@ -420,7 +429,7 @@ def _section(title, table, labels=None, unit_text="episodes") -> list[str]:
     if table.get("paired_tests"):
         out += ["Paired over partners (Wilcoxon signed-rank, two-sided, each method's "
                 "mean per layout and partner over its seeds; Holm-adjusted; * p_holm < "
-                f"{ALPHA}):", "", _paired_table(table), ""]
+                f"{ALPHA}):", "", _paired_table(table), "", _paired_reading(table), ""]
     if table["methods"]:
         out += ["Mean team reward per partner:", "", partner_md, "", partner_reading,
                 ""]

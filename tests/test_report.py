@@ -182,6 +182,8 @@ def test_write_results_and_report(results, tmp_path):
     assert "Highest mean team reward: **trustpomdp**" in text
     assert "trustpomdp > fcp (p_holm" in text
     assert "| pass_plate | no |" in text and "| pass_lettuce | yes |" in text
+    assert "Paired over partners (Wilcoxon signed-rank" in text
+    assert "paired test(s)" in text and "trustpomdp > fcp (mean difference" in text
 
 
 def _size(path):
