@@ -9,9 +9,9 @@
     TEST = {"a", "b", "U", "p", "p_holm", "r"}
 
 ``paired_tests`` (per table: Wilcoxon signed-rank over the partners, {"a", "b", "n",
-"W", "p", "p_holm", "mean_diff"}), ``per_seed``, ``n_units``, ``pooled["layouts"]`` and ``meta`` (the CI method, test,
-adjustment, alpha, statistical unit and the share of cells whose episodes were all the
-same) go beyond the issue's minimum; ``validate`` checks the required keys and lets
+"W", "p", "p_holm", "mean_diff"}), ``per_seed``, ``n_units``, ``pooled["layouts"]`` and
+``meta`` (the CI method, test, adjustment, alpha, statistical unit and the share of
+cells whose episodes were all the same) go beyond the issue's minimum; ``validate`` checks the required keys and lets
 extra ones through, so the schema can grow.
 
 The statistical unit (``unit``): "cell" (default) is the mean over the episodes of one
@@ -92,22 +92,17 @@ def _ordered(values, first=()) -> list[str]:
     return [v for v in first if v in seen] + [v for v in seen if v not in first]
 
 
-def _units(reward, layout, seed, partner, unit) -> tuple[np.ndarray, int, int]:
-    """(the samples of the statistics, the number of cells whose episodes all had one
-    value, the number of cells): the samples are the episodes themselves, or the mean
-    of each (layout, seed, partner) cell in order of first appearance."""
-    keys = [(a, str(b), c) for a, b, c in zip(layout.tolist(), seed.tolist(), partner.tolist())]
+def _group(reward, *keys) -> dict:
+    """{key tuple: [rewards]} of the records, in order of first appearance."""
     groups: dict = {}
-    for k, r in zip(keys, reward.tolist()):
+    for k, r in zip(zip(*(np.asarray(c).tolist() for c in keys)), reward.tolist()):
         groups.setdefault(k, []).append(r)
-    same = sum(len(v) > 1 and min(v) == max(v) for v in groups.values())
-    if unit == "episode":
-        return reward, same, len(groups)
-    return np.array([np.mean(v) for v in groups.values()], np.float64), same, len(groups)
+    return groups
 
 
-def _cell(reward, seed, partner, ci_method, samples=None) -> dict:
-    samples = reward if samples is None else samples
+def _cell(reward, seed, partner, ci_method, samples) -> dict:
+    """A method's CELL: mean and CI over `samples` (the statistical units), counts and
+    the per-partner and per-seed means over the episodes `reward`."""
     mean, lo, hi = stats.mean_ci(samples, method=ci_method)
     return {
         "mean": mean,
@@ -128,27 +123,24 @@ def _partner_order():
 
 
 def _table(cols, mask, methods, ci_method, unit) -> tuple[dict, int, int]:
-    """(table, cells with one repeated outcome, cells) of the selected records."""
-    out, samples, items, same, cells = {}, {}, {}, 0, 0
+    """(table, cells whose episodes all had one value, cells) of the selected records.
+    Cells are (layout, seed, partner); the paired tests match each method's mean per
+    (layout, partner)."""
+    out, samples, items, same, n_cells = {}, {}, {}, 0, 0
     for m in methods:
         sel = mask & (cols["method"] == m)
         r = cols["team_reward"][sel]
-        items[m] = _partner_means(r, cols["layout"][sel], cols["partner"][sel])
-        x, k, n = _units(r, cols["layout"][sel], cols["seed"][sel], cols["partner"][sel],
-                         unit)
-        same, cells = same + k, cells + n
-        out[m] = _cell(r, cols["seed"][sel], cols["partner"][sel], ci_method, x)
+        lay, seed, partner = cols["layout"][sel], cols["seed"][sel], cols["partner"][sel]
+        cells = _group(r, lay, seed, partner).values()
+        same += sum(len(v) > 1 and min(v) == max(v) for v in cells)
+        n_cells += len(cells)
+        x = r if unit == "episode" else np.array([np.mean(v) for v in cells], np.float64)
+        out[m] = _cell(r, seed, partner, ci_method, x)
         samples[m] = x
+        items[m] = {k: float(np.mean(v)) for k, v in _group(r, lay, partner).items()}
     table = {"methods": out, "tests": stats.pairwise_tests(samples, order=methods),
              "paired_tests": stats.paired_tests(items, order=methods)}
-    return table, same, cells
-
-
-def _partner_means(reward, layout, partner) -> dict:
-    """{"layout/partner": mean over every seed and episode}: the matched items of the
-    paired tests (the same partners for every method)."""
-    keys = np.char.add(np.char.add(layout.astype(str), "/"), partner.astype(str))
-    return {k: float(reward[keys == k].mean()) for k in dict.fromkeys(keys.tolist())}
+    return table, same, n_cells
 
 
 def summarise(episodes, ci_method: str = "t", methods=METHODS, unit: str = "cell") -> dict:
@@ -170,16 +162,15 @@ def summarise(episodes, ci_method: str = "t", methods=METHODS, unit: str = "cell
 
     layouts = _ordered(cols["layout"], PAPER_LAYOUTS)
     results = {"layouts": {}}
-    present = None
+    present, same, cells = None, 0, 0
     for lay in layouts:
         mask = cols["layout"] == lay
         ms = _ordered(cols["method"][mask], methods)
         present = set(ms) if present is None else present & set(ms)
-        results["layouts"][lay] = _table(cols, mask, ms, ci_method, unit)[0]
+        results["layouts"][lay], k, n = _table(cols, mask, ms, ci_method, unit)
+        same, cells = same + k, cells + n
     pooled = [m for m in methods if m in present]
     everything = np.ones(len(cols["method"]), bool)
-    _, same, cells = _table(cols, everything, _ordered(cols["method"], methods), ci_method,
-                            unit)
     results["pooled"] = _table(cols, everything, pooled, ci_method, unit)[0]
     results["pooled"]["layouts"] = layouts
     results["meta"] = {"ci": ci_method, "ci_level": stats.CI_LEVEL,

@@ -68,17 +68,19 @@ def trustee_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolKitchen, Poo
         greedy=jnp.array([m.high_ability for m in members]),
         beta=jnp.full((len(members),), cfg.trustee.low_ability_beta, jnp.float32),
         probs=jnp.full((len(members),), 1.0 / len(members), jnp.float32), model=model)
-    return PoolKitchen(NetPartners(net), belief), with_shaping(cfg, params)
+    return PoolKitchen(NetPartners(net), belief), with_shaping(cfg, params,
+                                                               cfg.trustor.ppo.gamma)
 
 
-def with_shaping(cfg, params: PoolParams) -> PoolParams:
-    """The learner shaping of cfg.trustor on a kitchen co-play env's params (unchanged when
-    both its bonus and its potential weight are 0)."""
+def with_shaping(cfg, params: PoolParams, gamma: float) -> PoolParams:
+    """The learner shaping of cfg.trustor on a kitchen co-play env's params, its
+    potential term for a learner with discount `gamma` (unchanged when the bonus, the
+    potential weight and the own credit are all 0)."""
     t = cfg.trustor
     if not (t.solo_bonus or t.solo_potential or t.own_credit):
         return params
     return params.replace(shaping=make_shaping(population.SOLO_EVENTS, t.solo_bonus,
-                                               t.solo_potential, t.ppo.gamma, t.own_credit))
+                                               t.solo_potential, gamma, t.own_credit))
 
 
 def without_shaping(params: PoolParams) -> PoolParams:
