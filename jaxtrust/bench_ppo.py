@@ -102,7 +102,7 @@ def bench_coplay(layout: str = "resource_asymmetry", updates: int = 4, repeats: 
     from . import config, inference, population
     from .coplay import NetPartners, PoolKitchen, PoolParams
     from .ppo import network_of
-    from .trustor import METHODS, belief_hooks, method_ppo
+    from .trustor import METHODS, belief_hooks, method_ppo, schedule_of, with_shaping
 
     cfg = config.preset("fast", layout)
     tnet = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
@@ -121,7 +121,8 @@ def bench_coplay(layout: str = "resource_asymmetry", updates: int = 4, repeats: 
             model=inference.init_params(jax.random.key(1), cfg.inference))
         env = PoolKitchen(NetPartners(tnet), belief_hooks(cfg) if with_belief else None)
         ppo = dataclasses.replace(method_ppo(cfg, method), updates_per_chunk=updates)
-        init, chunk = make_train(ppo, env, params)
+        params = with_shaping(cfg, params, ppo.gamma)  # as the stages train: shaped, scaled
+        init, chunk = make_train(ppo, env, params, schedule_of(cfg, ppo, params))
         rs = jax.jit(init)(jax.random.key(2))
         t0 = time.perf_counter()
         step = jax.jit(chunk).lower(rs).compile()
