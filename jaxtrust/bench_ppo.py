@@ -95,7 +95,8 @@ def bench_coplay(layout: str = "resource_asymmetry", updates: int = 4, repeats: 
     The pool holds five randomly initialised trustee networks and the belief model is
     randomly initialised too (the cost does not depend on what they learned, except
     through the partner's put-down rate, which is ~1-3% of steps either way). Times
-    `updates` PPO updates of one seed in one jitted chunk, after compilation.
+    `updates` PPO updates of one seed in one jitted chunk, after compilation, with the
+    preset's learner shaping, its schedule and reward scale, as the stages train.
     """
     import jax.numpy as jnp
 
