@@ -35,7 +35,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from jaxtrust.devices import use_all_cores
+from jaxtrust.devices import FAST_COMPILE_FLAGS, use_all_cores
 
 COLUMNS = [("name", "trustee", "{}"), ("label_ABI", "A,B,I", "{}"),
            ("team_return", "team return", "{:.1f}"),
@@ -54,6 +54,20 @@ def trait_table(rows) -> str:
     body = ["| " + " | ".join(fmt.format(",".join(map(str, r[k])) if k == "label_ABI" else r[k])
                               for k, _, fmt in COLUMNS) + " |" for r in rows]
     return "\n".join([head, sep, *body])
+
+
+def _fast_compile(run: Path) -> bool:
+    """Whether the run (every layout run under it) asks for fast_compile; read before
+    XLA starts, so without the config classes. Unreadable runs are refused later."""
+    import json
+
+    paths = [run / "config.json"] if (run / "config.json").is_file() else \
+        sorted(run.glob("*/config.json"))
+    try:
+        return bool(paths) and all(json.loads(p.read_text()).get("fast_compile", False)
+                                   for p in paths)
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def run_dirs(run: Path, layouts: str | None):
@@ -147,7 +161,7 @@ def main(argv=None) -> int:
                         "of each (layout, seed, partner), or 'episode' (right only when "
                         "the episodes differ; see jaxtrust.report)")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
-    use_all_cores()
+    use_all_cores(extra_flags=FAST_COMPILE_FLAGS if _fast_compile(Path(args.run)) else ())
     from jaxtrust import checkpoint, trustees
     from jaxtrust.cli import UsageError, fail, load_run
 

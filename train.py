@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from jaxtrust.devices import use_all_cores
+from jaxtrust.devices import FAST_COMPILE_FLAGS, use_all_cores
 
 PAPER_LAYOUTS = ("resource_asymmetry", "resource_asymmetry_easy", "divided_room",
                  "divided_room_easy")
@@ -106,7 +106,6 @@ def plan(args):
 
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    use_all_cores()
     if args.env == "coins":
         from jaxtrust.coins.pipeline import main as coins_main
 
@@ -116,7 +115,8 @@ def main(argv=None) -> int:
     from jaxtrust.layout import LayoutError
 
     try:
-        runs = plan(args)
+        runs = plan(args)  # touches no XLA backend, so the config can choose its flags
+        use_all_cores(extra_flags=FAST_COMPILE_FLAGS if runs[0][1].fast_compile else ())
         if args.demo:
             from jaxtrust.demo import run_demo
             import json
@@ -146,10 +146,15 @@ def main(argv=None) -> int:
                 if args.resume and _done(out, stage):
                     print(f"[{stage}] already done; skipped", file=sys.stderr)
                     continue
+                ts = time.perf_counter()
                 summary = stage_fns.RUNNERS[stage](cfg, out, args.resume, log=log)
+                # wall_s: the training loop; stage_wall_s adds building, compiling the
+                # init, restoring and the stage's summary rollouts
+                summary["stage_wall_s"] = round(time.perf_counter() - ts, 3)
                 update_summary(out, stage, summary)
-                print(f"[{stage}] done in {summary['wall_s']:.1f}s; summary in "
-                      f"{out}/summary.json", file=sys.stderr)
+                print(f"[{stage}] done in {summary['stage_wall_s']:.1f}s (training loop "
+                      f"{summary['wall_s']:.1f}s); summary in {out}/summary.json",
+                      file=sys.stderr)
     except StageError as exc:
         return fail(str(exc), code=1)
     target = Path(args.out or "runs/all") if args.layout == "all" else runs[0][0]

@@ -40,6 +40,10 @@ def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> Non
             old = json.loads(cfg_path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise UsageError(f"--resume: cannot read {cfg_path}: {exc}") from None
+        try:  # fields added since the run was made count at their defaults
+            old = json.loads(json.dumps(to_dict(from_dict(old, type(cfg)))))
+        except (ConfigError, TypeError, ValueError):
+            pass  # compared as written: the diff names what differs
         diff = _diff(old, json.loads(json.dumps(to_dict(cfg))))
         if diff:
             raise UsageError(f"--resume: {out} was made with another config ("

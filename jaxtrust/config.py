@@ -161,6 +161,10 @@ class RunConfig:
     trustor: TrustorConfig = field(default_factory=TrustorConfig)
     zsc: ZSCConfig = field(default_factory=ZSCConfig)
     seeds: int = 1  # seeds of every trained method, trained side by side under vmap
+    # compile with XLA's backend optimisation off (devices.FAST_COMPILE_FLAGS): programs
+    # compile 2-3x faster and run about 2x slower; the tiny preset's choice, whose runs
+    # are compilation. train.py and eval.py apply it when they start XLA (docs/PERFORMANCE.md)
+    fast_compile: bool = False
 
     def __post_init__(self):
         if self.seeds < 1:
@@ -189,7 +193,7 @@ def preset(name: str, layout: str = "resource_asymmetry") -> RunConfig:
     inference = inference_preset(name, layout)
     trustor, zsc = _trustor_preset(name, trustee.ppo)
     return RunConfig(layout=layout, preset=name, trustee=trustee, inference=inference,
-                     trustor=trustor, zsc=zsc)
+                     trustor=trustor, zsc=zsc, fast_compile=name == "tiny")
 
 
 # Learner settings of the tiny and fast presets, the same for every method's learner

@@ -22,6 +22,11 @@ ENV_XLA_FLAGS = (
 )
 
 
+# XLA:CPU without LLVM's optimisation passes: the tiny preset and the tests, whose time
+# is compilation (RunConfig.fast_compile, docs/PERFORMANCE.md)
+FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0",)
+
+
 def _backends_ready() -> bool:
     if "jax" in sys.modules and "jax._src.xla_bridge" in sys.modules:
         from jax._src import xla_bridge
@@ -34,9 +39,15 @@ def use_all_cores(count: int | None = None, extra_flags=()) -> None:
     """Ask XLA for one host device per core, unless XLA_FLAGS already says otherwise.
 
     extra_flags (e.g. ENV_XLA_FLAGS) are added unless XLA_FLAGS already sets them.
-    Nothing changes once a JAX backend is running.
+    Nothing changes once a JAX backend is running: then a note says which of
+    extra_flags the running backend lacks.
     """
     if _backends_ready():
+        running = os.environ.get("XLA_FLAGS", "").split()
+        missing = [f for f in extra_flags if f not in running]
+        if missing:
+            print(f"note: XLA is already running without {' '.join(missing)}; "
+                  "it applies to a process that starts with it", file=sys.stderr)
         return
     flags = os.environ.get("XLA_FLAGS", "").split()
     if not any("xla_force_host_platform_device_count" in f for f in flags):

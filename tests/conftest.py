@@ -1,10 +1,19 @@
-"""Shared fixtures: compiled kitchen functions, reused across tests."""
+"""Shared fixtures: compiled kitchen functions, reused across tests.
 
-import jax
-import jax.numpy as jnp
-import pytest
+The tests compile as the tiny preset does (RunConfig.fast_compile): their time is
+XLA compilation, not running."""
 
-from jaxtrust import env
+import os
+
+from jaxtrust.devices import FAST_COMPILE_FLAGS
+
+os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *FAST_COMPILE_FLAGS]).strip()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import pytest  # noqa: E402
+
+from jaxtrust import env  # noqa: E402
 
 STEP = jax.jit(env.step)
 RESET = jax.jit(env.reset)

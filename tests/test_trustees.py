@@ -114,6 +114,27 @@ def test_tiny_run_writes_config_metrics_checkpoints_summary(tiny_run):
     summary = json.loads((tiny_run / "summary.json").read_text())["stages"]["trustees"]
     assert len(summary["digest"]) == 64 and summary["env_steps"] == 5 * 4 * 16 * 16
     assert len(summary["members"]) == 10
+    assert summary["stage_wall_s"] > summary["wall_s"] > 0  # + build, init, trait rollouts
+    assert cfg["fast_compile"] is True  # the tiny preset compiles without LLVM passes
+    assert eval_cli._fast_compile(tiny_run) and not eval_cli._fast_compile(tiny_run / "no")
+
+
+def test_resume_counts_fields_added_since_at_their_defaults(tiny_run, tmp_path, capsys):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_run, copy)
+    args = ["--preset", "tiny", "--out", str(copy), "--seed", "3", "--stages", "trustees",
+            "--resume"]
+    cfg = json.loads((copy / "config.json").read_text())
+    del cfg["seeds"]  # as if made before the field existed: its default (1) is this run's
+    (copy / "config.json").write_text(json.dumps(cfg))
+    assert train_cli.main(args) == 0
+    assert "already done" in capsys.readouterr().err
+    del cfg["fast_compile"]  # its default (False) is not the tiny preset's (True)
+    (copy / "config.json").write_text(json.dumps(cfg))
+    assert train_cli.main(args) == 2
+    assert "fast_compile: False there, True now" in capsys.readouterr().err
 
 
 def test_resume_after_interruption_is_bit_identical(tiny_run, tmp_path):

@@ -66,6 +66,7 @@ class CoinRunConfig:
     ego_alpha: float = 1.0  # the ego's Eq. 2 weights: (1, 1) is D.3's team reward
     ego_beta: float = 1.0
     trait_check: bool = True  # the partner stage's trait table (its compile is the cost)
+    fast_compile: bool = False  # as RunConfig.fast_compile (the tiny preset's choice)
 
     def __post_init__(self):
         if self.env != "coins":
@@ -99,7 +100,7 @@ def run_preset(name: str, layout: str | None = None, seed: int = 0) -> CoinRunCo
                              head_hidden=16)
         trustor = TrustorConfig(ppo=ppo, eval_episodes=1)
         return CoinRunConfig(preset=name, seed=seed, coins=coins, inference=inf,
-                             trustor=trustor, trait_check=False)
+                             trustor=trustor, trait_check=False, fast_compile=True)
     elif name == "fast":  # measured on the 2-core CPU: see the design notes
         ppo = replace(coin_trustor_ppo(), lr=1e-3, num_envs=64, num_steps=32,
                       num_minibatches=4, update_epochs=4, total_steps=2048 * 240,
@@ -192,6 +193,7 @@ def main(args) -> int:
     """train.py --env coins: run the stages, then (unless --no-eval) eval.py's report."""
     from ..cli import UsageError, fail, prepare_run_dir, update_summary
     from ..config import ConfigError
+    from ..devices import FAST_COMPILE_FLAGS, use_all_cores
     from ..layout import LayoutError
     from ..runner import StageError
 
@@ -199,6 +201,7 @@ def main(args) -> int:
         if args.demo:
             raise UsageError("--demo plays the kitchen; the coin game has no demo")
         out, cfg, stages = plan(args)
+        use_all_cores(extra_flags=FAST_COMPILE_FLAGS if cfg.fast_compile else ())
         prepare_run_dir(out, cfg, args.resume, args.force)
     except (LayoutError, ConfigError, UsageError, ValueError) as exc:
         return fail(str(exc))
@@ -212,9 +215,12 @@ def main(args) -> int:
             if args.resume and _done(out, stage):
                 log(f"[{stage}] already done; skipped")
                 continue
+            ts = time.perf_counter()
             summary = _run_stage(stage, cfg, out, args.resume, log)
+            summary["stage_wall_s"] = round(time.perf_counter() - ts, 3)  # as train.py's
             update_summary(out, stage, summary)
-            log(f"[{stage}] done in {summary['wall_s']:.1f}s; summary in {out}/summary.json")
+            log(f"[{stage}] done in {summary['stage_wall_s']:.1f}s (training loop "
+                f"{summary['wall_s']:.1f}s); summary in {out}/summary.json")
     except StageError as exc:
         return fail(str(exc), code=1)
     if any(s in METHODS for s in stages) and not args.no_eval:
