@@ -87,7 +87,9 @@ class InferenceConfig:
 def inference_preset(name: str, layout: str) -> InferenceConfig:
     """InferenceConfig of a preset: B.3's windows for the layout, data and epochs by size."""
     k_a, k_b, k_i = INFERENCE_WINDOWS.get(layout, INFERENCE_WINDOWS["resource_asymmetry"])
-    sizes = {"tiny": dict(train_episodes=2, eval_episodes=1, epochs=2, epochs_per_chunk=1,
+    # tiny: held-out episodes as many as training ones, so both splits roll out through
+    # one compiled program
+    sizes = {"tiny": dict(train_episodes=2, eval_episodes=2, epochs=2, epochs_per_chunk=1,
                           minibatch=32),
              "fast": dict(train_episodes=32, eval_episodes=8, epochs=30, epochs_per_chunk=10,
                           minibatch=256),
