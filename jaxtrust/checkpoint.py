@@ -86,11 +86,15 @@ def latest_step(directory: str) -> int | None:
 def restore(directory: str, step: int, like: Any) -> Any:
     """Restore checkpoint `step` into the structure, dtypes and key impls of `like` (bit-identical)."""
 
+    # onto this process's first device, whatever devices wrote it (a stage that split
+    # its seeds over the host devices is read back by a process with one)
+    here = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+
     def abstract(x):
         if _is_key(x):
             x = jax.random.key_data(x)
         x = np.asarray(x) if not hasattr(x, "dtype") else x
-        return jax.ShapeDtypeStruct(x.shape, x.dtype)
+        return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=here)
 
     target = jax.tree.map(abstract, like)
     mgr = _manager(directory)

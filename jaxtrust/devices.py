@@ -91,6 +91,26 @@ def batch_sharding(n: int):
     return NamedSharding(Mesh(devs[:k], ("batch",)), PartitionSpec("batch"))
 
 
+def seed_shardings(n: int):
+    """(batched, replicated) shardings for a leading seed axis of size n split over the
+    host devices, or None when it cannot be split (one device, or n not divisible by
+    any device count above 1). The seeds of a method are independent programs, so
+    splitting them costs no communication: on the 2-core CPU two seeds of the
+    trustpomdp learner train 2.0x as fast split as on one device (docs/PERFORMANCE.md)."""
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    batched = batch_sharding(n)
+    if batched.mesh.size == 1:
+        return None
+    return batched, NamedSharding(batched.mesh, PartitionSpec())
+
+
+def seed_devices(n: int) -> int:
+    """How many host devices a seed axis of size n is split over (seed_shardings)."""
+    split = seed_shardings(n)
+    return 1 if split is None else split[0].mesh.size
+
+
 def shard_batch(tree, n: int):
     """Place every array of a pytree with leading axis n across the devices."""
     import jax

@@ -20,6 +20,7 @@ import numpy as np
 from . import checkpoint, env as kitchen, population, trustees
 from .coplay import (Belief, NetPartners, PoolKitchen, PoolParams, make_shaping, rollout,
                      shaping_schedule)
+from .devices import seed_devices, seed_shardings
 from .ppo import RunnerState, make_train, network_of
 from .runner import digest, run_stage
 
@@ -107,8 +108,16 @@ def build(cfg, method: str, run_dir: Path, make_env=None):
     # inference.belief_step's fast path runs the model only for the envs whose partner
     # put something down, which needs unbatched model parameters
     axes = RunnerState(*([0] * 6), env_params=None)
-    v_init = jax.jit(jax.vmap(init, in_axes=(0, None), out_axes=axes))
-    v_chunk = jax.jit(jax.vmap(chunk, in_axes=(axes,), out_axes=(axes, 0)))
+    v_init = jax.vmap(init, in_axes=(0, None), out_axes=axes)
+    v_chunk = jax.vmap(chunk, in_axes=(axes,), out_axes=(axes, 0))
+    split = seed_shardings(cfg.seeds)
+    if split is None:
+        v_init, v_chunk = jax.jit(v_init), jax.jit(v_chunk)
+    else:  # the seeds over the host devices, the shared pool and model on each
+        batched, shared = split
+        state = RunnerState(*([batched] * 6), env_params=shared)
+        v_init = jax.jit(v_init, out_shardings=state)
+        v_chunk = jax.jit(v_chunk, in_shardings=(state,), out_shardings=(state, batched))
     steps = ppo.updates_per_chunk * ppo.batch_size * cfg.seeds
     return (lambda: v_init(keys, params)), v_chunk, ppo.num_chunks, steps, env, params
 
@@ -161,7 +170,7 @@ def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp
     rets = population_returns(cfg, method, env, without_shaping(params), agents,
                               cfg.trustor.eval_episodes)
     names = [mm.name for mm in population.members()]
-    summary.update(digest=digest(agents), seeds=cfg.seeds,
+    summary.update(digest=digest(agents), seeds=cfg.seeds, seed_devices=seed_devices(cfg.seeds),
                    final_mean_return=[round(float(x), 2) for x in rets.mean(1)],
                    return_per_trustee={n: [round(float(x), 2) for x in rets[:, k]]
                                        for k, n in enumerate(names)})

@@ -29,6 +29,7 @@ from flax import struct
 
 from . import checkpoint, env as kitchen
 from .coplay import NetPartners, PoolKitchen, PoolParams, rollout
+from .devices import seed_devices, seed_shardings
 from .ppo import make_components, make_train, network_of
 from .runner import digest, run_stage
 from .trustor import schedule_of, seed_keys, with_shaping, without_shaping
@@ -202,10 +203,14 @@ def build_learner(cfg, method: str, snaps):
     else:
         run_chunk = chunk
     keys = seed_keys(cfg, method)
-    v_init = jax.jit(jax.vmap(init, in_axes=(0, None)))
+    split = seed_shardings(cfg.seeds)  # every leaf of the learners' state has the seed axis
+    batched = {} if split is None else {"out_shardings": split[0]}
+    v_init = jax.jit(jax.vmap(init, in_axes=(0, None)), **batched)
+    v_chunk = jax.jit(jax.vmap(run_chunk), **({} if split is None else
+                                             {"in_shardings": split[0],
+                                              "out_shardings": split[0]}))
     steps = ppo.updates_per_chunk * ppo.batch_size * cfg.seeds
-    return (lambda: v_init(keys, params)), jax.jit(jax.vmap(run_chunk)), ppo.num_chunks, steps, \
-        env, params
+    return (lambda: v_init(keys, params)), v_chunk, ppo.num_chunks, steps, env, params
 
 
 def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "fcp") -> dict:
@@ -219,5 +224,6 @@ def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "fcp") -> d
                                lambda m: describe(m, horizon), log)
     agents = carry.agents.params
     save_agents(run_dir, method, agents)
-    summary.update(digest=digest(agents), seeds=cfg.seeds, population=pop_summary)
+    summary.update(digest=digest(agents), seeds=cfg.seeds, seed_devices=seed_devices(cfg.seeds),
+                   population=pop_summary)
     return summary

@@ -7,7 +7,10 @@ import os
 
 from jaxtrust.devices import FAST_COMPILE_FLAGS
 
-os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *FAST_COMPILE_FLAGS]).strip()
+# one host device: the tests' runs keep their seeds on one device (the split over two
+# is tested in a subprocess, tests/test_pipeline.py)
+os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *FAST_COMPILE_FLAGS,
+                                    "--xla_force_host_platform_device_count=1"]).strip()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

@@ -59,6 +59,33 @@ def test_a_seed_is_reproducible(tiny_run, tmp_path):
 
 
 @pytest.mark.slow
+def test_seeds_split_over_two_devices_train_as_on_one(tiny_run, tmp_path):
+    """The pomdp stage retrained in a process with two host devices (its two seeds split
+    over them) gives the one-device run's learners up to float rounding, and its models
+    load in this one-device process."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    again = tmp_path / "split"
+    shutil.copytree(tiny_run, again, ignore=shutil.ignore_patterns("pomdp"))
+    summary = json.loads((again / "summary.json").read_text())
+    del summary["stages"]["pomdp"]
+    (again / "summary.json").write_text(json.dumps(summary))
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    subprocess.run([sys.executable, "train.py", "--preset", "tiny", "--seeds", "2", "--out",
+                    str(again), "--resume", "--stages", "pomdp", "--no-eval"],
+                   cwd=Path(train.__file__).parent, env=env, check=True, capture_output=True)
+    split = json.loads((again / "summary.json").read_text())["stages"]["pomdp"]
+    one = json.loads((tiny_run / "summary.json").read_text())["stages"]["pomdp"]
+    assert split["seed_devices"] == 2 and one["seed_devices"] == 1
+    for a, b in zip(_leaves(tiny_run, "pomdp"), _leaves(again, "pomdp")):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)  # seeds not mixed up
+
+
+@pytest.mark.slow
 def test_eval_writes_a_valid_report(tiny_run):
     assert evaluate.main(["--run", str(tiny_run), "--episodes", "1"]) == 0
     results = report.load_results(tiny_run / "results.json")  # validates the schema
