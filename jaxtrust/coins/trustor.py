@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import trustor
+from ..devices import seed_devices
 from ..ppo import network_of
 from ..runner import digest, run_stage
 from . import coplay, game, population, stage
@@ -85,7 +86,7 @@ def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp
     trustor.save_agents(run_dir, method, agents)
     rets = member_returns(cfg, method, params, agents, cfg.trustor.eval_episodes)["team"]
     names = [mm.name for mm in population.members()]
-    summary.update(digest=digest(agents), seeds=cfg.seeds,
+    summary.update(digest=digest(agents), seeds=cfg.seeds, seed_devices=seed_devices(cfg.seeds),
                    final_mean_return=[round(float(x), 2) for x in rets.mean((1, 2))],
                    return_per_member={n: [round(float(x), 2) for x in rets[:, i].mean(-1)]
                                       for i, n in enumerate(names)})
