@@ -105,6 +105,19 @@ def seed_shardings(n: int):
     return batched, NamedSharding(batched.mesh, PartitionSpec())
 
 
+def jit_over_seeds(fn, n: int, ins=None, outs=None):
+    """jax.jit(fn), with the seed axis split over the host devices when it splits
+    (seed_shardings): ins / outs map (batched, shared) to fn's in_ / out_shardings
+    (None: unspecified)."""
+    import jax
+
+    split = seed_shardings(n)
+    if split is None:
+        return jax.jit(fn)
+    kw = {k: f(*split) for k, f in (("in_shardings", ins), ("out_shardings", outs)) if f}
+    return jax.jit(fn, **kw)
+
+
 def seed_devices(n: int) -> int:
     """How many host devices a seed axis of size n is split over (seed_shardings)."""
     split = seed_shardings(n)

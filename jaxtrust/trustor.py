@@ -20,7 +20,7 @@ import numpy as np
 from . import checkpoint, env as kitchen, population, trustees
 from .coplay import (Belief, NetPartners, PoolKitchen, PoolParams, make_shaping, rollout,
                      shaping_schedule)
-from .devices import seed_devices, seed_shardings
+from .devices import jit_over_seeds, seed_devices
 from .ppo import RunnerState, make_train, network_of
 from .runner import digest, run_stage
 
@@ -108,16 +108,13 @@ def build(cfg, method: str, run_dir: Path, make_env=None):
     # inference.belief_step's fast path runs the model only for the envs whose partner
     # put something down, which needs unbatched model parameters
     axes = RunnerState(*([0] * 6), env_params=None)
-    v_init = jax.vmap(init, in_axes=(0, None), out_axes=axes)
-    v_chunk = jax.vmap(chunk, in_axes=(axes,), out_axes=(axes, 0))
-    split = seed_shardings(cfg.seeds)
-    if split is None:
-        v_init, v_chunk = jax.jit(v_init), jax.jit(v_chunk)
-    else:  # the seeds over the host devices, the shared pool and model on each
-        batched, shared = split
-        state = RunnerState(*([batched] * 6), env_params=shared)
-        v_init = jax.jit(v_init, out_shardings=state)
-        v_chunk = jax.jit(v_chunk, in_shardings=(state,), out_shardings=(state, batched))
+    # the seeds over the host devices, the shared pool and model on each
+    state = lambda b, shared: RunnerState(*([b] * 6), env_params=shared)  # noqa: E731
+    v_init = jit_over_seeds(jax.vmap(init, in_axes=(0, None), out_axes=axes), cfg.seeds,
+                            outs=state)
+    v_chunk = jit_over_seeds(jax.vmap(chunk, in_axes=(axes,), out_axes=(axes, 0)),
+                             cfg.seeds, ins=lambda b, s: (state(b, s),),
+                             outs=lambda b, s: (state(b, s), b))
     steps = ppo.updates_per_chunk * ppo.batch_size * cfg.seeds
     return (lambda: v_init(keys, params)), v_chunk, ppo.num_chunks, steps, env, params
 

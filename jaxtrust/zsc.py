@@ -29,7 +29,7 @@ from flax import struct
 
 from . import checkpoint, env as kitchen
 from .coplay import NetPartners, PoolKitchen, PoolParams, rollout
-from .devices import seed_devices, seed_shardings
+from .devices import jit_over_seeds, seed_devices
 from .ppo import make_components, make_train, network_of
 from .runner import digest, run_stage
 from .trustor import schedule_of, seed_keys, with_shaping, without_shaping
@@ -203,12 +203,9 @@ def build_learner(cfg, method: str, snaps):
     else:
         run_chunk = chunk
     keys = seed_keys(cfg, method)
-    split = seed_shardings(cfg.seeds)  # every leaf of the learners' state has the seed axis
-    batched = {} if split is None else {"out_shardings": split[0]}
-    v_init = jax.jit(jax.vmap(init, in_axes=(0, None)), **batched)
-    v_chunk = jax.jit(jax.vmap(run_chunk), **({} if split is None else
-                                             {"in_shardings": split[0],
-                                              "out_shardings": split[0]}))
+    every = lambda b, s: b  # noqa: E731  every leaf of the learners' state has the seed axis
+    v_init = jit_over_seeds(jax.vmap(init, in_axes=(0, None)), cfg.seeds, outs=every)
+    v_chunk = jit_over_seeds(jax.vmap(run_chunk), cfg.seeds, ins=every, outs=every)
     steps = ppo.updates_per_chunk * ppo.batch_size * cfg.seeds
     return (lambda: v_init(keys, params)), v_chunk, ppo.num_chunks, steps, env, params
 
