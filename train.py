@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 from jaxtrust.devices import FAST_COMPILE_FLAGS, use_all_cores
@@ -58,31 +57,18 @@ def parse_args(argv):
     return p.parse_args(argv)
 
 
-def _done(out: Path, stage: str) -> bool:
-    import json
-
-    path = out / "summary.json"
-    return path.is_file() and stage in json.loads(path.read_text()).get("stages", {})
-
-
 def plan(args):
     """Resolve and check everything (UsageError/ConfigError/LayoutError) before compiling:
     a list of (run dir, config, stages)."""
     from jaxtrust import config
-    from jaxtrust.cli import UsageError
+    from jaxtrust.cli import UsageError, check_needs, select_stages
     from jaxtrust.layout import load
 
     if args.seeds is not None and args.seeds < 1:
         raise UsageError("--seeds must be at least 1")
     layouts = PAPER_LAYOUTS if args.layout == "all" else (args.layout or
                                                            "resource_asymmetry",)
-    stages = config.STAGES if args.stages == "all" else tuple(
-        s.strip() for s in args.stages.split(",") if s.strip())
-    unknown = [s for s in stages if s not in config.STAGES]
-    if unknown or not stages:
-        raise UsageError(f"unknown stage {(unknown or [args.stages])[0]!r} "
-                         f"(stages: {', '.join(config.STAGES)})")
-    stages = tuple(s for s in config.STAGES if s in stages)  # pipeline order
+    stages = select_stages(args.stages, config.STAGES)
     runs = []
     for name in layouts:
         lay = load(name)
@@ -95,11 +81,7 @@ def plan(args):
             out = Path(args.out or "runs/all") / lay.name
         else:
             out = Path(args.out or f"runs/{lay.name}")
-        for stage in stages:
-            for need in NEEDS.get(stage, ()):
-                if need not in stages and not _done(out, need):
-                    raise UsageError(f"stage {stage} needs stage {need} in {out}: add it to "
-                                     "--stages (or train it first)")
+        check_needs(out, stages, NEEDS)
         runs.append((out, cfg, stages))
     return runs
 
@@ -111,7 +93,7 @@ def main(argv=None) -> int:
 
         return coins_main(args)
     from jaxtrust import config
-    from jaxtrust.cli import UsageError, fail, prepare_run_dir, update_summary
+    from jaxtrust.cli import UsageError, fail, prepare_run_dir, run_stages
     from jaxtrust.layout import LayoutError
 
     try:
@@ -133,28 +115,12 @@ def main(argv=None) -> int:
     from jaxtrust.runner import StageError
 
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
-    total = sum(len(s) for _, _, s in runs)
-    k, t0 = 0, time.perf_counter()
+    header = lambda out, cfg, stages: (  # noqa: E731
+        f"run {out}: layout {cfg.layout}, preset {cfg.preset}, seed {cfg.seed}, "
+        f"{cfg.seeds} seed(s) per method, stages {', '.join(stages)}")
     try:
-        for out, cfg, stages in runs:
-            print(f"run {out}: layout {cfg.layout}, preset {cfg.preset}, seed {cfg.seed}, "
-                  f"{cfg.seeds} seed(s) per method, stages {', '.join(stages)}", file=sys.stderr)
-            for stage in stages:
-                k += 1
-                print(f"== stage {k}/{total}: {stage} ({out.name}); "
-                      f"{time.perf_counter() - t0:.0f}s so far", file=sys.stderr)
-                if args.resume and _done(out, stage):
-                    print(f"[{stage}] already done; skipped", file=sys.stderr)
-                    continue
-                ts = time.perf_counter()
-                summary = stage_fns.RUNNERS[stage](cfg, out, args.resume, log=log)
-                # wall_s: the training loop; stage_wall_s adds building, compiling the
-                # init, restoring and the stage's summary rollouts
-                summary["stage_wall_s"] = round(time.perf_counter() - ts, 3)
-                update_summary(out, stage, summary)
-                print(f"[{stage}] done in {summary['stage_wall_s']:.1f}s (training loop "
-                      f"{summary['wall_s']:.1f}s); summary in {out}/summary.json",
-                      file=sys.stderr)
+        run_stages(runs, lambda stage, *a, **k: stage_fns.RUNNERS[stage](*a, **k),
+                   args.resume, log, header)
     except StageError as exc:
         return fail(str(exc), code=1)
     target = Path(args.out or "runs/all") if args.layout == "all" else runs[0][0]

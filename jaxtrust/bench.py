@@ -1,5 +1,5 @@
 """Benchmarks: ``python -m jaxtrust.bench env|train|coplay [--json]`` (train, coplay:
-see bench_ppo).
+see bench_ppo; ``coplay --seeds N [--run runs/NAME]``).
 
 env: 4096 kitchens vmapped, a lax.scan of 1000 steps of random high-level actions,
 timed after compilation (best of 5 runs), the environment axis sharded over one XLA
@@ -103,11 +103,12 @@ def bench_train(layout: str = "resource_asymmetry", num_envs: int | None = None,
     return run(layout=layout, **kw)
 
 
-def bench_coplay(layout: str = "resource_asymmetry", **_) -> dict:
+def bench_coplay(layout: str = "resource_asymmetry", seeds: int = 1, run: str | None = None,
+                 **_) -> dict:
     """Co-play training throughput per method, fast preset (jaxtrust.bench_ppo)."""
-    from .bench_ppo import bench_coplay as run
+    from .bench_ppo import bench_coplay as bench
 
-    return run(layout=layout)
+    return bench(layout=layout, seeds=seeds, run=run)
 
 
 BENCHES = {"env": bench_env, "train": bench_train, "coplay": bench_coplay}
@@ -124,6 +125,12 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=None,
                         help="env: scan length, 1000; train: rollout length, 128")
     parser.add_argument("--minibatch-size", type=int, default=None, help="train: 4096")
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="coplay: seeds trained side by side, split over the host "
+                             "devices when their count divides it")
+    parser.add_argument("--run", default=None,
+                        help="coplay: a run directory whose trained trustees, belief "
+                             "model and config to use (default: random ones, fast preset)")
     parser.add_argument("--default-codegen", action="store_true",
                         help="run without the benchmark's XLA code generation flags")
     args = parser.parse_args(argv)
@@ -133,6 +140,15 @@ def main(argv=None) -> int:
           if v is not None}
     if args.which == "train" and args.minibatch_size is not None:
         kw["minibatch_size"] = args.minibatch_size
+    if args.which == "coplay":
+        if args.seeds < 1:
+            print("error: --seeds must be at least 1", file=sys.stderr)
+            return 2
+        if args.run is not None and not os.path.isfile(os.path.join(args.run, "config.json")):
+            print(f"error: {args.run} is not a run directory (no config.json)",
+                  file=sys.stderr)
+            return 2
+        kw.update(seeds=args.seeds, run=args.run)
     res = BENCHES[args.which](layout=args.layout, **kw)
     if args.json:
         print(json.dumps(res))

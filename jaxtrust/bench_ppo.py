@@ -89,51 +89,57 @@ def bench_train(num_envs: int = 256, num_steps: int = 128, minibatch_size: int =
 
 
 def bench_coplay(layout: str = "resource_asymmetry", updates: int = 4, repeats: int = 2,
-                 **_) -> dict:
-    """Co-play training throughput of the fast preset's learners, per method.
+                 seeds: int = 1, run: str | None = None, **_) -> dict:
+    """Co-play training throughput of the fast preset's learners, per method, through
+    the stages' own builder (trustor.build): `seeds` seeds vmapped, split over the host
+    devices when their count divides the seeds, the preset's learner shaping, schedule
+    and reward scale.
 
-    The pool holds five randomly initialised trustee networks and the belief model is
-    randomly initialised too (the cost does not depend on what they learned, except
-    through the partner's put-down rate, which is ~1-3% of steps either way). Times
-    `updates` PPO updates of one seed in one jitted chunk, after compilation, with the
-    preset's learner shaping, its schedule and reward scale, as the stages train.
+    With `run` (a run directory with trained trustees and belief model) the pool and
+    model are the run's and so is the config; otherwise the fast preset of `layout` with
+    five randomly initialised trustee networks and belief model (the cost does not
+    depend on what they learned, except through the partner's put-down rate, ~1-3% of
+    steps either way). Times one jitted chunk of `updates` PPO updates, best of
+    `repeats` after compilation.
     """
-    import jax.numpy as jnp
+    from pathlib import Path
 
     from . import config, inference, population
-    from .coplay import NetPartners, PoolKitchen, PoolParams
+    from .devices import seed_devices
     from .ppo import network_of
-    from .trustor import METHODS, belief_hooks, method_ppo, schedule_of, with_shaping
+    from .trustor import METHODS, build, pool_env, trustee_env
 
-    cfg = config.preset("fast", layout)
-    tnet = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
-    pool = jax.vmap(tnet.init, in_axes=(0, None))(
-        jax.random.split(jax.random.key(0), len(population.PROFILES)),
-        jnp.zeros(kitchen.OBS_DIM))
-    members = population.members()
-    m = len(members)
-    out = {"bench": "coplay", "layout": layout, "updates": updates}
-    for method, (_, with_belief) in METHODS.items():
-        params = PoolParams(
-            env=kitchen.make_params(layout), pool=pool,
-            net_index=jnp.array([x.profile for x in members], jnp.int32),
-            greedy=jnp.array([x.high_ability for x in members]),
-            beta=jnp.full((m,), 0.3), probs=jnp.full((m,), 1.0 / m),
-            model=inference.init_params(jax.random.key(1), cfg.inference))
-        env = PoolKitchen(NetPartners(tnet), belief_hooks(cfg) if with_belief else None)
-        ppo = dataclasses.replace(method_ppo(cfg, method), updates_per_chunk=updates)
-        params = with_shaping(cfg, params, ppo.gamma)  # as the stages train: shaped, scaled
-        init, chunk = make_train(ppo, env, params, schedule_of(cfg, ppo, params))
-        rs = jax.jit(init)(jax.random.key(2))
+    if run is None:
+        cfg = config.preset("fast", layout)
+
+        def make_env(cfg, _, with_belief):
+            tnet = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
+            pool = jax.vmap(tnet.init, in_axes=(0, None))(
+                jax.random.split(jax.random.key(0), len(population.PROFILES)),
+                jnp.zeros(kitchen.OBS_DIM))
+            return pool_env(cfg, pool, inference.init_params(jax.random.key(1),
+                                                            cfg.inference), with_belief)
+    else:
+        from .cli import load_run
+
+        cfg, make_env = load_run(Path(run)), trustee_env
+    cfg = config.apply_overrides(config.replace(cfg, seeds=seeds),
+                                 [f"trustor.ppo.updates_per_chunk={updates}"])
+    out = {"bench": "coplay", "layout": cfg.layout, "run": run, "updates": updates,
+           "seeds": seeds, "seed_devices": seed_devices(seeds)}
+    for method in METHODS:
+        init, chunk, _, steps, _, _ = build(cfg, method, Path(run or "."), make_env)
+        rs = init()
         t0 = time.perf_counter()
-        step = jax.jit(chunk).lower(rs).compile()
-        compile_s = time.perf_counter() - t0
+        step = chunk.lower(rs).compile()
+        out[f"{method}_compile_s"] = time.perf_counter() - t0
         rs, _ = step(rs)
         jax.block_until_ready(rs)
         best = min(_time(lambda: jax.block_until_ready(step(rs))) for _ in range(repeats))
-        out[f"{method}_steps_per_s"] = updates * ppo.batch_size / best
-        out[f"{method}_compile_s"] = compile_s
+        out[f"{method}_steps_per_s"] = steps / best  # all seeds' steps
+    ppo = cfg.trustor.ppo
     out.update(num_envs=ppo.num_envs, num_steps=ppo.num_steps,
                minibatch_size=ppo.minibatch_size, epochs=ppo.update_epochs,
-               jax=jax.__version__, device=str(jax.devices()[0].device_kind))
+               jax=jax.__version__, device=str(jax.devices()[0].device_kind),
+               devices=len(jax.devices()))
     return out

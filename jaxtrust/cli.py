@@ -77,3 +77,59 @@ def update_summary(run: Path, stage: str, summary: dict) -> None:
     data = json.loads(path.read_text()) if path.is_file() else {"stages": {}}
     data["stages"][stage] = summary
     checkpoint.write_json(str(path), data)
+
+
+def stage_done(run: Path, stage: str) -> bool:
+    """Whether run/summary.json records the stage as finished."""
+    path = Path(run) / "summary.json"
+    return path.is_file() and stage in json.loads(path.read_text()).get("stages", {})
+
+
+def select_stages(spec: str, known: tuple[str, ...], what: str = "stage") -> tuple[str, ...]:
+    """A comma-separated --stages value (or 'all') as stages in pipeline order."""
+    stages = known if spec == "all" else tuple(s.strip() for s in spec.split(",")
+                                               if s.strip())
+    unknown = [s for s in stages if s not in known]
+    if unknown or not stages:
+        raise UsageError(f"unknown {what} {(unknown or [spec])[0]!r} "
+                         f"(stages: {', '.join(known)})")
+    return tuple(s for s in known if s in stages)
+
+
+def check_needs(run: Path, stages: tuple[str, ...], needs: dict) -> None:
+    """Every requested stage's prerequisites are requested too or already done in run."""
+    for stage in stages:
+        for need in needs.get(stage, ()):
+            if need not in stages and not stage_done(run, need):
+                raise UsageError(f"stage {stage} needs stage {need} in {run}: add it to "
+                                 "--stages (or train it first)")
+
+
+def run_stages(runs, run_stage, resume: bool, log, header=None) -> None:
+    """Run every (run dir, config, stages) in order with one progress count across them,
+    skipping (under --resume) what summary.json records as done. ``run_stage(stage, cfg,
+    out, resume, log)`` returns the stage's summary; its ``wall_s`` is the training loop,
+    the ``stage_wall_s`` added here the whole stage (building, compiling the init,
+    restoring and the stage's summary rollouts too). ``header(out, cfg, stages)``, if
+    given, is logged before each run's stages. StageError passes through."""
+    import time
+
+    total = sum(len(s) for _, _, s in runs)
+    k, t0 = 0, time.perf_counter()
+    for out, cfg, stages in runs:
+        if header is not None:
+            log(header(out, cfg, stages))
+        for stage in stages:
+            k += 1
+            where = f" ({Path(out).name})" if len(runs) > 1 else ""
+            log(f"== stage {k}/{total}: {stage}{where}; "
+                f"{time.perf_counter() - t0:.0f}s so far")
+            if resume and stage_done(out, stage):
+                log(f"[{stage}] already done; skipped")
+                continue
+            ts = time.perf_counter()
+            summary = run_stage(stage, cfg, out, resume, log)
+            summary["stage_wall_s"] = round(time.perf_counter() - ts, 3)
+            update_summary(out, stage, summary)
+            log(f"[{stage}] done in {summary['stage_wall_s']:.1f}s (training loop "
+                f"{summary['wall_s']:.1f}s); summary in {out}/summary.json")

@@ -30,6 +30,8 @@ class TrusteeConfig:
     delta_low_i: float = 20.0
     shaping_scale: float = 1.0  # multiplies the Table 1 bonuses
     solo_bonus: float = 20.0  # first-time bonus per solo-salad step of the lowB_highI pair
+    # first-time bonus per unrewarded step of highB_highI_1's chopping chain (its trustee)
+    helper_chain_bonus: float = 0.0
     low_ability_beta: float = 0.3  # Eq. 1 rationality of low-ability trustees
     eval_episodes: int = 16  # per trustee, for the stage summary and the trait check
 

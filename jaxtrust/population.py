@@ -108,6 +108,13 @@ def shaping_arrays(layout: str, profile: str) -> tuple[np.ndarray, np.ndarray]:
 SOLO_EVENTS = (E.GET_LETTUCE, E.PUT_BOARD_LETTUCE, E.CHOP_DONE, E.PLATE, E.DELIVER_OK)
 
 
+# first-time-only bonuses for the trustee of highB_highI_1 when
+# TrusteeConfig.helper_chain_bonus > 0: the steps of its chopping chain that Table 1
+# leaves unrewarded (it rewards the board put-down and the chopped hand-over), so that
+# the chain is found where the lettuce is far from the board (docs/RESULTS.md)
+HELPER_CHAIN_EVENTS = (E.GET_LETTUCE, E.CHOP_DONE, E.PICK_BOARD)
+
+
 def reward_params(layout: str, cfg) -> RewardParams:
     """Stacked RewardParams [len(PROFILES)] for one layout under a TrusteeConfig."""
     rows = []
@@ -124,6 +131,11 @@ def reward_params(layout: str, cfg) -> RewardParams:
                 for ev in SOLO_EVENTS:
                     if bonus[seat, ev] == 0:
                         bonus[seat, ev], once[seat, ev] = solo, True
+        chain = getattr(cfg, "helper_chain_bonus", 0.0)
+        if chain and prof == "highB_highI_1":
+            for ev in HELPER_CHAIN_EVENTS:
+                if bonus[1, ev] == 0:  # the trustee's seat
+                    bonus[1, ev], once[1, ev] = chain, True
         rows.append(RewardParams(alpha=np.float32(alpha), beta=np.float32(beta),
                                  delta=np.float32(delta), shaping=bonus * cfg.shaping_scale,
                                  once=once))

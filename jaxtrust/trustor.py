@@ -54,21 +54,26 @@ def trustee_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolKitchen, Poo
     """The co-play environment with the trained trustee population of `run_dir`."""
     pairs = trustees.load_pairs(cfg, run_dir)
     pool = jax.tree.map(lambda x: jnp.asarray(x[:, 1]), pairs)  # trustee seat, [profiles]
-    members = population.members()
-    net = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
     model = jnp.zeros(())
-    belief = None
     if with_belief:
         from . import inference
 
         model = inference.load(cfg, run_dir)
-        belief = belief_hooks(cfg)
+    return pool_env(cfg, pool, model, with_belief)
+
+
+def pool_env(cfg, pool, model, with_belief: bool) -> tuple[PoolKitchen, PoolParams]:
+    """The co-play environment over the trustee networks `pool` ([profiles], stacked) and
+    the belief model parameters `model` (read only when with_belief), with cfg's shaping."""
+    members = population.members()
+    net = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
     params = PoolParams(
         env=kitchen.make_params(cfg.layout), pool=pool,
         net_index=jnp.array([m.profile for m in members], jnp.int32),
         greedy=jnp.array([m.high_ability for m in members]),
         beta=jnp.full((len(members),), cfg.trustee.low_ability_beta, jnp.float32),
         probs=jnp.full((len(members),), 1.0 / len(members), jnp.float32), model=model)
+    belief = belief_hooks(cfg) if with_belief else None
     return PoolKitchen(NetPartners(net), belief), with_shaping(cfg, params,
                                                                cfg.trustor.ppo.gamma)
 

@@ -65,6 +65,21 @@ def test_population_profiles_pairings_and_weights():
     assert wait_dr == 500.0 and wait_ra == 50.0 and bool(rp.once[k["highB_highI_2"], 0, E.WAIT])
 
 
+def test_helper_chain_bonus_rewards_only_the_chopping_helper_once():
+    cfg = config.preset("tiny").trustee
+    k = population.PROFILES.index("highB_highI_1")
+    off = population.reward_params("resource_asymmetry", cfg)
+    on = population.reward_params("resource_asymmetry",
+                                  config.replace(cfg, helper_chain_bonus=30.0))
+    chain = list(population.HELPER_CHAIN_EVENTS)
+    np.testing.assert_array_equal(np.asarray(on.shaping[k, 1, chain]), 30.0 * cfg.shaping_scale)
+    assert np.all(np.asarray(on.once[k, 1, chain]))
+    assert np.all(np.asarray(off.shaping[k, 1, chain]) == 0.0)
+    # nothing else changes: the other profiles, the partner's seat, Table 1's own rows
+    diff = np.asarray(on.shaping) != np.asarray(off.shaping)
+    assert diff.sum() == len(chain) and diff[k, 1, chain].all()
+
+
 def test_ability_greedy_and_boltzmann():
     logits = jnp.array([2.0, 0.0, -1.0, 3.0])
     keys = jax.random.split(jax.random.key(0), 4000)

@@ -226,3 +226,12 @@ def test_own_credit_takes_the_partners_part_out_of_the_learners_reward():
     # half of the partner's part (team + 1) stays in
     np.testing.assert_allclose(r_half, np.asarray(team) - 0.5 * (np.asarray(team) + 1.0),
                                atol=1e-5)
+
+
+def test_bench_coplay_refuses_bad_input_before_compiling(tmp_path, capsys):
+    from jaxtrust import bench
+
+    assert bench.main(["coplay", "--seeds", "0"]) == 2
+    assert bench.main(["coplay", "--run", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--seeds must be at least 1" in err and "not a run directory" in err

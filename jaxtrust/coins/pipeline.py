@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -150,7 +149,7 @@ def _run_stage(stage: str, cfg, out: Path, resume: bool, log):
 
 def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
     """Resolve and check the request (UsageError, ConfigError, LayoutError, ValueError)."""
-    from ..cli import UsageError
+    from ..cli import UsageError, check_needs, select_stages
     from ..config import apply_overrides
     from .game import load
 
@@ -168,30 +167,15 @@ def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
         cfg = replace(cfg, seeds=args.seeds)
     cfg = apply_overrides(cfg, args.set)
     load(cfg.layout)
-    stages = STAGES if args.stages == "all" else tuple(
-        s.strip() for s in args.stages.split(",") if s.strip())
-    unknown = [s for s in stages if s not in STAGES]
-    if unknown or not stages:
-        raise UsageError(f"unknown coin stage {(unknown or [args.stages])[0]!r} "
-                         f"(stages: {', '.join(STAGES)})")
-    stages = tuple(s for s in STAGES if s in stages)
+    stages = select_stages(args.stages, STAGES, what="coin stage")
     out = Path(args.out or f"runs/coins_{Path(cfg.layout).stem}")
-    for stage in stages:
-        for need in NEEDS.get(stage, ()):
-            if need not in stages and not _done(out, need):
-                raise UsageError(f"stage {stage} needs stage {need} in {out}: add it to "
-                                 "--stages (or train it first)")
+    check_needs(out, stages, NEEDS)
     return out, cfg, stages
-
-
-def _done(out: Path, stage: str) -> bool:
-    path = out / "summary.json"
-    return path.is_file() and stage in json.loads(path.read_text()).get("stages", {})
 
 
 def main(args) -> int:
     """train.py --env coins: run the stages, then (unless --no-eval) eval.py's report."""
-    from ..cli import UsageError, fail, prepare_run_dir, update_summary
+    from ..cli import UsageError, fail, prepare_run_dir, run_stages
     from ..config import ConfigError
     from ..devices import FAST_COMPILE_FLAGS, use_all_cores
     from ..layout import LayoutError
@@ -206,21 +190,10 @@ def main(args) -> int:
     except (LayoutError, ConfigError, UsageError, ValueError) as exc:
         return fail(str(exc))
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
-    t0 = time.perf_counter()
     log(f"run {out}: coin game, layout {cfg.layout}, preset {cfg.preset}, seed {cfg.seed}, "
         f"{cfg.seeds} seed(s) per method, stages {', '.join(stages)}")
     try:
-        for k, stage in enumerate(stages, 1):
-            log(f"== stage {k}/{len(stages)}: {stage}; {time.perf_counter() - t0:.0f}s so far")
-            if args.resume and _done(out, stage):
-                log(f"[{stage}] already done; skipped")
-                continue
-            ts = time.perf_counter()
-            summary = _run_stage(stage, cfg, out, args.resume, log)
-            summary["stage_wall_s"] = round(time.perf_counter() - ts, 3)  # as train.py's
-            update_summary(out, stage, summary)
-            log(f"[{stage}] done in {summary['stage_wall_s']:.1f}s (training loop "
-                f"{summary['wall_s']:.1f}s); summary in {out}/summary.json")
+        run_stages([(out, cfg, stages)], _run_stage, args.resume, log)
     except StageError as exc:
         return fail(str(exc), code=1)
     if any(s in METHODS for s in stages) and not args.no_eval:
