@@ -6,6 +6,8 @@ pomdp, fcp and mep, in that order, each stage checkpointed and resumable.
     python train.py --layout divided_room --preset tiny --out runs/dr_tiny
     python train.py --stages trustees,inference --out runs/ra
     python train.py --out runs/ra --resume            # continue from the last checkpoint
+    python train.py --layout all --seeds 4 --out runs/all --resume  # also starts the
+                                                      # layouts not begun yet
     python train.py --set trustee.ppo.lr=1e-4 --set trustee.delta_low_i=40
     python train.py --demo                            # a scripted episode, printed and as GIF
     python train.py --env coins --preset fast --out runs/coins_fast   # the coin game (D)
@@ -86,6 +88,17 @@ def plan(args):
     return runs
 
 
+def prepare_runs(runs, resume: bool, force: bool, start_missing: bool = False) -> None:
+    """prepare_run_dir for every run; with start_missing (--layout all), --resume starts
+    the layouts whose run directory does not exist yet, so that a four-layout run
+    resumes where it stopped, also before its later layouts began."""
+    from jaxtrust.cli import prepare_run_dir
+
+    for out, cfg, _ in runs:
+        new = resume and start_missing and not (out.exists() and any(out.iterdir()))
+        prepare_run_dir(out, cfg, resume and not new, force)
+
+
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if args.env == "coins":
@@ -93,7 +106,7 @@ def main(argv=None) -> int:
 
         return coins_main(args)
     from jaxtrust import config
-    from jaxtrust.cli import UsageError, fail, prepare_run_dir, run_stages
+    from jaxtrust.cli import UsageError, fail, run_stages
     from jaxtrust.layout import LayoutError
 
     try:
@@ -106,8 +119,7 @@ def main(argv=None) -> int:
             out, cfg, _ = runs[0]
             print(json.dumps(run_demo(cfg.layout, out / "demo"), indent=2))
             return 0
-        for out, cfg, _ in runs:
-            prepare_run_dir(out, cfg, args.resume, args.force)
+        prepare_runs(runs, args.resume, args.force, start_missing=args.layout == "all")
     except (LayoutError, config.ConfigError, UsageError) as exc:
         return fail(str(exc))
 

@@ -179,21 +179,24 @@ def preset(name: str, layout: str = "resource_asymmetry") -> RunConfig:
     """The named preset for a layout (ConfigError for an unknown name)."""
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
+    from .population import HELPER_CHAIN_BONUS
+
     ent = 0.05 if layout == "divided_room" else 0.02  # B.2: 0.05 in Divided Room
+    chain = HELPER_CHAIN_BONUS.get(layout, 0.0)
     if name == "tiny":
         ppo = PPOConfig(num_envs=16, num_steps=16, num_minibatches=2, update_epochs=2,
                         hidden=(32, 32), total_steps=16 * 16 * 4, updates_per_chunk=2,
                         ent_coef=ent)
-        trustee = TrusteeConfig(ppo=ppo, eval_episodes=2)
+        trustee = TrusteeConfig(ppo=ppo, eval_episodes=2, helper_chain_bonus=chain)
     elif name == "fast":  # measured choice, see docs/PERFORMANCE.md and docs/RESULTS.md
         ppo = PPOConfig(num_envs=256, num_steps=32, num_minibatches=4, update_epochs=4,
                         hidden=(64, 64), lr=5e-4, total_steps=256 * 32 * 384,
                         updates_per_chunk=48, ent_coef=ent)
-        trustee = TrusteeConfig(ppo=ppo)
+        trustee = TrusteeConfig(ppo=ppo, helper_chain_bonus=chain)
     else:  # the paper's SB3 settings: 8 envs, n_steps 256, batch 128, 4.1M steps
         ppo = PPOConfig(num_envs=8, num_steps=256, num_minibatches=16, update_epochs=10,
                         total_steps=4_100_000, updates_per_chunk=200, ent_coef=ent)
-        trustee = TrusteeConfig(ppo=ppo)
+        trustee = TrusteeConfig(ppo=ppo, helper_chain_bonus=chain)
     inference = inference_preset(name, layout)
     trustor, zsc = _trustor_preset(name, trustee.ppo)
     return RunConfig(layout=layout, preset=name, trustee=trustee, inference=inference,

@@ -113,6 +113,10 @@ SOLO_EVENTS = (E.GET_LETTUCE, E.PUT_BOARD_LETTUCE, E.CHOP_DONE, E.PLATE, E.DELIV
 # leaves unrewarded (it rewards the board put-down and the chopped hand-over), so that
 # the chain is found where the lettuce is far from the board (docs/RESULTS.md)
 HELPER_CHAIN_EVENTS = (E.GET_LETTUCE, E.CHOP_DONE, E.PICK_BOARD)
+# the presets' TrusteeConfig.helper_chain_bonus per layout: only Resource Asymmetry,
+# where highB_highI_1 trained without it idles (team return -400; the other layouts'
+# helpers find the chain unaided)
+HELPER_CHAIN_BONUS = {"resource_asymmetry": 50.0}
 
 
 def reward_params(layout: str, cfg) -> RewardParams:

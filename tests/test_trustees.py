@@ -66,7 +66,10 @@ def test_population_profiles_pairings_and_weights():
 
 
 def test_helper_chain_bonus_rewards_only_the_chopping_helper_once():
-    cfg = config.preset("tiny").trustee
+    # the presets turn it on for Resource Asymmetry only
+    assert config.preset("fast", "resource_asymmetry").trustee.helper_chain_bonus == 50.0
+    assert config.preset("fast", "divided_room").trustee.helper_chain_bonus == 0.0
+    cfg = config.replace(config.preset("tiny").trustee, helper_chain_bonus=0.0)
     k = population.PROFILES.index("highB_highI_1")
     off = population.reward_params("resource_asymmetry", cfg)
     on = population.reward_params("resource_asymmetry",
@@ -165,6 +168,27 @@ def test_resume_after_interruption_is_bit_identical(tiny_run, tmp_path):
     a = json.loads((tiny_run / "summary.json").read_text())["stages"]["trustees"]
     b = json.loads((copy / "summary.json").read_text())["stages"]["trustees"]
     assert b["resumed_from"] == 1 and a["digest"] == b["digest"]
+
+
+def test_resume_of_all_layouts_starts_the_layouts_not_begun(tmp_path):
+    from jaxtrust.cli import UsageError
+
+    args = train_cli.parse_args(["--layout", "all", "--preset", "tiny", "--out",
+                                 str(tmp_path), "--stages", "trustees", "--resume"])
+    runs = train_cli.plan(args)
+    first = runs[0][0]
+    first.mkdir()
+    (first / "stray.txt").write_text("x")  # begun but holds no run: still refused
+    with pytest.raises(UsageError, match="holds no run"):
+        train_cli.prepare_runs(runs, True, False, start_missing=True)
+    (first / "stray.txt").unlink()
+    train_cli.prepare_runs(runs, True, False, start_missing=True)
+    assert all((out / "config.json").is_file() for out, _, _ in runs)
+    # one layout alone: --resume on a directory with no run stays an error
+    lone = train_cli.plan(train_cli.parse_args(["--preset", "tiny", "--out",
+                                                str(tmp_path / "lone"), "--resume"]))
+    with pytest.raises(UsageError, match="holds no run"):
+        train_cli.prepare_runs(lone, True, False)
 
 
 def test_bad_input_exits_2_and_keeps_results(tiny_run, capsys):
