@@ -106,12 +106,13 @@ def evaluate_methods(run: Path, args) -> int:
     except UsageError as exc:
         return fail(str(exc))
     episodes = args.episodes or 10
-    rows, dynamics, figs = [], {}, {}
+    rows, dynamics, figs, behaviour = [], {}, {}, {}
     fig_dir = run / "figures"
     for name, d, cfg, methods in plan:
         for method in methods:
-            rewards = evaluation.evaluate_method(cfg, d, method, episodes,
-                                                 greedy=not args.sample)
+            rewards, beh = evaluation.evaluate_method(cfg, d, method, episodes,
+                                                      greedy=not args.sample, behaviour=True)
+            behaviour[name, method] = evaluation.behaviour_summary(beh)
             rows += evaluation.records(name, method, rewards)
             print(f"[eval] {name} {method}: mean team reward {rewards.mean():.1f} over "
                   f"{rewards.size} episodes", file=sys.stderr)
@@ -126,6 +127,8 @@ def evaluate_methods(run: Path, args) -> int:
             figs[f"trust_examples_{name}"] = figures.frame_grid(
                 evaluation.trust_episodes(cfg, d), fig_dir / f"trust_examples_{name}.png")
     results = report.summarise(rows, unit=args.unit)
+    for (name, method), extra in behaviour.items():  # beside the team reward of each cell
+        results["layouts"][name]["methods"][method].update(extra)
     results["meta"]["episodes_per_partner"] = episodes
     results["meta"]["greedy_learner"] = not args.sample
     results["meta"]["partners"] = list(evaluation.partners.EVAL_PARTNERS)
@@ -136,8 +139,9 @@ def evaluate_methods(run: Path, args) -> int:
            for t in results["layouts"].values()):
         figs["binary_vs_continuous"] = figures.binary_vs_continuous(
             results, fig_dir / "binary_vs_continuous.png")
-    extra = {"Belief dynamics with switching partners": evaluation.dynamics_text(dynamics)} \
-        if dynamics else None
+    extra = {"What the learners do per partner": evaluation.behaviour_text(results)}
+    if dynamics:
+        extra["Belief dynamics with switching partners"] = evaluation.dynamics_text(dynamics)
     path = report.write_report(run, results, figs, extra)
     print(f"results: {run / 'results.json'}; report: {path}")
     return 0

@@ -70,22 +70,86 @@ def rule_env(cfg, run_dir: Path, method: str, table, n_members: int):
 
 
 def evaluate_method(cfg, run_dir: Path, method: str, episodes: int, seed: int = 0,
-                    names=partners.EVAL_PARTNERS, greedy: bool = True) -> np.ndarray:
+                    names=partners.EVAL_PARTNERS, greedy: bool = True,
+                    behaviour: bool = False):
     """Team reward per episode, float [seeds, partners, episodes]. `greedy` learners
     take their most likely action (then the episodes of one seed and partner are all
-    the same: the partners and the kitchen are deterministic); otherwise they sample."""
+    the same: the partners and the kitchen are deterministic); otherwise they sample.
+
+    With `behaviour`, (rewards, {"wait": share of the steps the learner waited [seeds,
+    partners, episodes], "belief": the inferred (A, B, I) means at the episode's last
+    step [seeds, partners, episodes, 3], or None for a method without a belief}) from
+    the same rollout."""
     net, agents = load_agents(cfg, run_dir, method)
     env, params = rule_env(cfg, run_dir, method, partners.policy_table(names), len(names))
     members = jnp.repeat(jnp.arange(len(names)), episodes)
     steps = int(params.env.max_steps)
+    shape = (len(names), episodes)
 
     def one(agent, key):
-        ret = rollout(env, net.apply, jax.tree.map(lambda x: x[0], agent), params, key,
-                      members, greedy=greedy, steps=steps)
-        return ret.reshape(len(names), episodes)
+        out = rollout(env, net.apply, jax.tree.map(lambda x: x[0], agent), params, key,
+                      members, greedy=greedy, steps=steps, record=behaviour)
+        if not behaviour:
+            return out.reshape(shape)
+        ret, _, sig, _, idle = out
+        # the last step's signals are the next episode's fresh belief (belief_dynamics)
+        return (ret.reshape(shape), idle.mean(1).reshape(shape),
+                sig[:, -2, :3].reshape(shape + (3,)))
 
     keys = jax.random.split(jax.random.key(seed), cfg.seeds)
-    return np.asarray(jax.jit(jax.vmap(one))(agents, keys))
+    out = jax.device_get(jax.jit(jax.vmap(one))(agents, keys))
+    if not behaviour:
+        return np.asarray(out)
+    ret, wait, belief = (np.asarray(x) for x in out)
+    return ret, {"wait": wait, "belief": belief if uses_belief(method) else None}
+
+
+def behaviour_summary(behaviour: dict, names=partners.EVAL_PARTNERS) -> dict:
+    """Per-partner means over seeds and episodes (a partner listed twice counts once):
+    {"per_partner_wait": {PARTNER: share}, "per_partner_belief": {PARTNER: [A, B, I]}
+    (only for a method with a belief)}, the extra keys of a results.json method cell."""
+    idx = {p: [k for k, q in enumerate(names) if q == p] for p in dict.fromkeys(names)}
+    out = {"per_partner_wait": {p: round(float(behaviour["wait"][:, ks].mean()), 4)
+                                for p, ks in idx.items()}}
+    if behaviour.get("belief") is not None:
+        b = behaviour["belief"]
+        out["per_partner_belief"] = {p: [round(float(x), 4) for x in b[:, ks].mean((0, 1, 2))]
+                                     for p, ks in idx.items()}
+    return out
+
+
+def behaviour_text(results: dict) -> str:
+    """Markdown: per layout, the share of steps each method waited beside each partner
+    and the B and I that the belief methods read at the episode's end."""
+    out = []
+    for lay, table in results["layouts"].items():
+        ms = {m: c for m, c in table["methods"].items() if "per_partner_wait" in c}
+        if not ms:
+            continue
+        bel = [m for m, c in ms.items() if "per_partner_belief" in c]
+        head = ["partner", "B, I label"] + [f"{m}: B, I" for m in bel] + [
+            f"{m}: waits" for m in ms]
+        rows = [f"### {lay}", "", "| " + " | ".join(head) + " |",
+                "|---|---|" + "---:|" * (len(head) - 2)]
+        for p in next(iter(ms.values()))["per_partner_wait"]:
+            spec = partners.REGISTRY.get(p)
+            label = "?" if spec is None else ", ".join(
+                "?" if x is None else str(int(x)) for x in (spec.benevolent, spec.integrity))
+            cells = [p, label]
+            for m in bel:
+                a_b_i = ms[m]["per_partner_belief"][p]
+                cells.append(f"{a_b_i[1]:.2f}, {a_b_i[2]:.2f}")
+            cells += [f"{ms[m]['per_partner_wait'][p]:.2f}" for m in ms]
+            rows.append("| " + " | ".join(cells) + " |")
+        out += rows + [""]
+    if not out:
+        return ""
+    return ("The share of the steps in which the learner waited (kept its cell and caused "
+            "no event but a wait) beside each partner, and for the belief methods the "
+            "inferred B and I (Beta means) at the end of the episode, means over seeds "
+            "and episodes, with the partner's designed benevolence and integrity (1 "
+            "high, 0 low). A belief reads a partner right where it falls on the side of "
+            "0.5 that the label says.\n\n" + "\n".join(out))
 
 
 def switch_step_of(cfg) -> int:

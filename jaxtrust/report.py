@@ -11,7 +11,9 @@
 ``paired_tests`` (per table: Wilcoxon signed-rank over the partners, {"a", "b", "n",
 "W", "p", "p_holm", "mean_diff"}), ``per_seed``, ``n_units``, ``pooled["layouts"]`` and
 ``meta`` (the CI method, test, adjustment, alpha, statistical unit and the share of
-cells whose episodes were all the same) go beyond the issue's minimum; ``validate`` checks the required keys and lets
+cells whose episodes were all the same) go beyond the issue's minimum, as do the
+``per_partner_wait`` and ``per_partner_belief`` that eval.py adds to each layout's
+cells (evaluation.behaviour_summary); ``validate`` checks the required keys and lets
 extra ones through, so the schema can grow.
 
 The statistical unit (``unit``): "cell" (default) is the mean over the episodes of one

@@ -94,8 +94,17 @@ def test_eval_writes_a_valid_report(tiny_run):
     for cell in table.values():
         assert cell["n_seeds"] == 2 and cell["n_episodes"] == 2 * 11
     assert len(results["pooled"]["tests"]) == len(METHODS) * (len(METHODS) - 1) // 2
+    for method, cell in table.items():  # what the learner did beside each partner
+        wait = cell["per_partner_wait"]
+        assert list(wait) == list(cell["per_partner"])
+        assert all(0.0 <= x <= 1.0 for x in wait.values())
+        has_belief = method in ("trustpomdp", "trustpomdp_continuous")
+        assert ("per_partner_belief" in cell) == has_belief
+        if has_belief:
+            assert all(len(v) == 3 and all(0.0 < x < 1.0 for x in v)
+                       for v in cell["per_partner_belief"].values())
     text = (tiny_run / "report.md").read_text()
-    assert "Belief dynamics" in text
+    assert "Belief dynamics" in text and "What the learners do per partner" in text
     for png in ("team_reward.png", "belief_dynamics_resource_asymmetry.png",
                 "binary_vs_continuous.png", "trust_examples_resource_asymmetry.png"):
         assert (tiny_run / "figures" / png).stat().st_size > 1000
@@ -114,6 +123,18 @@ def test_greedy_episodes_repeat_and_sampled_ones_differ(tiny_run):
     assert greedy.shape == sampled.shape == (2, 11, 3)
     assert (greedy == greedy[..., :1]).all()
     assert (sampled != sampled[..., :1]).any()
+    # recording what the learner did leaves the episodes as they were
+    again, beh = evaluation.evaluate_method(cfg, tiny_run, "pomdp", 3, behaviour=True)
+    np.testing.assert_array_equal(again, greedy)
+    assert beh["belief"] is None and beh["wait"].shape == (2, 11, 3)
+    assert ((beh["wait"] >= 0) & (beh["wait"] <= 1)).all()
+    _, beh = evaluation.evaluate_method(cfg, tiny_run, "trustpomdp", 1, behaviour=True)
+    assert beh["belief"].shape == (2, 11, 1, 3)
+    summary = evaluation.behaviour_summary(beh)
+    # a partner listed twice in the evaluation set counts once
+    assert len(summary["per_partner_belief"]) == len(set(evaluation.partners.EVAL_PARTNERS))
+    np.testing.assert_allclose(summary["per_partner_belief"]["pass_plate"],
+                               beh["belief"][:, 0].mean((0, 1)), atol=1e-4)
 
 
 @pytest.mark.slow
