@@ -2,7 +2,7 @@
 pomdp, fcp and mep, in that order, each stage checkpointed and resumable.
 
     python train.py                                   # the whole pipeline, one layout, fast
-    python train.py --layout all --preset fast --seeds 3 --out runs/all
+    python train.py --layout all --preset fast --seeds 4 --out runs/all
     python train.py --layout divided_room --preset tiny --out runs/dr_tiny
     python train.py --stages trustees,inference --out runs/ra
     python train.py --out runs/ra --resume            # continue from the last checkpoint
