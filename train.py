@@ -131,8 +131,8 @@ def main(argv=None) -> int:
         f"run {out}: layout {cfg.layout}, preset {cfg.preset}, seed {cfg.seed}, "
         f"{cfg.seeds} seed(s) per method, stages {', '.join(stages)}")
     try:
-        run_stages(runs, lambda stage, *a, **k: stage_fns.RUNNERS[stage](*a, **k),
-                   args.resume, log, header)
+        run_stages(runs, lambda stage, cfg, out, resume, log:
+                   stage_fns.RUNNERS[stage](cfg, out, resume, log=log), args.resume, log, header)
     except StageError as exc:
         return fail(str(exc), code=1)
     target = Path(args.out or "runs/all") if args.layout == "all" else runs[0][0]

@@ -141,13 +141,17 @@ def main(argv=None) -> int:
     if args.which == "train" and args.minibatch_size is not None:
         kw["minibatch_size"] = args.minibatch_size
     if args.which == "coplay":
-        if args.seeds < 1:
-            print("error: --seeds must be at least 1", file=sys.stderr)
-            return 2
-        if args.run is not None and not os.path.isfile(os.path.join(args.run, "config.json")):
-            print(f"error: {args.run} is not a run directory (no config.json)",
-                  file=sys.stderr)
-            return 2
+        from pathlib import Path
+
+        from .cli import UsageError, fail, load_run
+
+        try:
+            if args.seeds < 1:
+                raise UsageError("--seeds must be at least 1")
+            if args.run is not None:
+                load_run(Path(args.run))  # one clear message for a directory without a run
+        except UsageError as exc:
+            return fail(str(exc))
         kw.update(seeds=args.seeds, run=args.run)
     res = BENCHES[args.which](layout=args.layout, **kw)
     if args.json:

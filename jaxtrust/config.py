@@ -30,11 +30,17 @@ class TrusteeConfig:
     delta_low_i: float = 20.0
     shaping_scale: float = 1.0  # multiplies the Table 1 bonuses
     solo_bonus: float = 20.0  # first-time bonus per solo-salad step of the lowB_highI pair
-    # first-time bonus per unrewarded step of highB_highI_1's chopping chain (its trustee)
+    # first-time bonus per unrewarded step of highB_highI_1's chopping chain (its
+    # trustee); the presets take HELPER_CHAIN_BONUS
     helper_chain_bonus: float = 0.0
     low_ability_beta: float = 0.3  # Eq. 1 rationality of low-ability trustees
     eval_episodes: int = 16  # per trustee, for the stage summary and the trait check
 
+
+# the presets' trustee.helper_chain_bonus per layout (ours): only Resource Asymmetry,
+# where highB_highI_1 trained without it idles (team return -400); the other layouts'
+# helpers find the chain unaided (docs/RESULTS.md)
+HELPER_CHAIN_BONUS = {"resource_asymmetry": 50.0}
 
 # B.3 recency windows (k_A, k_B, k_I) per paper layout; user layouts take the first set
 INFERENCE_WINDOWS = {"resource_asymmetry": (15, 30, 30), "resource_asymmetry_easy": (15, 30, 30),
@@ -179,24 +185,22 @@ def preset(name: str, layout: str = "resource_asymmetry") -> RunConfig:
     """The named preset for a layout (ConfigError for an unknown name)."""
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
-    from .population import HELPER_CHAIN_BONUS
-
     ent = 0.05 if layout == "divided_room" else 0.02  # B.2: 0.05 in Divided Room
-    chain = HELPER_CHAIN_BONUS.get(layout, 0.0)
     if name == "tiny":
         ppo = PPOConfig(num_envs=16, num_steps=16, num_minibatches=2, update_epochs=2,
                         hidden=(32, 32), total_steps=16 * 16 * 4, updates_per_chunk=2,
                         ent_coef=ent)
-        trustee = TrusteeConfig(ppo=ppo, eval_episodes=2, helper_chain_bonus=chain)
+        trustee = TrusteeConfig(ppo=ppo, eval_episodes=2)
     elif name == "fast":  # measured choice, see docs/PERFORMANCE.md and docs/RESULTS.md
         ppo = PPOConfig(num_envs=256, num_steps=32, num_minibatches=4, update_epochs=4,
                         hidden=(64, 64), lr=5e-4, total_steps=256 * 32 * 384,
                         updates_per_chunk=48, ent_coef=ent)
-        trustee = TrusteeConfig(ppo=ppo, helper_chain_bonus=chain)
+        trustee = TrusteeConfig(ppo=ppo)
     else:  # the paper's SB3 settings: 8 envs, n_steps 256, batch 128, 4.1M steps
         ppo = PPOConfig(num_envs=8, num_steps=256, num_minibatches=16, update_epochs=10,
                         total_steps=4_100_000, updates_per_chunk=200, ent_coef=ent)
-        trustee = TrusteeConfig(ppo=ppo, helper_chain_bonus=chain)
+        trustee = TrusteeConfig(ppo=ppo)
+    trustee = replace(trustee, helper_chain_bonus=HELPER_CHAIN_BONUS.get(layout, 0.0))
     inference = inference_preset(name, layout)
     trustor, zsc = _trustor_preset(name, trustee.ppo)
     return RunConfig(layout=layout, preset=name, trustee=trustee, inference=inference,

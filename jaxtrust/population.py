@@ -113,10 +113,13 @@ SOLO_EVENTS = (E.GET_LETTUCE, E.PUT_BOARD_LETTUCE, E.CHOP_DONE, E.PLATE, E.DELIV
 # leaves unrewarded (it rewards the board put-down and the chopped hand-over), so that
 # the chain is found where the lettuce is far from the board (docs/RESULTS.md)
 HELPER_CHAIN_EVENTS = (E.GET_LETTUCE, E.CHOP_DONE, E.PICK_BOARD)
-# the presets' TrusteeConfig.helper_chain_bonus per layout: only Resource Asymmetry,
-# where highB_highI_1 trained without it idles (team return -400; the other layouts'
-# helpers find the chain unaided)
-HELPER_CHAIN_BONUS = {"resource_asymmetry": 50.0}
+
+
+def _first_time(bonus, once, seat: int, events, value: float) -> None:
+    """Give `seat` a first-time-only `value` for each of `events` Table 1 leaves at 0."""
+    for ev in events:
+        if bonus[seat, ev] == 0:
+            bonus[seat, ev], once[seat, ev] = value, True
 
 
 def reward_params(layout: str, cfg) -> RewardParams:
@@ -130,16 +133,12 @@ def reward_params(layout: str, cfg) -> RewardParams:
         delta = [cfg.delta_high_i if i else cfg.delta_low_i for i in (i_p, i_t)]
         bonus, once = shaping_arrays(layout, prof)
         solo = getattr(cfg, "solo_bonus", 0.0)
-        for seat in (0, 1):
-            if solo and prof == "lowB_highI":
-                for ev in SOLO_EVENTS:
-                    if bonus[seat, ev] == 0:
-                        bonus[seat, ev], once[seat, ev] = solo, True
+        if solo and prof == "lowB_highI":
+            for seat in (0, 1):
+                _first_time(bonus, once, seat, SOLO_EVENTS, solo)
         chain = getattr(cfg, "helper_chain_bonus", 0.0)
         if chain and prof == "highB_highI_1":
-            for ev in HELPER_CHAIN_EVENTS:
-                if bonus[1, ev] == 0:  # the trustee's seat
-                    bonus[1, ev], once[1, ev] = chain, True
+            _first_time(bonus, once, 1, HELPER_CHAIN_EVENTS, chain)  # the trustee's seat
         rows.append(RewardParams(alpha=np.float32(alpha), beta=np.float32(beta),
                                  delta=np.float32(delta), shaping=bonus * cfg.shaping_scale,
                                  once=once))
