@@ -172,7 +172,7 @@ class RunConfig:
     zsc: ZSCConfig = field(default_factory=ZSCConfig)
     seeds: int = 1  # seeds of every trained method, trained side by side under vmap
     # compile with XLA's backend optimisation off (devices.FAST_COMPILE_FLAGS): programs
-    # compile 2-3x faster and run about 2x slower; the tiny preset's choice, whose runs
+    # compile 3-5x faster and run 2-3x slower; the tiny preset's choice, whose runs
     # are compilation. train.py and eval.py apply it when they start XLA (docs/PERFORMANCE.md)
     fast_compile: bool = False
 

@@ -22,9 +22,11 @@ ENV_XLA_FLAGS = (
 )
 
 
-# XLA:CPU without LLVM's optimisation passes: the tiny preset and the tests, whose time
-# is compilation (RunConfig.fast_compile, docs/PERFORMANCE.md)
-FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0",)
+# XLA:CPU without LLVM's optimisation passes and with the older loop fusion emitters
+# (which compile about twice as fast at level 0): the tiny preset and the tests, whose
+# time is compilation (RunConfig.fast_compile, docs/PERFORMANCE.md)
+FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0",
+                      "--xla_cpu_use_fusion_emitters=false")
 
 
 def _backends_ready() -> bool:

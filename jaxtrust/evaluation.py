@@ -20,7 +20,7 @@ import numpy as np
 
 from . import env as kitchen, partners
 from .coplay import PoolKitchen, PoolParams, RulePartners, rollout
-from .ppo import network_of
+from .ppo import agent_params_like, network_of
 
 SWITCH_STEP = 100  # Fig. 6 (Divided Room); partners.SWITCH_STEP has the per-layout steps
 
@@ -50,9 +50,7 @@ def load_agents(cfg, run_dir: Path, method: str):
     ppo = method_ppo(cfg, method)
     net = network_of(ppo, kitchen.NUM_HL_ACTIONS)
     obs_dim = kitchen.OBS_DIM + (6 if uses_belief(method) else 0)
-    one = jax.eval_shape(lambda k: jax.vmap(net.init, in_axes=(0, None))(
-        jax.random.split(k, 1), jnp.zeros(obs_dim)), jax.random.key(0))
-    like = jax.tree.map(lambda s: jax.ShapeDtypeStruct((cfg.seeds,) + s.shape, s.dtype), one)
+    like = agent_params_like(ppo, kitchen.NUM_HL_ACTIONS, obs_dim, 1, (cfg.seeds,))
     return net, trustor.load_agents(run_dir, method, like)
 
 

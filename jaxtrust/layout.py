@@ -10,6 +10,7 @@ its own legend, required tiles, settings and marks (characters that must appear 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 from pathlib import Path
 
@@ -263,7 +264,19 @@ def load(name_or_path: str | Path) -> Layout:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise LayoutError(f"cannot read: {exc}", str(path)) from None
-    return parse(text, source=str(path), name=path.stem)
+    return _parse_once(text, str(path), path.stem)
+
+
+@functools.lru_cache(maxsize=32)
+def _parse_once(text: str, source: str, name: str) -> Layout:
+    """parse, once per (text, source, name): a pipeline loads its layout a dozen times
+    and the shortest-path tables take a quarter of a second. Keyed on the text, so an
+    edited file is parsed again; the cached arrays are read-only."""
+    lay = parse(text, source=source, name=name)
+    for v in vars(lay).values():
+        if isinstance(v, np.ndarray):
+            v.flags.writeable = False
+    return lay
 
 
 def describe(lay: Layout) -> str:

@@ -278,6 +278,23 @@ def network_of(cfg: PPOConfig, num_actions: int):
     return make_network(cfg.network, num_actions, cfg.hidden, cfg.activation, cfg.backbone)
 
 
+def init_agent_params(network, key: jax.Array, num_agents: int, obs_dim: int):
+    """The parameters [num_agents, ...] of `num_agents` networks from one key (init's)."""
+    dummy = jnp.zeros((obs_dim,), jnp.float32)
+    return jax.vmap(network.init, in_axes=(0, None))(jax.random.split(key, num_agents), dummy)
+
+
+def agent_params_like(cfg: PPOConfig, num_actions: int, obs_dim: int, num_agents: int,
+                      batch: tuple[int, ...] = ()):
+    """Shapes and dtypes (ShapeDtypeStruct) of init's agent parameters with leading axes
+    `batch` (seeds, profiles, ...) + [num_agents]: the target of a checkpoint restore,
+    traced from the network alone (no environment, no training program)."""
+    network = network_of(cfg, num_actions)
+    one = jax.eval_shape(lambda k: init_agent_params(network, k, num_agents, obs_dim),
+                         jax.random.key(0))
+    return jax.tree.map(lambda s: jax.ShapeDtypeStruct(tuple(batch) + s.shape, s.dtype), one)
+
+
 def make_components(cfg: PPOConfig, env: Any, default_env_params: Any) -> tuple[Callable, Callable]:
     """(init(key, env_params=None) -> RunnerState, update(RunnerState, None) -> (RunnerState,
     metrics)): one PPO update for stages that act between updates (e.g. MEP's population)."""
@@ -288,8 +305,7 @@ def make_components(cfg: PPOConfig, env: Any, default_env_params: Any) -> tuple[
     def init(key: jax.Array, env_params: Any = None) -> RunnerState:
         p = default_env_params if env_params is None else env_params
         key, k_net, k_env = jax.random.split(key, 3)
-        dummy = jnp.zeros((env.obs_dim,), jnp.float32)
-        params = jax.vmap(network.init, in_axes=(0, None))(jax.random.split(k_net, env.num_agents), dummy)
+        params = init_agent_params(network, k_net, env.num_agents, env.obs_dim)
         agents = AgentState(params, jax.vmap(tx.init)(params))
         obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_env, cfg.num_envs), p)
         return RunnerState(

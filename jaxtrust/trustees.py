@@ -11,7 +11,7 @@ import numpy as np
 
 from . import checkpoint, env as kitchen, population
 from .constants import Event, PUT_COUNTER_EVENT
-from .ppo import make_train, network_of
+from .ppo import agent_params_like, make_train, network_of
 from .rewards import ShapedKitchen, ShapedParams
 from .runner import digest, run_stage
 
@@ -71,8 +71,8 @@ def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
 
 def load_pairs(cfg, run_dir: Path):
     """The trained pair parameters [profiles, 2, ...] saved by `train`."""
-    like = jax.eval_shape(lambda: build(cfg)[0]().agents.params)
-    like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
+    like = agent_params_like(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS, ShapedKitchen.obs_dim,
+                             ShapedKitchen.num_agents, (len(population.PROFILES),))
     return checkpoint.restore(str(run_dir / "models" / STAGE), 0, like)
 
 

@@ -53,7 +53,8 @@ def belief_hooks(cfg) -> Belief:
 def trustee_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolKitchen, PoolParams]:
     """The co-play environment with the trained trustee population of `run_dir`."""
     pairs = trustees.load_pairs(cfg, run_dir)
-    pool = jax.tree.map(lambda x: jnp.asarray(x[:, 1]), pairs)  # trustee seat, [profiles]
+    # the trustee seat [profiles], sliced on the host (an eager slice compiles a program)
+    pool = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[:, 1]), pairs)
     model = jnp.zeros(())
     if with_belief:
         from . import inference

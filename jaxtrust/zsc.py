@@ -30,7 +30,7 @@ from flax import struct
 from . import checkpoint, env as kitchen
 from .coplay import NetPartners, PoolKitchen, PoolParams, rollout
 from .devices import jit_over_seeds, seed_devices
-from .ppo import make_components, make_train, network_of
+from .ppo import agent_params_like, make_components, make_train, network_of
 from .runner import digest, run_stage
 from .trustor import schedule_of, seed_keys, with_shaping, without_shaping
 
@@ -84,8 +84,7 @@ def build_population(cfg, mep: bool):
     p_env = kitchen.make_params(cfg.layout)
     if mep:
         env = MEPKitchen(net)
-        like = jax.eval_shape(lambda: jax.vmap(net.init, in_axes=(0, None))(
-            jax.random.split(jax.random.key(0), 2), jnp.zeros(kitchen.OBS_DIM)))
+        like = agent_params_like(ppo, kitchen.NUM_HL_ACTIONS, kitchen.OBS_DIM, 2)
         pop = jax.tree.map(lambda s: jnp.zeros((k,) + s.shape, s.dtype), like)
         params = MEPParams(p_env, pop, jnp.float32(cfg.zsc.mep_alpha))
     else:
@@ -154,11 +153,12 @@ def train_population(cfg, run_dir: Path, resume: bool, mep: bool, log=print):
 def partner_env(cfg, snaps, mep: bool) -> tuple[PoolKitchen, PoolParams]:
     """The learner's co-play environment: seat-1 agents of the population as partners."""
     net = network_of(cfg.zsc.sp_ppo, kitchen.NUM_HL_ACTIONS)
-    seat1 = jax.tree.map(lambda x: jnp.asarray(x[:, :, 1]), snaps)  # [K, F, ...]
+    # sliced on the host (numpy): eager XLA slices would each compile a program
+    seat1 = jax.tree.map(lambda x: np.asarray(x)[:, :, 1], snaps)  # [K, F, ...]
     if mep:  # the final population
-        pool = jax.tree.map(lambda x: x[:, -1], seat1)
+        pool = jax.tree.map(lambda x: jnp.asarray(x[:, -1]), seat1)
     else:  # every checkpoint of every seed
-        pool = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), seat1)
+        pool = jax.tree.map(lambda x: jnp.asarray(x.reshape((-1,) + x.shape[2:])), seat1)
     m = jax.tree.leaves(pool)[0].shape[0]
     params = PoolParams(
         env=kitchen.make_params(cfg.layout), pool=pool,

@@ -165,3 +165,16 @@ def test_station_tables_follow_shortest_paths(walk, pick):
                 assert dist[s2[c, 0], 0] == min(dist[m, 0] for m in others)
             else:
                 assert s2[c, 0] == c
+
+
+def test_a_file_is_parsed_again_after_an_edit_and_its_arrays_are_read_only(tmp_path):
+    path = tmp_path / "kitchen.txt"
+    text = (layout.resolve("resource_asymmetry")).read_text()
+    path.write_text(text)
+    first = layout.load(str(path))
+    assert first.max_steps == 400
+    assert layout.load(str(path)) is first  # parsed once for the same text
+    path.write_text(text.replace("max_steps = 400", "max_steps = 200"))
+    assert layout.load(str(path)).max_steps == 200
+    with pytest.raises(ValueError):  # a cached layout cannot be changed by its users
+        first.dist[0, 0] = 7

@@ -113,3 +113,14 @@ def test_reward_scale_undoes_a_scaled_reward(one_agent):
     plain = jax.jit(make_train_fn(CFG, env, big))
     _, m_c = plain(jax.random.key(3))
     assert float(m_c["v_loss"].mean()) > 100 * float(m_a["v_loss"].mean())
+
+
+def test_agent_params_like_matches_what_init_builds(two_agent):
+    from jaxtrust.ppo import agent_params_like
+
+    env, _, rs, _ = two_agent
+    like = agent_params_like(CFG, env.num_actions, env.obs_dim, env.num_agents, (3,))
+    got = jax.tree.map(lambda s: (s.shape, s.dtype), like)
+    want = jax.tree.map(lambda x: ((3,) + x.shape, x.dtype), rs.agents.params)
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    assert jax.tree.leaves(got) == jax.tree.leaves(want)
