@@ -96,11 +96,13 @@ class ABIGatedExtractor(nn.Module):
     (backbone[-1] = 64 numbers); six signed gates from A, B, I give the streams
     f*A+, f*A-, f*B+, f*B-, f*I+, f*I-, concatenated with the six raw signals.
     gating "binary": binary(v) = +1 if v > 0.5 else -1, g+ = ReLU(binary), g- = ReLU(-binary)
-    (PAPER-NOTES); gating "continuous" (C.5): g+ = v, g- = 1 - v.
+    (PAPER-NOTES); gating "continuous" (C.5): g+ = v, g- = 1 - v. gate_prior "plus"
+    gates v = 0.5 exactly (the belief's prior, before any evidence) as +1 instead.
     """
 
     backbone: Sequence[int] = (64, 64)
     gating: str = "binary"
+    gate_prior: str = "minus"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -109,7 +111,8 @@ class ABIGatedExtractor(nn.Module):
         f = MLP(tuple(self.backbone), "relu", "backbone", name="backbone")(x)
         v = sig[..., :3]
         if self.gating == "binary":
-            b = jnp.where(v > 0.5, 1.0, -1.0)
+            high = v >= 0.5 if self.gate_prior == "plus" else v > 0.5
+            b = jnp.where(high, 1.0, -1.0)
             plus, minus = nn.relu(b), nn.relu(-b)
         else:
             plus, minus = v, 1.0 - v
@@ -127,10 +130,12 @@ class ABIGatedActorCritic(nn.Module):
     backbone: Sequence[int] = (64, 64)
     activation: str = "tanh"  # of the heads (SB3's default); the backbone is ReLU (B.3)
     gating: str = "binary"
+    gate_prior: str = "minus"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        feat = ABIGatedExtractor(tuple(self.backbone), self.gating, name="extractor")(obs)
+        feat = ABIGatedExtractor(tuple(self.backbone), self.gating, self.gate_prior,
+                                 name="extractor")(obs)
         pi = MLP(tuple(self.heads), self.activation, "pi", name="actor")(feat)
         logits = _dense(self.num_actions, 0.01, "policy_head")(pi)
         vf = MLP(tuple(self.heads), self.activation, "vf", name="critic")(feat)
@@ -161,14 +166,16 @@ NETWORKS = ("mlp", "abi_gated", "abi_gated_continuous", "backbone_mlp")
 
 
 def make_network(name: str, num_actions: int, hidden: Sequence[int], activation: str,
-                 backbone: Sequence[int] = (64, 64)) -> nn.Module:
+                 backbone: Sequence[int] = (64, 64), gate_prior: str = "minus") -> nn.Module:
     """Build a registered network by name; `hidden` is the MLP trunk ("mlp") or the
-    policy/value head sizes (the others, whose shared ReLU trunk is `backbone`)."""
+    policy/value head sizes (the others, whose shared ReLU trunk is `backbone`);
+    `gate_prior`: the binary gates a signal of exactly 0.5 opens (ABIGatedExtractor)."""
     if name == "mlp":
         return ActorCritic(num_actions=num_actions, hidden=tuple(hidden), activation=activation)
     if name in ("abi_gated", "abi_gated_continuous"):
         return ABIGatedActorCritic(num_actions, tuple(hidden), tuple(backbone), activation,
-                                   "binary" if name == "abi_gated" else "continuous")
+                                   "binary" if name == "abi_gated" else "continuous",
+                                   gate_prior)
     if name == "backbone_mlp":
         return BackboneActorCritic(num_actions, tuple(hidden), tuple(backbone), activation)
     raise ValueError(f"unknown network {name!r} (choose from {', '.join(NETWORKS)})")

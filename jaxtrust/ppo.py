@@ -40,6 +40,10 @@ class PPOConfig:
     activation: str = "tanh"
     network: str = "mlp"  # networks.NETWORKS; "hidden" is the trunk ("mlp") or the heads
     backbone: tuple[int, ...] = (64, 64)  # shared ReLU trunk of the gated/backbone networks
+    # abi_gated: which gates a signal of exactly 0.5 (the belief's prior, before any
+    # evidence) opens: "minus" (PAPER-NOTES: binary(v) = +1 only if v > 0.5) or "plus"
+    # (v >= 0.5: an untested partner is gated as trustworthy; docs/RESULTS.md)
+    gate_prior: str = "minus"
     total_steps: int = 4_100_000  # env steps summed over all envs (num_updates * batch_size)
     anneal_lr: bool = False
     clip_value: bool = False  # SB3 default clip_range_vf=None
@@ -53,6 +57,8 @@ class PPOConfig:
     reward_scale: float = 1.0
 
     def __post_init__(self):
+        if self.gate_prior not in ("minus", "plus"):
+            raise ValueError(f"gate_prior must be 'minus' or 'plus', not {self.gate_prior!r}")
         if self.batch_size % self.num_minibatches:
             raise ValueError(f"batch_size {self.batch_size} % num_minibatches {self.num_minibatches} != 0")
         if self.num_updates < 1:
@@ -275,7 +281,8 @@ def make_update(cfg: PPOConfig, env: Any, apply_fn: Callable, tx: optax.Gradient
 
 def network_of(cfg: PPOConfig, num_actions: int):
     """The flax module a PPOConfig names."""
-    return make_network(cfg.network, num_actions, cfg.hidden, cfg.activation, cfg.backbone)
+    return make_network(cfg.network, num_actions, cfg.hidden, cfg.activation, cfg.backbone,
+                        cfg.gate_prior)
 
 
 def init_agent_params(network, key: jax.Array, num_agents: int, obs_dim: int):

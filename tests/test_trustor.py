@@ -56,6 +56,18 @@ def test_flipping_a_binarised_signal_switches_its_streams(extractor):
     np.testing.assert_allclose(c(0.8)[3], 0.2 * f, rtol=1e-5, atol=1e-7)
 
 
+
+def test_the_prior_opens_the_minus_gates_unless_gate_prior_is_plus(extractor):
+    ext, params = extractor
+    streams = lambda e, v: e.apply(params, _obs(0.7, v, 0.7))[:384].reshape(6, 64)  # noqa: E731
+    at_prior, low = streams(ext, 0.5), streams(ext, 0.3)
+    np.testing.assert_allclose(at_prior, low, rtol=1e-6)  # PAPER-NOTES: 0.5 gates as low
+    plus = ABIGatedExtractor(gate_prior="plus")
+    np.testing.assert_allclose(streams(plus, 0.5), streams(ext, 0.8), rtol=1e-6)
+    np.testing.assert_allclose(streams(plus, 0.3), low, rtol=1e-6)  # below 0.5: unchanged
+    assert float(jnp.abs(streams(plus, 0.5)[2]).sum()) > 0  # B+ carries the feature
+
+
 SHORT = kitchen.make_params("resource_asymmetry", max_steps=12)
 
 
