@@ -183,9 +183,10 @@ def _step_soa(state: EnvState, actions, params: EnvParams):
     """``step`` for envs minor: obs [B, 2, OBS_DIM], state, reward [2, B], done [B], info.
 
     Jitted, so that its jaxpr is traced once per batch size and then reused by every
-    program that steps the kitchen (a stage's rollouts, evaluations, the next stage's),
-    where tracing the kitchen again took about a second each time; XLA inlines the call,
-    so the compiled programs are the same."""
+    program that steps the kitchen (a stage's rollouts, evaluations, the next stage's)
+    instead of traced again, about 0.2 s each time and twice per program (``step``'s
+    custom vmap traces it unbatched and batched); XLA inlines the call, so the compiled
+    programs are the same."""
     nxt, events = _transition_soa(state, actions, params)
     events = computed_once(events)  # read by the credit's four lookups and the info
     t = state.t + 1
