@@ -127,6 +127,10 @@ class TrustorConfig:
     # out of the learner's reward at the start: 1 = the learner starts on its own credit
     own_credit: float = 0.0
     solo_bonus_fraction: float = 0.5  # all three anneal to 0 over this share of the updates
+    # True: the potential term stays at full weight all through training (it is
+    # potential-based, so it leaves the optimal policies as they are; Ng et al. 1999);
+    # the bonus and the own credit still anneal. Every co-play, FCP and MEP learner alike
+    keep_potential: bool = False
 
     def __post_init__(self):
         if (self.solo_bonus < 0 or self.solo_potential < 0

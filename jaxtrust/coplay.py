@@ -169,11 +169,13 @@ class PoolKitchen:
 
     def __init__(self, partners: Callable, belief: Belief | None = None,
                  num_actions: int | None = None, game: Game = KITCHEN,
-                 switch_episodes: int = 1):
+                 switch_episodes: int = 1, keep_potential: bool = False):
         if switch_episodes < 1:
             raise ValueError("switch_episodes must be at least 1")
         self.partners, self.belief, self.game = partners, belief, game
         self.switch_episodes = switch_episodes
+        # Shaping's potential term at full weight whatever Shaping.scale says
+        self.keep_potential = keep_potential
         self.num_actions = game.num_actions if num_actions is None else num_actions
         self.obs_dim = game.obs_dim + (NUM_SIGNALS if belief is not None else 0)
 
@@ -225,13 +227,20 @@ class PoolKitchen:
         if sh is not None:
             ev = self.game.learner_events(info)
             extra = jnp.sum(sh.bonus * ev * (1.0 - seen))
+            kept = 0.0
             if self.game.potential is not None:  # Phi = 0 after the episode's last step
                 phi0 = self.game.potential(state.env, params.env)
                 phi1 = jnp.where(done, 0.0, self.game.potential(env_state, params.env))
-                extra = extra + sh.potential * (sh.gamma * phi1 - phi0)
+                term = sh.potential * (sh.gamma * phi1 - phi0)
+                if self.keep_potential:
+                    kept = term
+                else:
+                    extra = extra + term
             if self.game.partner_credit is not None:
                 extra = extra - sh.partner * self.game.partner_credit(info)
             own = own + sh.scale * extra
+            if self.keep_potential:
+                own = own + kept
             seen = jnp.where(done, 0.0, jnp.maximum(seen, ev))
         new = PoolState(env_state, obs[1], member, b, sig, jnp.where(switch, 0, played), seen)
         out = {"truncated": info["truncated"], "terminated": info["terminated"],

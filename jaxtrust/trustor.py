@@ -75,8 +75,8 @@ def pool_env(cfg, pool, model, with_belief: bool) -> tuple[PoolKitchen, PoolPara
         beta=jnp.full((len(members),), cfg.trustee.low_ability_beta, jnp.float32),
         probs=jnp.full((len(members),), 1.0 / len(members), jnp.float32), model=model)
     belief = belief_hooks(cfg) if with_belief else None
-    return PoolKitchen(NetPartners(net), belief), with_shaping(cfg, params,
-                                                               cfg.trustor.ppo.gamma)
+    env = PoolKitchen(NetPartners(net), belief, keep_potential=cfg.trustor.keep_potential)
+    return env, with_shaping(cfg, params, cfg.trustor.ppo.gamma)
 
 
 def with_shaping(cfg, params: PoolParams, gamma: float) -> PoolParams:

@@ -166,7 +166,8 @@ def partner_env(cfg, snaps, mep: bool) -> tuple[PoolKitchen, PoolParams]:
         greedy=jnp.full((m,), cfg.zsc.partner_greedy),
         beta=jnp.ones((m,), jnp.float32), probs=jnp.full((m,), 1.0 / m, jnp.float32),
         model=jnp.zeros(()))
-    return PoolKitchen(NetPartners(net)), with_shaping(cfg, params, learner_ppo(cfg).gamma)
+    return (PoolKitchen(NetPartners(net), keep_potential=cfg.trustor.keep_potential),
+            with_shaping(cfg, params, learner_ppo(cfg).gamma))
 
 
 def learner_ppo(cfg):

@@ -190,7 +190,7 @@ def test_potential_shaping_telescopes_to_minus_the_start_potential():
     shaped = params.replace(shaping=make_shaping(potential=2.0, gamma=1.0))
     env = PoolKitchen(RulePartners(partners.policy_table(("pass_lettuce",))))
 
-    def play(par):
+    def play(par, env=env):
         _, state = env.reset(jax.random.key(0), par)
         phi_start = solo_potential(state.env, p)
 
@@ -209,6 +209,14 @@ def test_potential_shaping_telescopes_to_minus_the_start_potential():
     # away from the episode's end each step's term is 2 * (Phi(s') - Phi(s))
     phis = np.concatenate([[float(phi_start)], np.asarray(phi)])
     np.testing.assert_allclose(extra[:-1], 2.0 * np.diff(phis)[:-1], atol=1e-4)
+    # annealed away (scale 0) the term is gone, unless the env keeps the potential
+    off = shaped.replace(shaping=shaped.shaping.replace(scale=jnp.float32(0.0)))
+    _, (r0, team0, _) = jax.jit(play)(off)
+    np.testing.assert_allclose(np.asarray(r0), np.asarray(team0))
+    kept = PoolKitchen(RulePartners(partners.policy_table(("pass_lettuce",))),
+                       keep_potential=True)
+    _, (r1, team1, _) = jax.jit(lambda par: play(par, kept))(off)
+    np.testing.assert_allclose(np.asarray(r1 - team1), extra, atol=1e-4)
 
 
 def test_own_credit_takes_the_partners_part_out_of_the_learners_reward():
