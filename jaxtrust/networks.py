@@ -54,18 +54,43 @@ def _dense(features: int, scale: float, name: str) -> nn.Dense:
 
 
 class MLP(nn.Module):
-    """Plain MLP trunk: hidden layers with orthogonal(sqrt 2) init; [..., D] -> [..., hidden[-1]]."""
+    """Plain MLP trunk: hidden layers with orthogonal(sqrt 2) init; [..., D] -> [..., hidden[-1]].
+    `tie_streams` = (stream width, pairs): the first layer's kernel starts with the rows
+    of each minus stream equal to its plus stream's (``tied_streams``)."""
 
     hidden: Sequence[int] = (256, 128, 64)
     activation: str = "tanh"
     prefix: str = "dense"
+    tie_streams: tuple[int, int] | None = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.activation]
         for i, h in enumerate(self.hidden):
-            x = act(_dense(h, np.sqrt(2.0), f"{self.prefix}_{i}")(x))
+            if i == 0 and self.tie_streams is not None:
+                layer = nn.Dense(h, kernel_init=tied_streams(orthogonal(np.sqrt(2.0)),
+                                                             *self.tie_streams),
+                                 bias_init=nn.initializers.zeros, name=f"{self.prefix}_{i}")
+            else:
+                layer = _dense(h, np.sqrt(2.0), f"{self.prefix}_{i}")
+            x = act(layer(x))
         return x
+
+
+def tied_streams(init, width: int, pairs: int):
+    """Kernel initializer over gated features [plus_1, minus_1, ..., plus_k, minus_k, rest]
+    (streams of `width` rows): `init`'s kernel with each minus stream's rows replaced by
+    its plus stream's, so that at initialisation the layer's output does not depend on
+    which gate of a pair is open."""
+
+    def f(key, shape, dtype=jnp.float32):
+        k = init(key, shape, dtype)
+        n = 2 * pairs * width
+        rows = k[:n].reshape(pairs, 2, width, shape[-1])
+        rows = rows.at[:, 1].set(rows[:, 0])
+        return k.at[:n].set(rows.reshape(n, shape[-1]))
+
+    return f
 
 
 class ActorCritic(nn.Module):
@@ -131,14 +156,16 @@ class ABIGatedActorCritic(nn.Module):
     activation: str = "tanh"  # of the heads (SB3's default); the backbone is ReLU (B.3)
     gating: str = "binary"
     gate_prior: str = "minus"
+    gate_init: str = "independent"  # "tied": the heads start blind to the gates (tied_streams)
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         feat = ABIGatedExtractor(tuple(self.backbone), self.gating, self.gate_prior,
                                  name="extractor")(obs)
-        pi = MLP(tuple(self.heads), self.activation, "pi", name="actor")(feat)
+        tie = (self.backbone[-1], 3) if self.gate_init == "tied" else None
+        pi = MLP(tuple(self.heads), self.activation, "pi", tie, name="actor")(feat)
         logits = _dense(self.num_actions, 0.01, "policy_head")(pi)
-        vf = MLP(tuple(self.heads), self.activation, "vf", name="critic")(feat)
+        vf = MLP(tuple(self.heads), self.activation, "vf", tie, name="critic")(feat)
         value = _dense(1, 1.0, "value_head")(vf)[..., 0]
         return logits, value
 
@@ -166,16 +193,18 @@ NETWORKS = ("mlp", "abi_gated", "abi_gated_continuous", "backbone_mlp")
 
 
 def make_network(name: str, num_actions: int, hidden: Sequence[int], activation: str,
-                 backbone: Sequence[int] = (64, 64), gate_prior: str = "minus") -> nn.Module:
+                 backbone: Sequence[int] = (64, 64), gate_prior: str = "minus",
+                 gate_init: str = "independent") -> nn.Module:
     """Build a registered network by name; `hidden` is the MLP trunk ("mlp") or the
     policy/value head sizes (the others, whose shared ReLU trunk is `backbone`);
-    `gate_prior`: the binary gates a signal of exactly 0.5 opens (ABIGatedExtractor)."""
+    `gate_prior`: the binary gates a signal of exactly 0.5 opens (ABIGatedExtractor);
+    `gate_init`: "tied" starts the gated heads' plus and minus streams equal."""
     if name == "mlp":
         return ActorCritic(num_actions=num_actions, hidden=tuple(hidden), activation=activation)
     if name in ("abi_gated", "abi_gated_continuous"):
         return ABIGatedActorCritic(num_actions, tuple(hidden), tuple(backbone), activation,
                                    "binary" if name == "abi_gated" else "continuous",
-                                   gate_prior)
+                                   gate_prior, gate_init)
     if name == "backbone_mlp":
         return BackboneActorCritic(num_actions, tuple(hidden), tuple(backbone), activation)
     raise ValueError(f"unknown network {name!r} (choose from {', '.join(NETWORKS)})")

@@ -44,6 +44,10 @@ class PPOConfig:
     # evidence) opens: "minus" (PAPER-NOTES: binary(v) = +1 only if v > 0.5) or "plus"
     # (v >= 0.5: an untested partner is gated as trustworthy; docs/RESULTS.md)
     gate_prior: str = "minus"
+    # abi_gated / abi_gated_continuous: "independent" (every weight drawn on its own) or
+    # "tied" (each minus stream's weights in the heads' first layer start equal to its
+    # plus stream's, so the gates start as a no-op; networks.tied_streams)
+    gate_init: str = "independent"
     total_steps: int = 4_100_000  # env steps summed over all envs (num_updates * batch_size)
     anneal_lr: bool = False
     clip_value: bool = False  # SB3 default clip_range_vf=None
@@ -59,6 +63,8 @@ class PPOConfig:
     def __post_init__(self):
         if self.gate_prior not in ("minus", "plus"):
             raise ValueError(f"gate_prior must be 'minus' or 'plus', not {self.gate_prior!r}")
+        if self.gate_init not in ("independent", "tied"):
+            raise ValueError(f"gate_init must be 'independent' or 'tied', not {self.gate_init!r}")
         if self.batch_size % self.num_minibatches:
             raise ValueError(f"batch_size {self.batch_size} % num_minibatches {self.num_minibatches} != 0")
         if self.num_updates < 1:
@@ -282,7 +288,7 @@ def make_update(cfg: PPOConfig, env: Any, apply_fn: Callable, tx: optax.Gradient
 def network_of(cfg: PPOConfig, num_actions: int):
     """The flax module a PPOConfig names."""
     return make_network(cfg.network, num_actions, cfg.hidden, cfg.activation, cfg.backbone,
-                        cfg.gate_prior)
+                        cfg.gate_prior, cfg.gate_init)
 
 
 def init_agent_params(network, key: jax.Array, num_agents: int, obs_dim: int):

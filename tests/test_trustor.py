@@ -255,3 +255,21 @@ def test_bench_coplay_refuses_bad_input_before_compiling(tmp_path, capsys):
     assert bench.main(["coplay", "--run", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "--seeds must be at least 1" in err and "not a run directory" in err
+
+
+def test_tied_gate_init_starts_the_heads_blind_to_the_gates():
+    net = make_network("abi_gated", 11, (128, 64), "tanh")
+    tied = make_network("abi_gated", 11, (128, 64), "tanh", gate_init="tied")
+    x = _obs(0.5, 0.5, 0.5)
+    p, pt = net.init(jax.random.key(0), x), tied.init(jax.random.key(0), x)
+    for head, layer in (("actor", "pi_0"), ("critic", "vf_0")):
+        k, kt = p["params"][head][layer]["kernel"], pt["params"][head][layer]["kernel"]
+        for s in range(3):  # minus rows equal plus rows only with the tied init
+            plus, minus = slice(128 * s, 128 * s + 64), slice(128 * s + 64, 128 * s + 128)
+            np.testing.assert_array_equal(kt[minus], kt[plus])
+            assert not np.allclose(k[minus], k[plus])
+    # a signal just below and just above 0.5 flips all three gates: the tied heads barely
+    # notice (only the raw signals differ, by 0.02), the independent ones do
+    lo, hi = _obs(0.49, 0.49, 0.49), _obs(0.51, 0.51, 0.51)
+    d = lambda n, q: float(jnp.abs(n.apply(q, lo)[0] - n.apply(q, hi)[0]).max())  # noqa: E731
+    assert d(tied, pt) < 0.01 * d(net, p)
