@@ -227,7 +227,7 @@ class PoolKitchen:
         if sh is not None:
             ev = self.game.learner_events(info)
             extra = jnp.sum(sh.bonus * ev * (1.0 - seen))
-            kept = 0.0
+            kept = 0.0  # the potential term when keep_potential (not scaled)
             if self.game.potential is not None:  # Phi = 0 after the episode's last step
                 phi0 = self.game.potential(state.env, params.env)
                 phi1 = jnp.where(done, 0.0, self.game.potential(env_state, params.env))
@@ -238,9 +238,7 @@ class PoolKitchen:
                     extra = extra + term
             if self.game.partner_credit is not None:
                 extra = extra - sh.partner * self.game.partner_credit(info)
-            own = own + sh.scale * extra
-            if self.keep_potential:
-                own = own + kept
+            own = own + sh.scale * extra + kept
             seen = jnp.where(done, 0.0, jnp.maximum(seen, ev))
         new = PoolState(env_state, obs[1], member, b, sig, jnp.where(switch, 0, played), seen)
         out = {"truncated": info["truncated"], "terminated": info["terminated"],

@@ -43,11 +43,13 @@ def orthogonal(scale: float = 1.0):
     return init
 
 
-def _dense(features: int, scale: float, name: str) -> nn.Dense:
-    """Dense layer with orthogonal(scale) kernel and zero bias (SB3/PureJaxRL init)."""
+def _dense(features: int, scale: float, name: str, wrap=None) -> nn.Dense:
+    """Dense layer with orthogonal(scale) kernel (passed through `wrap`, an initializer
+    transform, if given) and zero bias (SB3/PureJaxRL init)."""
+    init = orthogonal(scale)
     return nn.Dense(
         features,
-        kernel_init=orthogonal(scale),
+        kernel_init=init if wrap is None else wrap(init),
         bias_init=nn.initializers.zeros,
         name=name,
     )
@@ -67,13 +69,9 @@ class MLP(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.activation]
         for i, h in enumerate(self.hidden):
-            if i == 0 and self.tie_streams is not None:
-                layer = nn.Dense(h, kernel_init=tied_streams(orthogonal(np.sqrt(2.0)),
-                                                             *self.tie_streams),
-                                 bias_init=nn.initializers.zeros, name=f"{self.prefix}_{i}")
-            else:
-                layer = _dense(h, np.sqrt(2.0), f"{self.prefix}_{i}")
-            x = act(layer(x))
+            tie = self.tie_streams if i == 0 else None
+            wrap = None if tie is None else (lambda init: tied_streams(init, *tie))  # noqa: B023
+            x = act(_dense(h, np.sqrt(2.0), f"{self.prefix}_{i}", wrap)(x))
         return x
 
 
