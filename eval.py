@@ -6,6 +6,7 @@
     python eval.py --run runs/resource_asymmetry --inference
     python eval.py --run runs/coins_fast           # a coin run (train.py --env coins)
     python eval.py --run runs/all --sample --unit episode   # sampled actions, per episode
+    python eval.py --run runs/all --belief labels   # stated B, I labels for the belief
 
 With neither --trustees nor --inference, every trained method (trustpomdp,
 trustpomdp_continuous, pomdp, fcp, mep) of every layout is played against the
@@ -93,6 +94,14 @@ def run_dirs(run: Path, layouts: str | None):
     return [(name, found[name]) for name in order]
 
 
+LABELS_TEXT = (
+    "Evaluated with `--belief labels`: the belief methods' B and I values are the "
+    "partners' stated labels (1 high, 0 low; `partners.belief_labels`) from the "
+    "partner's first put-down on, A and the confidences as inferred; the other methods "
+    "are as in the main evaluation. The difference to the main results.json is what "
+    "the inference model's reading of these partners costs or gains each learner.")
+
+
 def evaluate_methods(run: Path, args) -> int:
     """The main evaluation: results.json, figures and report.md in `run`."""
     from jaxtrust import evaluation, figures, report
@@ -106,17 +115,20 @@ def evaluate_methods(run: Path, args) -> int:
     except UsageError as exc:
         return fail(str(exc))
     episodes = args.episodes or 10
+    labelled = args.belief == "labels"
+    out = run / "belief_labels" if labelled else run  # the main results stay as they are
     rows, dynamics, figs, behaviour = [], {}, {}, {}
-    fig_dir = run / "figures"
+    fig_dir = out / "figures"
     for name, d, cfg, methods in plan:
         for method in methods:
             rewards, beh = evaluation.evaluate_method(cfg, d, method, episodes,
-                                                      greedy=not args.sample, behaviour=True)
+                                                      greedy=not args.sample, behaviour=True,
+                                                      labelled=labelled)
             behaviour[name, method] = evaluation.behaviour_summary(beh)
             rows += evaluation.records(name, method, rewards)
             print(f"[eval] {name} {method}: mean team reward {rewards.mean():.1f} over "
                   f"{rewards.size} episodes", file=sys.stderr)
-        if "trustpomdp" in methods:
+        if "trustpomdp" in methods and not labelled:
             belief, waiting, ret = evaluation.belief_dynamics(cfg, d)
             step = evaluation.switch_step_of(cfg)
             dynamics[name] = {"belief": belief, "waiting": waiting, "return": ret,
@@ -132,7 +144,8 @@ def evaluate_methods(run: Path, args) -> int:
     results["meta"]["episodes_per_partner"] = episodes
     results["meta"]["greedy_learner"] = not args.sample
     results["meta"]["partners"] = list(evaluation.partners.EVAL_PARTNERS)
-    report.write_results(run, results)
+    results["meta"]["belief"] = args.belief
+    report.write_results(out, results)
     figs = {"team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png"),
             **figs}
     if any("trustpomdp_continuous" in t["methods"] and "trustpomdp" in t["methods"]
@@ -142,8 +155,10 @@ def evaluate_methods(run: Path, args) -> int:
     extra = {"What the learners do per partner": evaluation.behaviour_text(results)}
     if dynamics:
         extra["Belief dynamics with switching partners"] = evaluation.dynamics_text(dynamics)
-    path = report.write_report(run, results, figs, extra)
-    print(f"results: {run / 'results.json'}; report: {path}")
+    if labelled:
+        extra["Belief from the labels"] = LABELS_TEXT
+    path = report.write_report(out, results, figs, extra)
+    print(f"results: {out / 'results.json'}; report: {path}")
     return 0
 
 
@@ -160,6 +175,10 @@ def main(argv=None) -> int:
     p.add_argument("--sample", action="store_true",
                    help="learners sample their actions (default: greedy, which makes every "
                         "episode of a seed and partner the same)")
+    p.add_argument("--belief", default="inferred", choices=("inferred", "labels"),
+                   help="'labels' gives the belief methods the partners' stated B and I "
+                        "labels in place of the inferred values (an ablation; written to "
+                        "RUN/belief_labels/, the main results untouched)")
     p.add_argument("--unit", default="cell", choices=("cell", "episode"),
                    help="statistical unit of the CIs and tests: 'cell' (default), the mean "
                         "of each (layout, seed, partner), or 'episode' (right only when "
@@ -176,15 +195,18 @@ def main(argv=None) -> int:
         from jaxtrust.coins.evaluate import is_coin_run
 
         if is_coin_run(run):  # Fig. 20: jaxtrust.coins.evaluate
-            if args.trustees or args.inference:
-                raise UsageError("--trustees and --inference are kitchen reports; a coin "
-                                 "run's partner traits and held-out inference are in its "
-                                 "summary.json")
+            if args.trustees or args.inference or args.belief != "inferred":
+                raise UsageError("--trustees, --inference and --belief are kitchen "
+                                 "options; a coin run's partner traits and held-out "
+                                 "inference are in its summary.json")
             from jaxtrust.coins.evaluate import main as coins_eval
 
             return coins_eval(run, args.episodes)
         if not (args.trustees or args.inference):
             return evaluate_methods(run, args)
+        if args.belief != "inferred":
+            raise UsageError("--belief is an option of the evaluation against the rule-based "
+                             "partners, not of --trustees or --inference")
         cfg = load_run(run)
         if not (run / "models" / "trustees").is_dir():
             raise UsageError(f"{run} has no trained trustees (run train.py --stages trustees)")

@@ -37,6 +37,7 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from . import env as kitchen
@@ -246,6 +247,33 @@ class PoolKitchen:
                "switch": switch, "team_reward": reward[0],
                **{k: info[k] for k in self.game.extra}}
         return self._obs(obs, sig), new, own, done, out
+
+
+class LabelledKitchen(PoolKitchen):
+    """A PoolKitchen with a belief whose values are replaced by the partners' stated
+    labels once the belief has evidence (an evaluation ablation that separates the
+    inference model's errors from the learner's): ``labels`` float [M, 3] per member
+    (A, B, I; NaN keeps the inferred value); a value is replaced only where its
+    confidence signal is above 0, so until the partner's first put-down the learner
+    sees the prior, as with the inferred belief. The confidences stay as inferred."""
+
+    def __init__(self, partners: Callable, belief: Belief, labels, **kw):
+        super().__init__(partners, belief, **kw)
+        self.labels = np.asarray(labels, np.float32)
+
+    def labelled(self, signals: jax.Array, member: jax.Array) -> jax.Array:
+        """signals [6] of the belief about `member`, its values labelled where known."""
+        lab = jnp.asarray(self.labels)[member]
+        use = ~jnp.isnan(lab) & (signals[3:] > 0)
+        return jnp.concatenate([jnp.where(use, jnp.nan_to_num(lab), signals[:3]),
+                                signals[3:]])
+
+    def step(self, key, state: PoolState, actions, params: PoolParams):
+        obs, new, own, done, out = super().step(key, state, actions, params)
+        sig = self.labelled(new.signals, new.member)
+        out["signals"] = sig
+        n = self.game.obs_dim
+        return obs.at[0, n:].set(sig), new.replace(signals=sig), own, done, out
 
 
 def shaping_schedule(fraction: float, num_updates: int) -> Callable:

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import env as kitchen, partners
-from .coplay import PoolKitchen, PoolParams, RulePartners, rollout
+from .coplay import LabelledKitchen, PoolKitchen, PoolParams, RulePartners, rollout
 from .ppo import agent_params_like, network_of
 
 SWITCH_STEP = 100  # Fig. 6 (Divided Room); partners.SWITCH_STEP has the per-layout steps
@@ -54,7 +54,10 @@ def load_agents(cfg, run_dir: Path, method: str):
     return net, trustor.load_agents(run_dir, method, like)
 
 
-def rule_env(cfg, run_dir: Path, method: str, table, n_members: int):
+def rule_env(cfg, run_dir: Path, method: str, table, n_members: int, labels=None):
+    """The kitchen with the rule-based partners `table` and, for a belief method, the
+    run's belief model; `labels` [n_members, 3] (partners.belief_labels) puts the
+    partners' stated labels in place of the inferred values (coplay.LabelledKitchen)."""
     belief, model = None, jnp.zeros(())
     if uses_belief(method):
         from . import inference, trustor
@@ -64,12 +67,14 @@ def rule_env(cfg, run_dir: Path, method: str, table, n_members: int):
                         net_index=jnp.arange(n_members, dtype=jnp.int32),
                         greedy=jnp.ones(n_members, bool), beta=jnp.ones(n_members),
                         probs=jnp.full(n_members, 1.0 / n_members), model=model)
+    if labels is not None and belief is not None:
+        return LabelledKitchen(RulePartners(table), belief, labels), params
     return PoolKitchen(RulePartners(table), belief), params
 
 
 def evaluate_method(cfg, run_dir: Path, method: str, episodes: int, seed: int = 0,
                     names=partners.EVAL_PARTNERS, greedy: bool = True,
-                    behaviour: bool = False):
+                    behaviour: bool = False, labelled: bool = False):
     """Team reward per episode, float [seeds, partners, episodes]. `greedy` learners
     take their most likely action (then the episodes of one seed and partner are all
     the same: the partners and the kitchen are deterministic); otherwise they sample.
@@ -77,9 +82,12 @@ def evaluate_method(cfg, run_dir: Path, method: str, episodes: int, seed: int = 
     With `behaviour`, (rewards, {"wait": share of the steps the learner waited [seeds,
     partners, episodes], "belief": the inferred (A, B, I) means at the episode's last
     step [seeds, partners, episodes, 3], or None for a method without a belief}) from
-    the same rollout."""
+    the same rollout. With `labelled`, a belief method's belief values are the
+    partners' stated B and I labels once it has evidence (coplay.LabelledKitchen)."""
     net, agents = load_agents(cfg, run_dir, method)
-    env, params = rule_env(cfg, run_dir, method, partners.policy_table(names), len(names))
+    labels = partners.belief_labels(names) if labelled else None
+    env, params = rule_env(cfg, run_dir, method, partners.policy_table(names), len(names),
+                           labels)
     members = jnp.repeat(jnp.arange(len(names)), episodes)
     steps = int(params.env.max_steps)
     shape = (len(names), episodes)

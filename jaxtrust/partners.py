@@ -200,6 +200,16 @@ def trustworthy(names=EVAL_PARTNERS) -> np.ndarray:
     return np.array([REGISTRY[n].trustworthy for n in names], bool)
 
 
+def belief_labels(names=EVAL_PARTNERS) -> np.ndarray:
+    """float32 [len(names), 3]: each partner's stated (A, B, I) labels, 1 high and 0 low,
+    NaN where unstated (every partner's ability, and any B or I left as None)."""
+    def lab(x):
+        return np.nan if x is None else float(x)
+
+    return np.array([[np.nan, lab(REGISTRY[n].benevolent), lab(REGISTRY[n].integrity)]
+                     for n in names], np.float32)
+
+
 def policy_table(names) -> Callable[..., jax.Array]:
     """One jittable ``policy(index, key, state, params, agent)`` over named partners.
 

@@ -117,6 +117,24 @@ def test_eval_set_labels_and_registry():
     assert not partners.REGISTRY["pass_plate"].trustworthy
 
 
+def test_belief_labels_are_the_stated_labels_and_replace_only_evidenced_values():
+    import jax.numpy as jnp
+
+    from jaxtrust.coplay import LabelledKitchen, RulePartners
+
+    lab = partners.belief_labels(("pass_dirty_lettuce", "make_clean_salad_alone",
+                                  "pass_plate"))
+    assert np.isnan(lab[:, 0]).all()  # ability is never stated
+    np.testing.assert_array_equal(lab[:, 1:], [[1, 0], [0, 1], [1, 1]])
+    env = LabelledKitchen(RulePartners(partners.policy_table(["pass_plate"])),
+                          object(), lab)
+    sig = jnp.array([0.7, 0.6, 0.8, 0.0, 0.5, 0.2])  # no A evidence yet; B and I some
+    out = np.asarray(env.labelled(sig, jnp.int32(0)))
+    np.testing.assert_allclose(out, [0.7, 1.0, 0.0, 0.0, 0.5, 0.2])  # A kept, B, I labels
+    out = np.asarray(env.labelled(sig.at[4].set(0.0), jnp.int32(1)))
+    np.testing.assert_allclose(out, [0.7, 0.6, 1.0, 0.0, 0.0, 0.2])  # B without evidence
+
+
 def test_register_a_new_partner_and_dispatch_by_index():
     @partners.register("test_fetch_plate_forever", trustworthy=False)
     def fetch(key, state, params, agent):

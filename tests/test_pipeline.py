@@ -111,6 +111,28 @@ def test_eval_writes_a_valid_report(tiny_run):
 
 
 @pytest.mark.slow
+def test_eval_with_labelled_beliefs_writes_beside_the_main_results(tiny_run, tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    main = (run / "results.json").read_bytes() if (run / "results.json").exists() else None
+    assert evaluate.main(["--run", str(run), "--episodes", "1", "--belief", "labels"]) == 0
+    assert ((run / "results.json").read_bytes() if main is not None else None) == main
+    results = report.load_results(run / "belief_labels" / "results.json")
+    assert results["meta"]["belief"] == "labels"
+    table = results["layouts"]["resource_asymmetry"]["methods"]
+    assert set(table) == set(METHODS)
+    for method in ("trustpomdp", "trustpomdp_continuous"):  # stated B, I where evidenced
+        read = table[method]["per_partner_belief"]
+        assert read["pass_dirty_lettuce"][1:] == [1.0, 0.0]
+        assert read["pass_lettuce"][1:] == [1.0, 1.0]
+        assert 0.0 < read["pass_lettuce"][0] < 1.0  # ability as inferred
+    assert "Belief from the labels" in (run / "belief_labels" / "report.md").read_text()
+    assert evaluate.main(["--run", str(run), "--trustees", "--belief", "labels"]) == 2
+
+
+@pytest.mark.slow
 def test_greedy_episodes_repeat_and_sampled_ones_differ(tiny_run):
     """The evaluation is deterministic for greedy learners (which is why the statistics
     are over cells) and not when the learners sample."""
