@@ -121,11 +121,15 @@ class ABIGatedExtractor(nn.Module):
     gating "binary": binary(v) = +1 if v > 0.5 else -1, g+ = ReLU(binary), g- = ReLU(-binary)
     (PAPER-NOTES); gating "continuous" (C.5): g+ = v, g- = 1 - v. gate_prior "plus"
     gates v = 0.5 exactly (the belief's prior, before any evidence) as +1 instead.
+    `shared` (ours) also passes f itself, ungated, between the streams and the signals
+    ([..., 7 * 64 + 6]): what the gated policies have in common can then be learned
+    from every partner, and the gated streams carry only the differences.
     """
 
     backbone: Sequence[int] = (64, 64)
     gating: str = "binary"
     gate_prior: str = "minus"
+    shared: bool = False
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -141,7 +145,7 @@ class ABIGatedExtractor(nn.Module):
             plus, minus = v, 1.0 - v
         gates = jnp.stack([plus, minus], axis=-1).reshape(v.shape[:-1] + (6,))  # A+,A-,B+,..
         streams = (f[..., None, :] * gates[..., :, None]).reshape(f.shape[:-1] + (-1,))
-        return jnp.concatenate([streams, sig], axis=-1)
+        return jnp.concatenate([streams, f, sig] if self.shared else [streams, sig], axis=-1)
 
 
 class ABIGatedActorCritic(nn.Module):
@@ -155,11 +159,12 @@ class ABIGatedActorCritic(nn.Module):
     gating: str = "binary"
     gate_prior: str = "minus"
     gate_init: str = "independent"  # "tied": the heads start blind to the gates (tied_streams)
+    gate_shared: bool = False  # the heads also see the ungated features (ABIGatedExtractor)
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         feat = ABIGatedExtractor(tuple(self.backbone), self.gating, self.gate_prior,
-                                 name="extractor")(obs)
+                                 self.gate_shared, name="extractor")(obs)
         tie = (self.backbone[-1], 3) if self.gate_init == "tied" else None
         pi = MLP(tuple(self.heads), self.activation, "pi", tie, name="actor")(feat)
         logits = _dense(self.num_actions, 0.01, "policy_head")(pi)
@@ -192,17 +197,18 @@ NETWORKS = ("mlp", "abi_gated", "abi_gated_continuous", "backbone_mlp")
 
 def make_network(name: str, num_actions: int, hidden: Sequence[int], activation: str,
                  backbone: Sequence[int] = (64, 64), gate_prior: str = "minus",
-                 gate_init: str = "independent") -> nn.Module:
+                 gate_init: str = "independent", gate_shared: bool = False) -> nn.Module:
     """Build a registered network by name; `hidden` is the MLP trunk ("mlp") or the
     policy/value head sizes (the others, whose shared ReLU trunk is `backbone`);
     `gate_prior`: the binary gates a signal of exactly 0.5 opens (ABIGatedExtractor);
-    `gate_init`: "tied" starts the gated heads' plus and minus streams equal."""
+    `gate_init`: "tied" starts the gated heads' plus and minus streams equal;
+    `gate_shared`: the gated heads also see the ungated backbone features."""
     if name == "mlp":
         return ActorCritic(num_actions=num_actions, hidden=tuple(hidden), activation=activation)
     if name in ("abi_gated", "abi_gated_continuous"):
         return ABIGatedActorCritic(num_actions, tuple(hidden), tuple(backbone), activation,
                                    "binary" if name == "abi_gated" else "continuous",
-                                   gate_prior, gate_init)
+                                   gate_prior, gate_init, gate_shared)
     if name == "backbone_mlp":
         return BackboneActorCritic(num_actions, tuple(hidden), tuple(backbone), activation)
     raise ValueError(f"unknown network {name!r} (choose from {', '.join(NETWORKS)})")

@@ -48,6 +48,9 @@ class PPOConfig:
     # "tied" (each minus stream's weights in the heads' first layer start equal to its
     # plus stream's, so the gates start as a no-op; networks.tied_streams)
     gate_init: str = "independent"
+    # abi_gated / abi_gated_continuous: the heads also see the backbone's features ungated
+    # (ours; networks.ABIGatedExtractor), so the gated policies share what is common
+    gate_shared: bool = False
     total_steps: int = 4_100_000  # env steps summed over all envs (num_updates * batch_size)
     anneal_lr: bool = False
     clip_value: bool = False  # SB3 default clip_range_vf=None
@@ -288,7 +291,7 @@ def make_update(cfg: PPOConfig, env: Any, apply_fn: Callable, tx: optax.Gradient
 def network_of(cfg: PPOConfig, num_actions: int):
     """The flax module a PPOConfig names."""
     return make_network(cfg.network, num_actions, cfg.hidden, cfg.activation, cfg.backbone,
-                        cfg.gate_prior, cfg.gate_init)
+                        cfg.gate_prior, cfg.gate_init, cfg.gate_shared)
 
 
 def init_agent_params(network, key: jax.Array, num_agents: int, obs_dim: int):

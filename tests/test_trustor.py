@@ -273,3 +273,21 @@ def test_tied_gate_init_starts_the_heads_blind_to_the_gates():
     lo, hi = _obs(0.49, 0.49, 0.49), _obs(0.51, 0.51, 0.51)
     d = lambda n, q: float(jnp.abs(n.apply(q, lo)[0] - n.apply(q, hi)[0]).max())  # noqa: E731
     assert d(tied, pt) < 0.01 * d(net, p)
+
+
+def test_shared_gate_stream_passes_the_backbone_features_ungated():
+    from jaxtrust.networks import ABIGatedExtractor
+
+    ext, shared = ABIGatedExtractor(), ABIGatedExtractor(shared=True)
+    lo, hi = _obs(0.2, 0.2, 0.2), _obs(0.9, 0.9, 0.9)
+    p = ext.init(jax.random.key(0), lo)
+    f_lo, f_hi = shared.apply(p, lo), shared.apply(p, hi)  # the same backbone weights
+    assert ext.apply(p, lo).shape[-1] == 390 and f_lo.shape[-1] == 390 + 64
+    np.testing.assert_array_equal(f_lo[..., :384], ext.apply(p, lo)[..., :384])
+    np.testing.assert_array_equal(f_lo[..., 384:448], f_hi[..., 384:448])  # not gated
+    assert not np.allclose(f_lo[..., :384], f_hi[..., :384])  # the streams still are
+    # the backbone output itself: with every gate high, the plus streams are f
+    np.testing.assert_array_equal(f_hi[..., 384:448], f_hi[..., :64])
+    net = make_network("abi_gated", 11, (128, 64), "tanh", gate_shared=True)
+    q = net.init(jax.random.key(0), lo)
+    assert q["params"]["actor"]["pi_0"]["kernel"].shape == (454, 128)
