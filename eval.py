@@ -104,7 +104,7 @@ LABELS_TEXT = (
 
 def evaluate_methods(run: Path, args) -> int:
     """The main evaluation: results.json, figures and report.md in `run`."""
-    from jaxtrust import evaluation, figures, report
+    from jaxtrust import checkpoint, evaluation, figures, report
     from jaxtrust.cli import UsageError, fail, load_run
 
     try:
@@ -121,9 +121,12 @@ def evaluate_methods(run: Path, args) -> int:
     fig_dir = out / "figures"
     for name, d, cfg, methods in plan:
         for method in methods:
-            rewards, beh = evaluation.evaluate_method(cfg, d, method, episodes,
-                                                      greedy=not args.sample, behaviour=True,
-                                                      labelled=labelled)
+            try:
+                rewards, beh = evaluation.evaluate_method(cfg, d, method, episodes,
+                                                          greedy=not args.sample,
+                                                          behaviour=True, labelled=labelled)
+            except checkpoint.CheckpointMismatch as exc:  # nothing has been written yet
+                return fail(f"the {method} model of {d}: {exc}")
             behaviour[name, method] = evaluation.behaviour_summary(beh)
             rows += evaluation.records(name, method, rewards)
             print(f"[eval] {name} {method}: mean team reward {rewards.mean():.1f} over "

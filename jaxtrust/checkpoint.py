@@ -18,6 +18,11 @@ _STEP_METADATA = "_CHECKPOINT_METADATA"  # orbax writes it inside the tmp dir be
 _MANAGERS: dict[tuple[str, int | None], ocp.CheckpointManager] = {}
 
 
+class CheckpointMismatch(ValueError):
+    """A stored checkpoint whose arrays do not fit the structure asked for (a model
+    trained under another config than the run's config.json describes)."""
+
+
 @contextlib.contextmanager
 def _quiet():
     """Silence orbax/absl INFO/WARNING logging for the duration of a call."""
@@ -87,6 +92,28 @@ def latest_step(directory: str) -> int | None:
     return steps[-1] if steps else None
 
 
+def _check_shapes(directory, step: int, target) -> None:
+    """CheckpointMismatch, before orbax starts reading, where the stored arrays' shapes
+    are not those of `target` (compared as sorted lists: the trees' key orders differ)."""
+    path = os.path.abspath(os.path.join(str(directory), str(int(step)), "default"))
+    if not os.path.isdir(path):
+        return  # orbax says what is missing
+    with _quiet():
+        meta = ocp.StandardCheckpointer().metadata(path)
+    tree = getattr(getattr(meta, "item_metadata", None), "tree", None)
+    if tree is None:
+        return
+    stored = sorted(tuple(getattr(x, "shape", ())) for x in jax.tree.leaves(tree))
+    wanted = sorted(tuple(x.shape) for x in jax.tree.leaves(target))
+    if stored != wanted:
+        extra = sorted(set(stored) - set(wanted))[:2]
+        missing = sorted(set(wanted) - set(stored))[:2]
+        raise CheckpointMismatch(
+            f"{directory} (step {step}) does not match what its run's config builds: "
+            f"{len(stored)} stored arrays against {len(wanted)} asked for; stored shapes "
+            f"{extra} where {missing} are expected")
+
+
 def restore(directory: str, step: int, like: Any) -> Any:
     """Restore checkpoint `step` into the structure, dtypes and key impls of `like` (bit-identical)."""
 
@@ -101,10 +128,17 @@ def restore(directory: str, step: int, like: Any) -> Any:
         return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=here)
 
     target = jax.tree.map(abstract, like)
+    _check_shapes(directory, step, target)
     mgr = _manager(directory)
     with _quiet():
         mgr.reload()
-        raw = mgr.restore(int(step), args=ocp.args.StandardRestore(target))
+        try:
+            raw = mgr.restore(int(step), args=ocp.args.StandardRestore(target))
+        except ValueError as exc:  # orbax: a shape or tree that does not match
+            text = str(exc).strip() or type(exc).__name__
+            first = text.splitlines()[0].split(". ")[0]  # orbax's hints that follow do not apply
+            raise CheckpointMismatch(f"{directory} (step {step}) does not match what its "
+                                     f"run's config builds: {first}") from None
 
     def finish(r, x):
         # orbax returns device-committed arrays, which would make jitted fns recompile:

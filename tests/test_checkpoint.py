@@ -93,3 +93,11 @@ def test_write_json_atomic(tmp_path):
     checkpoint.write_json(path, {"a": 2})
     assert json.loads(path.read_text()) == {"a": 2}
     assert os.listdir(path.parent) == ["m.json"]  # no tmp leftovers
+
+
+def test_restore_into_another_shape_names_the_checkpoint(tmp_path):
+    checkpoint.save(tmp_path, 0, {"w": np.zeros((3, 4), np.float32)})
+    with pytest.raises(checkpoint.CheckpointMismatch, match=r"step 0\) does not match"):
+        checkpoint.restore(tmp_path, 0, {"w": np.zeros((3, 5), np.float32)})
+    ok = checkpoint.restore(tmp_path, 0, {"w": np.ones((3, 4), np.float32)})
+    np.testing.assert_array_equal(ok["w"], np.zeros((3, 4)))

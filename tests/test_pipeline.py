@@ -111,7 +111,8 @@ def test_eval_writes_a_valid_report(tiny_run):
 
 
 @pytest.mark.slow
-def test_eval_with_labelled_beliefs_writes_beside_the_main_results(tiny_run, tmp_path):
+def test_eval_with_labelled_beliefs_writes_beside_the_main_results(tiny_run, tmp_path,
+                                                                      capsys):
     import shutil
 
     run = tmp_path / "run"
@@ -130,6 +131,14 @@ def test_eval_with_labelled_beliefs_writes_beside_the_main_results(tiny_run, tmp
         assert 0.0 < read["pass_lettuce"][0] < 1.0  # ability as inferred
     assert "Belief from the labels" in (run / "belief_labels" / "report.md").read_text()
     assert evaluate.main(["--run", str(run), "--trustees", "--belief", "labels"]) == 2
+    # a config that builds another network than the stored models: one message, exit 2
+    before = (run / "belief_labels" / "results.json").read_bytes()
+    cfg = json.loads((run / "config.json").read_text())
+    cfg["trustor"]["ppo"]["gate_shared"] = True
+    (run / "config.json").write_text(json.dumps(cfg))
+    assert evaluate.main(["--run", str(run), "--belief", "labels"]) == 2
+    assert "does not match what its run's config builds" in capsys.readouterr().err
+    assert (run / "belief_labels" / "results.json").read_bytes() == before
 
 
 @pytest.mark.slow
