@@ -131,12 +131,19 @@ class TrustorConfig:
     # potential-based, so it leaves the optimal policies as they are; Ng et al. 1999);
     # the bonus and the own credit still anneal. Every co-play, FCP and MEP learner alike
     keep_potential: bool = False
+    # share of the training steps at which the belief learners see random belief values
+    # (uniform in [0, 1], per dimension; the confidences as inferred) in place of the
+    # inferred ones, so that every gate configuration meets every partner
+    # (coplay.NoisyGateKitchen); 0 = off. Training only: evaluation sees the belief
+    gate_noise: float = 0.0
 
     def __post_init__(self):
         if (self.solo_bonus < 0 or self.solo_potential < 0
                 or not 0 <= self.own_credit <= 1 or not 0 < self.solo_bonus_fraction <= 1):
             raise ValueError("solo_bonus and solo_potential must be >= 0, own_credit in "
                              "[0, 1] and solo_bonus_fraction in (0, 1]")
+        if not 0 <= self.gate_noise < 1:
+            raise ValueError(f"gate_noise must be in [0, 1), not {self.gate_noise}")
 
 
 @dataclass(frozen=True)

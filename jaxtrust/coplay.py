@@ -276,6 +276,27 @@ class LabelledKitchen(PoolKitchen):
         return obs.at[0, n:].set(sig), new.replace(signals=sig), own, done, out
 
 
+class NoisyGateKitchen(PoolKitchen):
+    """A PoolKitchen whose learner, at a share `noise` of its steps (drawn per step),
+    sees random belief values (uniform in [0, 1] per dimension) in its observation in
+    place of the inferred ones; the belief itself, its confidences and the partners are
+    as in PoolKitchen. A training regulariser: each gate configuration of the gated
+    network then meets every partner (docs/RESULTS.md)."""
+
+    def __init__(self, partners: Callable, belief: Belief, noise: float, **kw):
+        super().__init__(partners, belief, **kw)
+        self.noise = float(noise)
+
+    def step(self, key, state: PoolState, actions, params: PoolParams):
+        obs, new, own, done, out = super().step(key, state, actions, params)
+        # the kitchen and the partners draw from `key` exactly as without the noise
+        k_use, k_val = jax.random.split(jax.random.fold_in(key, 0x6A7E))
+        n = self.game.obs_dim
+        use = jax.random.uniform(k_use) < self.noise
+        vals = jnp.where(use, jax.random.uniform(k_val, (3,)), obs[0, n:n + 3])
+        return obs.at[0, n:n + 3].set(vals), new, own, done, out
+
+
 def shaping_schedule(fraction: float, num_updates: int) -> Callable:
     """``ppo.make_train`` schedule: Shaping.scale falls linearly from 1 to 0 over the first
     ``fraction`` of the updates and stays 0 after (Carroll et al. 2019's shaping horizon)."""

@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import checkpoint, env as kitchen, population, trustees
-from .coplay import (Belief, NetPartners, PoolKitchen, PoolParams, make_shaping, rollout,
-                     shaping_schedule)
+from .coplay import (Belief, NetPartners, NoisyGateKitchen, PoolKitchen, PoolParams,
+                     make_shaping, rollout, shaping_schedule)
 from .devices import jit_over_seeds, seed_devices
 from .ppo import RunnerState, make_train, network_of
 from .runner import digest, run_stage
@@ -75,7 +75,11 @@ def pool_env(cfg, pool, model, with_belief: bool) -> tuple[PoolKitchen, PoolPara
         beta=jnp.full((len(members),), cfg.trustee.low_ability_beta, jnp.float32),
         probs=jnp.full((len(members),), 1.0 / len(members), jnp.float32), model=model)
     belief = belief_hooks(cfg) if with_belief else None
-    env = PoolKitchen(NetPartners(net), belief, keep_potential=cfg.trustor.keep_potential)
+    if with_belief and cfg.trustor.gate_noise > 0:
+        env = NoisyGateKitchen(NetPartners(net), belief, cfg.trustor.gate_noise,
+                               keep_potential=cfg.trustor.keep_potential)
+    else:
+        env = PoolKitchen(NetPartners(net), belief, keep_potential=cfg.trustor.keep_potential)
     return env, with_shaping(cfg, params, cfg.trustor.ppo.gamma)
 
 
@@ -170,6 +174,8 @@ def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp
                                lambda m: describe(m, horizon), log)
     agents = carry.agents.params  # [seeds, 1, ...]
     save_agents(run_dir, method, agents)
+    if isinstance(env, NoisyGateKitchen):  # the summary plays the belief as it is
+        env = PoolKitchen(env.partners, env.belief, keep_potential=env.keep_potential)
     rets = population_returns(cfg, method, env, without_shaping(params), agents,
                               cfg.trustor.eval_episodes)
     names = [mm.name for mm in population.members()]

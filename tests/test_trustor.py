@@ -291,3 +291,39 @@ def test_shared_gate_stream_passes_the_backbone_features_ungated():
     net = make_network("abi_gated", 11, (128, 64), "tanh", gate_shared=True)
     q = net.init(jax.random.key(0), lo)
     assert q["params"]["actor"]["pi_0"]["kernel"].shape == (454, 128)
+
+
+def test_gate_noise_replaces_only_the_belief_values_at_its_share_of_steps():
+    from jaxtrust.coplay import NoisyGateKitchen
+
+    sig = jnp.array([0.9, 0.8, 0.7, 0.5, 0.4, 0.3])
+    belief = Belief(init=lambda: jnp.zeros(()), step=lambda m, b, f, p: (b, sig),
+                    signals=lambda b: sig)
+    params = PoolParams(env=kitchen.make_params("resource_asymmetry", max_steps=400),
+                        pool=jnp.zeros(()), net_index=jnp.zeros(1, jnp.int32),
+                        greedy=jnp.ones(1, bool), beta=jnp.ones(1), probs=jnp.ones(1),
+                        model=jnp.zeros(()))
+    table = partners.policy_table(("pass_lettuce",))
+    plain, noisy = PoolKitchen(RulePartners(table), belief), \
+        NoisyGateKitchen(RulePartners(table), belief, 0.3)
+
+    def play(env):
+        _, state = env.reset(jax.random.key(0), params)
+
+        def body(state, k):
+            a = jax.random.randint(k, (), 0, 11)
+            obs, state, r, done, _ = env.step(k, state, jnp.array([a]), params)
+            return state, (obs[0], r[0])
+
+        return jax.lax.scan(body, state, jax.random.split(jax.random.key(1), 400))[1]
+
+    (o0, r0), (o1, r1) = jax.jit(lambda: play(plain))(), jax.jit(lambda: play(noisy))()
+    n = kitchen.OBS_DIM
+    np.testing.assert_array_equal(np.asarray(r0), np.asarray(r1))  # the same kitchen
+    np.testing.assert_array_equal(np.asarray(o0[:, :n]), np.asarray(o1[:, :n]))
+    np.testing.assert_array_equal(np.asarray(o1[:, n + 3:]), np.tile(sig[3:], (400, 1)))
+    changed = np.asarray((o1[:, n:n + 3] != sig[:3]).all(1))
+    assert 0.22 < changed.mean() < 0.38  # 0.3 of 400 steps, +-2.5 sd
+    assert ((o1[:, n:n + 3] >= 0) & (o1[:, n:n + 3] <= 1)).all()
+    np.testing.assert_array_equal(np.asarray(o1[~changed, n:n + 3]),
+                                  np.tile(sig[:3], ((~changed).sum(), 1)))
