@@ -132,13 +132,7 @@ def restore(directory: str, step: int, like: Any) -> Any:
     mgr = _manager(directory)
     with _quiet():
         mgr.reload()
-        try:
-            raw = mgr.restore(int(step), args=ocp.args.StandardRestore(target))
-        except ValueError as exc:  # orbax: a shape or tree that does not match
-            text = str(exc).strip() or type(exc).__name__
-            first = text.splitlines()[0].split(". ")[0]  # orbax's hints that follow do not apply
-            raise CheckpointMismatch(f"{directory} (step {step}) does not match what its "
-                                     f"run's config builds: {first}") from None
+        raw = mgr.restore(int(step), args=ocp.args.StandardRestore(target))
 
     def finish(r, x):
         # orbax returns device-committed arrays, which would make jitted fns recompile:

@@ -31,6 +31,7 @@ game's D.3: k = 5; the kitchen's: k = 1, a new partner and belief every episode)
 
 from __future__ import annotations
 
+import copy
 import functools
 
 from typing import Any, Callable, NamedTuple
@@ -286,6 +287,12 @@ class NoisyGateKitchen(PoolKitchen):
     def __init__(self, partners: Callable, belief: Belief, noise: float, **kw):
         super().__init__(partners, belief, **kw)
         self.noise = float(noise)
+
+    def without_noise(self) -> PoolKitchen:
+        """The same kitchen, its learner seeing the belief as it is (for evaluation)."""
+        plain = copy.copy(self)
+        plain.__class__ = PoolKitchen
+        return plain
 
     def step(self, key, state: PoolState, actions, params: PoolParams):
         obs, new, own, done, out = super().step(key, state, actions, params)

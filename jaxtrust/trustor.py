@@ -175,7 +175,7 @@ def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp
     agents = carry.agents.params  # [seeds, 1, ...]
     save_agents(run_dir, method, agents)
     if isinstance(env, NoisyGateKitchen):  # the summary plays the belief as it is
-        env = PoolKitchen(env.partners, env.belief, keep_potential=env.keep_potential)
+        env = env.without_noise()
     rets = population_returns(cfg, method, env, without_shaping(params), agents,
                               cfg.trustor.eval_episodes)
     names = [mm.name for mm in population.members()]

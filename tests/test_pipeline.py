@@ -117,9 +117,9 @@ def test_eval_with_labelled_beliefs_writes_beside_the_main_results(tiny_run, tmp
 
     run = tmp_path / "run"
     shutil.copytree(tiny_run, run)
-    main = (run / "results.json").read_bytes() if (run / "results.json").exists() else None
+    (run / "results.json").write_text("{}")  # stands for the main results
     assert evaluate.main(["--run", str(run), "--episodes", "1", "--belief", "labels"]) == 0
-    assert ((run / "results.json").read_bytes() if main is not None else None) == main
+    assert (run / "results.json").read_text() == "{}"
     results = report.load_results(run / "belief_labels" / "results.json")
     assert results["meta"]["belief"] == "labels"
     table = results["layouts"]["resource_asymmetry"]["methods"]

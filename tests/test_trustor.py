@@ -327,3 +327,5 @@ def test_gate_noise_replaces_only_the_belief_values_at_its_share_of_steps():
     assert ((o1[:, n:n + 3] >= 0) & (o1[:, n:n + 3] <= 1)).all()
     np.testing.assert_array_equal(np.asarray(o1[~changed, n:n + 3]),
                                   np.tile(sig[:3], ((~changed).sum(), 1)))
+    o2, _ = jax.jit(lambda: play(noisy.without_noise()))()  # what the summary plays
+    np.testing.assert_array_equal(np.asarray(o2), np.asarray(o0))
