@@ -30,6 +30,17 @@ def _diff(a: dict, b: dict, prefix: str = "") -> list[str]:
     return out
 
 
+def _missing(stored: dict, full: dict, prefix: str = "") -> list[str]:
+    """The dotted names of the fields of `full` that `stored` lacks."""
+    out = []
+    for k, v in full.items():
+        if k not in stored:
+            out.append(prefix + k)
+        elif isinstance(v, dict) and isinstance(stored[k], dict):
+            out += _missing(stored[k], v, f"{prefix}{k}.")
+    return out
+
+
 def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> None:
     """Check the run directory against the request; write config.json for a new run."""
     cfg_path = out / "config.json"
@@ -40,6 +51,7 @@ def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> Non
             old = json.loads(cfg_path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise UsageError(f"--resume: cannot read {cfg_path}: {exc}") from None
+        stored = old
         try:  # fields added since the run was made count at their defaults
             old = json.loads(json.dumps(to_dict(from_dict(old, type(cfg)))))
         except (ConfigError, TypeError, ValueError):
@@ -48,6 +60,12 @@ def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> Non
         if diff:
             raise UsageError(f"--resume: {out} was made with another config ("
                              + "; ".join(diff[:4]) + (" ..." if len(diff) > 4 else "") + ")")
+        added = _missing(stored, old)
+        if added:  # pinned, so that a later change of their defaults is caught here
+            checkpoint.write_json(str(cfg_path), to_dict(cfg))
+            print(f"{cfg_path}: {len(added)} field(s) added since the run was made, "
+                  f"written at their defaults: {', '.join(added[:6])}"
+                  + (" ..." if len(added) > 6 else ""), file=sys.stderr)
         return
     if out.exists() and any(out.iterdir()):
         if not force:

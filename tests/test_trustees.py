@@ -148,11 +148,16 @@ def test_resume_counts_fields_added_since_at_their_defaults(tiny_run, tmp_path, 
     del cfg["seeds"]  # as if made before the field existed: its default (1) is this run's
     (copy / "config.json").write_text(json.dumps(cfg))
     assert train_cli.main(args) == 0
-    assert "already done" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "already done" in err and "written at their defaults: seeds" in err
+    # now written, so a later change of the default would be caught, not taken silently
+    pinned = json.loads((copy / "config.json").read_text())
+    assert pinned["seeds"] == 1 and {**pinned, "seeds": None} == {**cfg, "seeds": None}
     del cfg["fast_compile"]  # its default (False) is not the tiny preset's (True)
     (copy / "config.json").write_text(json.dumps(cfg))
     assert train_cli.main(args) == 2
     assert "fast_compile: False there, True now" in capsys.readouterr().err
+    assert json.loads((copy / "config.json").read_text()) == cfg  # refused: left as it was
 
 
 def test_resume_after_interruption_is_bit_identical(tiny_run, tmp_path):
