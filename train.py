@@ -9,14 +9,20 @@ pomdp, fcp and mep, in that order, each stage checkpointed and resumable.
     python train.py --layout all --seeds 4 --out runs/all --resume  # also starts the
                                                       # layouts not begun yet
     python train.py --set trustee.ppo.lr=1e-4 --set trustee.delta_low_i=40
+    python train.py --from runs/ra --out runs/ra_noise --set trustor.gate_noise=0.4
+                                                      # a branch: trains what the change
+                                                      # reaches, copies the other stages
     python train.py --demo                            # a scripted episode, printed and as GIF
     python train.py --env coins --preset fast --out runs/coins_fast   # the coin game (D)
 
 With --layout all, every paper layout gets its own run directory OUT/LAYOUT. The seeds
 of every method train side by side in one vmapped program (--seeds N); the trustee
-population and the inference model are shared by them. Bad input (layout, preset,
-stage, --set field or value, run directory) stops with one message and exit code 2
-before anything is compiled.
+population and the inference model are shared by them. --from RUN starts a new run
+(--out) with RUN's config and the --set changes: the finished stages of RUN that read
+none of the changed fields (and need no stage trained again) are copied, the others
+train (or, with --stages, exactly those named), and OUT/branch.json records which.
+Bad input (layout, preset, stage, --set field or value, run directory) stops with one
+message and exit code 2 before anything is compiled.
 """
 
 from __future__ import annotations
@@ -43,10 +49,11 @@ def parse_args(argv):
     p.add_argument("--layout", default=None,
                    help="paper layout name, path to a layout file, or 'all' (default "
                         "resource_asymmetry; with --env coins the preset's coin layout)")
-    p.add_argument("--preset", default="fast", help="tiny, fast or paper")
-    p.add_argument("--stages", default="all", help="comma-separated stages, or 'all'")
+    p.add_argument("--preset", default=None, help="tiny, fast (default) or paper")
+    p.add_argument("--stages", default=None, help="comma-separated stages, or 'all' "
+                   "(default; with --from: the stages the changes reach)")
     p.add_argument("--out", default=None, help="run directory (default runs/LAYOUT)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=None, help="(default 0)")
     p.add_argument("--seeds", type=int, default=None,
                    help="seeds per method, trained side by side (default: the preset's)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
@@ -56,7 +63,15 @@ def parse_args(argv):
     p.add_argument("--no-eval", action="store_true",
                    help="do not run the evaluation after the last stage")
     p.add_argument("--demo", action="store_true", help="play a scripted demo episode")
-    return p.parse_args(argv)
+    p.add_argument("--from", dest="from_run", default=None, metavar="RUN",
+                   help="start --out as a branch of the run RUN: its config with the "
+                        "--set changes, its stages that the changes do not reach copied")
+    args = p.parse_args(argv)
+    args.given = {k for k in ("layout", "preset", "stages", "seed") if getattr(args, k) is not None}
+    args.preset = args.preset or "fast"
+    args.stages = args.stages or "all"
+    args.seed = 0 if args.seed is None else args.seed
+    return args
 
 
 def plan(args):
@@ -88,6 +103,37 @@ def plan(args):
     return runs
 
 
+def plan_branch(args):
+    """--from: ([(out, config, stages to train)], the branch record of cli.plan_branch)."""
+    from jaxtrust import config
+    from jaxtrust.cli import UsageError, load_run, plan_branch as branch_of, select_stages
+
+    src = Path(args.from_run)
+    if args.resume:
+        raise UsageError("--from starts a new run and --resume continues one; pass one")
+    if args.out is None:
+        raise UsageError("--from needs --out, the new run's directory")
+    out = Path(args.out)
+    if out.resolve() == src.resolve():
+        raise UsageError("--from: --out must be another directory than the run it copies")
+    src_cfg = load_run(src)
+    for name in ("layout", "preset"):
+        if name in args.given and getattr(args, name) != getattr(src_cfg, name):
+            raise UsageError(f"--from takes the {name} of {src} ({getattr(src_cfg, name)}); "
+                             f"drop --{name} or start a new run")
+    if args.seeds is not None and args.seeds < 1:
+        raise UsageError("--seeds must be at least 1")
+    cfg = src_cfg
+    if "seed" in args.given:
+        cfg = config.replace(cfg, seed=args.seed)
+    if args.seeds is not None:
+        cfg = config.replace(cfg, seeds=args.seeds)
+    cfg = config.apply_overrides(cfg, args.set)
+    stages = (select_stages(args.stages, config.STAGES) if "stages" in args.given else None)
+    branch = branch_of(src, src_cfg, cfg, stages, NEEDS)
+    return [(out, cfg, tuple(branch["train"]))], branch
+
+
 def prepare_runs(runs, resume: bool, force: bool, start_missing: bool = False) -> None:
     """prepare_run_dir for every run; with start_missing (--layout all), --resume starts
     the layouts whose run directory does not exist yet, so that a four-layout run
@@ -102,15 +148,19 @@ def prepare_runs(runs, resume: bool, force: bool, start_missing: bool = False) -
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if args.env == "coins":
+        from jaxtrust.cli import fail
         from jaxtrust.coins.pipeline import main as coins_main
 
+        if args.from_run:
+            return fail("--from is for the kitchen pipeline (not --env coins)")
         return coins_main(args)
     from jaxtrust import config
     from jaxtrust.cli import UsageError, fail, run_stages
     from jaxtrust.layout import LayoutError
 
     try:
-        runs = plan(args)  # touches no XLA backend, so the config can choose its flags
+        # touches no XLA backend, so the config can choose its flags
+        runs, branch = plan_branch(args) if args.from_run else (plan(args), None)
         use_all_cores(extra_flags=FAST_COMPILE_FLAGS if runs[0][1].fast_compile else ())
         if args.demo:
             from jaxtrust.demo import run_demo
@@ -120,6 +170,16 @@ def main(argv=None) -> int:
             print(json.dumps(run_demo(cfg.layout, out / "demo"), indent=2))
             return 0
         prepare_runs(runs, args.resume, args.force, start_missing=args.layout == "all")
+        if branch is not None:
+            from jaxtrust.cli import copy_stages
+
+            copy_stages(Path(args.from_run), runs[0][0], branch)
+            left = "; ".join(f"{s} ({', '.join(w)})" for s, w in branch["left_out"].items())
+            print(f"{runs[0][0]}: a branch of {args.from_run}: copied "
+                  f"{', '.join(branch['copy']) or 'nothing'}; training "
+                  f"{', '.join(branch['train'])}" + (f"; left out, add to --stages to train: "
+                                                      f"{left}" if left else ""),
+                  file=sys.stderr)
     except (LayoutError, config.ConfigError, UsageError) as exc:
         return fail(str(exc))
 

@@ -19,15 +19,20 @@ def fail(msg: str, code: int = 2) -> int:
     return code
 
 
-def _diff(a: dict, b: dict, prefix: str = "") -> list[str]:
+def changed_fields(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
+    """(dotted name, value in a, value in b) of every leaf field that differs."""
     out = []
     for k in sorted(set(a) | set(b)):
         x, y = a.get(k), b.get(k)
         if isinstance(x, dict) and isinstance(y, dict):
-            out += _diff(x, y, f"{prefix}{k}.")
+            out += changed_fields(x, y, f"{prefix}{k}.")
         elif x != y:
-            out.append(f"{prefix}{k}: {x!r} there, {y!r} now")
+            out.append((prefix + k, x, y))
     return out
+
+
+def _diff(a: dict, b: dict) -> list[str]:
+    return [f"{k}: {x!r} there, {y!r} now" for k, x, y in changed_fields(a, b)]
 
 
 def _missing(stored: dict, full: dict, prefix: str = "") -> list[str]:
@@ -151,3 +156,71 @@ def run_stages(runs, run_stage, resume: bool, log, header=None) -> None:
             update_summary(out, stage, summary)
             log(f"[{stage}] done in {summary['stage_wall_s']:.1f}s (training loop "
                 f"{summary['wall_s']:.1f}s); summary in {out}/summary.json")
+
+
+def plan_branch(src: Path, src_cfg: RunConfig, cfg: RunConfig, stages, needs: dict) -> dict:
+    """What `train.py --from src` does for a new run with config `cfg`: {"train": stages
+    to train, "copy": finished stages of src taken as they are, "left_out": {stage: why}
+    for finished stages neither copied nor trained, "changed": {field: [src's, new]}}.
+
+    A finished stage of src is copied unless it reads a changed field
+    (config.stage_reads) or needs a stage that trains again. `stages` None: train the
+    finished stages that cannot be copied; otherwise exactly `stages`. UsageError when a
+    stage to train needs one that is neither copied nor trained, or there is nothing
+    to train."""
+    from .config import STAGES, stage_reads
+
+    changed = changed_fields(json.loads(json.dumps(to_dict(src_cfg))),
+                             json.loads(json.dumps(to_dict(cfg))))
+    done = [s for s in STAGES if stage_done(src, s)]
+    reads = {s: [k for k, _, _ in changed if stage_reads(s, k)] for s in STAGES}
+
+    def why(stage, train):
+        return reads[stage] + [f"stage {n} trains again" for n in needs.get(stage, ())
+                               if n in train]
+
+    if stages is None:
+        train = []
+        for s in done:
+            if why(s, train):
+                train.append(s)
+        if not train:
+            what = f" ({', '.join(k for k, _, _ in changed)})" if changed else ""
+            raise UsageError(f"--from {src}: the new config changes nothing its trained "
+                             f"stages read{what}; name the stages to train with --stages")
+    else:
+        train = list(stages)
+    copy = [s for s in done if s not in train and not why(s, train)]
+    left = {s: why(s, train) for s in done if s not in train and s not in copy}
+    for s in train:
+        for n in needs.get(s, ()):
+            if n not in train and n not in copy:
+                state = (f"trained with other inputs there ({', '.join(left[n])})"
+                         if n in left else "not finished there")
+                raise UsageError(f"stage {s} needs stage {n}, {state}: add it to --stages")
+    return {"from": str(src), "train": train, "copy": copy, "left_out": left,
+            "changed": {k: [x, y] for k, x, y in changed}}
+
+
+def copy_stages(src: Path, out: Path, branch: dict) -> None:
+    """Copy the finished stages branch["copy"] of run src into the new run out: models,
+    checkpoints (FCP's and MEP's populations with them), summary and metrics rows; write
+    the branch record to out/branch.json."""
+    import shutil
+
+    names = set()
+    for stage in branch["copy"]:
+        parts = [stage] + ([f"{stage}_population"] if stage in ("fcp", "mep") else [])
+        names.update(parts)
+        for part in parts:
+            for sub in ("models", "checkpoints"):
+                if (src / sub / part).is_dir():
+                    shutil.copytree(src / sub / part, out / sub / part)
+        record = json.loads((src / "summary.json").read_text())["stages"][stage]
+        update_summary(out, stage, dict(record, copied_from=str(src)))
+    metrics = src / "metrics.jsonl"
+    if metrics.is_file():
+        rows = [r for r in metrics.read_text().splitlines()
+                if r.strip() and json.loads(r).get("stage") in names]
+        (out / "metrics.jsonl").write_text("".join(r + "\n" for r in rows))
+    checkpoint.write_json(str(out / "branch.json"), branch)

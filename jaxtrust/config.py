@@ -11,6 +11,46 @@ from .ppo import PPOConfig
 PRESETS = ("tiny", "fast", "paper")
 STAGES = ("trustees", "inference", "trustpomdp", "trustpomdp_continuous", "pomdp", "fcp", "mep")
 METHODS = ("trustpomdp", "trustpomdp_continuous", "pomdp", "fcp", "mep")  # trained agents
+# What each stage reads of the config, by top-level field or section (a section: all its
+# fields), besides the outputs of the stages it needs: `train.py --from` copies a stage
+# of another run only if none of these changed. The learner stages read `seeds`; FCP and
+# MEP read `trustor` for the learner shaping and budget they share with co-play.
+STAGE_INPUTS = {
+    "trustees": ("layout", "seed", "trustee"),
+    "inference": ("layout", "seed", "trustee", "inference"),
+    "trustpomdp": ("layout", "seed", "seeds", "trustee", "inference", "trustor"),
+    "trustpomdp_continuous": ("layout", "seed", "seeds", "trustee", "inference", "trustor"),
+    "pomdp": ("layout", "seed", "seeds", "trustee", "trustor"),
+    "fcp": ("layout", "seed", "seeds", "trustor", "zsc"),
+    "mep": ("layout", "seed", "seeds", "trustor", "zsc"),
+}
+# fields inside those sections that only some stages read: the belief learners' gates
+# (networks.ABIGatedExtractor; gate_prior only binary gates) and the gate noise
+NARROW_FIELDS = {
+    "trustor.gate_noise": ("trustpomdp", "trustpomdp_continuous"),
+    "trustor.ppo.gate_prior": ("trustpomdp",),
+    "trustor.ppo.gate_init": ("trustpomdp", "trustpomdp_continuous"),
+    "trustor.ppo.gate_shared": ("trustpomdp", "trustpomdp_continuous"),
+    "trustor.ppo.network": (),  # each co-play stage sets its own (trustor.method_ppo)
+}
+
+
+# top-level fields no stage's result depends on: the preset's name (its values are in
+# the other fields) and the compilation flags
+UNREAD_FIELDS = ("preset", "fast_compile")
+
+
+def stage_reads(stage: str, field_name: str) -> bool:
+    """Whether `stage` reads the dotted config field (STAGE_INPUTS, NARROW_FIELDS); a
+    top-level field that neither those nor UNREAD_FIELDS name counts as read by all."""
+    if field_name in NARROW_FIELDS:
+        return stage in NARROW_FIELDS[field_name]
+    head = field_name.split(".")[0]
+    if head in UNREAD_FIELDS:
+        return False
+    if not any(head in inputs for inputs in STAGE_INPUTS.values()):
+        return True
+    return head in STAGE_INPUTS[stage]
 
 
 class ConfigError(ValueError):

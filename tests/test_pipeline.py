@@ -42,20 +42,26 @@ def test_every_stage_runs_and_records_its_summary(tiny_run):
 
 
 @pytest.mark.slow
-def test_a_seed_is_reproducible(tiny_run, tmp_path):
-    """The pomdp stage trained again from the same trustees gives the same parameters."""
-    import shutil
-
+def test_a_seed_is_reproducible_in_a_branch(tiny_run, tmp_path):
+    """The pomdp stage trained again (train.py --from, the other stages copied from the
+    run) gives the same parameters; the copied stages load as they were."""
     again = tmp_path / "again"
-    shutil.copytree(tiny_run, again, ignore=shutil.ignore_patterns("pomdp"))
-    summary = json.loads((again / "summary.json").read_text())
-    del summary["stages"]["pomdp"]
-    (again / "summary.json").write_text(json.dumps(summary))
-    assert train.main(["--preset", "tiny", "--seeds", "2", "--out", str(again), "--resume",
-                       "--stages", "pomdp", "--no-eval"]) == 0
-    new = json.loads((again / "summary.json").read_text())["stages"]["pomdp"]["digest"]
-    old = json.loads((tiny_run / "summary.json").read_text())["stages"]["pomdp"]["digest"]
-    assert new == old
+    assert train.main(["--from", str(tiny_run), "--out", str(again), "--stages", "pomdp",
+                       "--no-eval"]) == 0
+    new = json.loads((again / "summary.json").read_text())["stages"]
+    old = json.loads((tiny_run / "summary.json").read_text())["stages"]
+    assert set(new) == set(STAGES) and new["pomdp"]["digest"] == old["pomdp"]["digest"]
+    assert "copied_from" not in new["pomdp"] and new["mep"]["copied_from"] == str(tiny_run)
+    for method in ("trustpomdp", "fcp"):
+        for a, b in zip(_leaves(tiny_run, method), _leaves(again, method)):
+            np.testing.assert_array_equal(a, b)
+    branch = json.loads((again / "branch.json").read_text())
+    assert branch["train"] == ["pomdp"] and branch["changed"] == {}
+    assert (again / "models" / "fcp_population").is_dir()  # resumable like the original
+    rows = [json.loads(r)["stage"] for r in (again / "metrics.jsonl").read_text().splitlines()]
+    assert "trustees" in rows and "mep_population" in rows and rows[-1] == "pomdp"
+    assert json.loads((again / "config.json").read_text()) == json.loads(
+        (tiny_run / "config.json").read_text())
 
 
 @pytest.mark.slow
@@ -64,19 +70,14 @@ def test_seeds_split_over_two_devices_train_as_on_one(tiny_run, tmp_path):
     over them) gives the one-device run's learners up to float rounding, and its models
     load in this one-device process."""
     import os
-    import shutil
     import subprocess
     import sys
     from pathlib import Path
 
     again = tmp_path / "split"
-    shutil.copytree(tiny_run, again, ignore=shutil.ignore_patterns("pomdp"))
-    summary = json.loads((again / "summary.json").read_text())
-    del summary["stages"]["pomdp"]
-    (again / "summary.json").write_text(json.dumps(summary))
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    subprocess.run([sys.executable, "train.py", "--preset", "tiny", "--seeds", "2", "--out",
-                    str(again), "--resume", "--stages", "pomdp", "--no-eval"],
+    subprocess.run([sys.executable, "train.py", "--from", str(tiny_run), "--out", str(again),
+                    "--stages", "pomdp", "--no-eval"],
                    cwd=Path(train.__file__).parent, env=env, check=True, capture_output=True)
     split = json.loads((again / "summary.json").read_text())["stages"]["pomdp"]
     one = json.loads((tiny_run / "summary.json").read_text())["stages"]["pomdp"]

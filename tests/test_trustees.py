@@ -1,5 +1,6 @@
 """Trustee rewards (Eqs. 2, 3, Table 1), the population, the stage runner and train.py."""
 
+import dataclasses
 import json
 
 import jax
@@ -225,3 +226,59 @@ def test_eval_trait_table(tiny_run, capsys):
         if greedy:  # ... and with a greedy partner in a deterministic kitchen, every
             assert r["team_return_std"] == 0.0  # episode is the same
     assert "| highA_highB_highI_1 | 1,1,1 |" in capsys.readouterr().out
+
+
+def _fake_run(path, cfg, done):
+    """A run directory that records `done` as finished (no models: plan_branch reads
+    only config.json and summary.json)."""
+    path.mkdir(parents=True)
+    checkpoint.write_json(str(path / "config.json"), config.to_dict(cfg))
+    checkpoint.write_json(str(path / "summary.json"), {"stages": {s: {} for s in done}})
+    return path
+
+
+def test_branch_trains_what_a_change_reaches_and_copies_the_rest(tmp_path, capsys):
+    from jaxtrust.cli import UsageError, plan_branch
+
+    base = config.replace(config.preset("tiny"), seeds=2)
+    src = _fake_run(tmp_path / "src", base, config.STAGES)
+    plan = lambda cfg, stages=None: plan_branch(src, base, cfg, stages, train_cli.NEEDS)  # noqa: E731
+    noisy = config.apply_overrides(base, ["trustor.gate_noise=0.4"])
+    b = plan(noisy)  # only the belief learners read the gate noise
+    assert b["train"] == ["trustpomdp", "trustpomdp_continuous"]
+    assert b["copy"] == ["trustees", "inference", "pomdp", "fcp", "mep"]
+    assert b["changed"] == {"trustor.gate_noise": [0.0, 0.4]} and b["left_out"] == {}
+    b = plan(noisy, ("trustpomdp",))  # named: the continuous one is left out, not copied
+    assert b["train"] == ["trustpomdp"] and "trustpomdp_continuous" not in b["copy"]
+    assert b["left_out"] == {"trustpomdp_continuous": ["trustor.gate_noise"]}
+    b = plan(config.apply_overrides(base, ["trustee.delta_low_i=40"]))
+    assert b["train"] == ["trustees", "inference", "trustpomdp", "trustpomdp_continuous",
+                          "pomdp"] and b["copy"] == ["fcp", "mep"]  # ZSC has no trustees
+    b = plan(config.replace(base, seeds=3))  # the learners, not the shared stages
+    assert b["copy"] == ["trustees", "inference"]
+    b = plan(base, ("pomdp",))  # nothing changed: pomdp trains again, the rest is copied
+    assert b["train"] == ["pomdp"] and len(b["copy"]) == 6
+    with pytest.raises(UsageError, match="changes nothing its trained stages read"):
+        plan(config.apply_overrides(base, ["trustor.ppo.network=mlp"]))  # read by no stage
+    with pytest.raises(UsageError, match="needs stage trustees, trained with other inputs"):
+        plan(config.apply_overrides(base, ["trustee.delta_low_i=40"]), ("pomdp",))
+    assert not config.stage_reads("trustees", "fast_compile")
+    assert config.stage_reads("trustees", "a_field_added_later")  # unknown: trains again
+    assert {f.name for f in dataclasses.fields(config.RunConfig)} == (
+        set(config.UNREAD_FIELDS).union(*config.STAGE_INPUTS.values()))  # all declared
+    half = _fake_run(tmp_path / "half", base, ("trustees",))
+    with pytest.raises(UsageError, match="needs stage inference, not finished there"):
+        plan_branch(half, base, base, ("trustpomdp",), train_cli.NEEDS)
+    # through the command line: one line and exit 2 before anything is written
+    out = tmp_path / "new"
+    for args in (["--from", str(src), "--out", str(out), "--resume"],
+                 ["--from", str(src)],
+                 ["--from", str(src), "--out", str(src), "--stages", "pomdp"],
+                 ["--from", str(src), "--out", str(out), "--layout", "divided_room"],
+                 ["--from", str(tmp_path / "none"), "--out", str(out)],
+                 ["--from", str(src), "--out", str(out), "--set", "trustor.no=1"],
+                 ["--from", str(src), "--out", str(out)]):  # nothing changed
+        assert train_cli.main(args) == 2, args
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and "Traceback" not in err
+    assert not out.exists()
