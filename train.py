@@ -20,7 +20,8 @@ of every method train side by side in one vmapped program (--seeds N); the trust
 population and the inference model are shared by them. --from RUN starts a new run
 (--out) with RUN's config and the --set changes: the finished stages of RUN that read
 none of the changed fields (and need no stage trained again) are copied, the others
-train (or, with --stages, exactly those named), and OUT/branch.json records which.
+train (or, with --stages, exactly those named), and OUT/branch.json records which;
+the same command with --resume continues the branch.
 Bad input (layout, preset, stage, --set field or value, run directory) stops with one
 message and exit code 2 before anything is compiled.
 """
@@ -67,7 +68,8 @@ def parse_args(argv):
                    help="start --out as a branch of the run RUN: its config with the "
                         "--set changes, its stages that the changes do not reach copied")
     args = p.parse_args(argv)
-    args.given = {k for k in ("layout", "preset", "stages", "seed") if getattr(args, k) is not None}
+    args.given = {k for k in ("layout", "preset", "stages", "seed")
+                  if getattr(args, k) is not None}
     args.preset = args.preset or "fast"
     args.stages = args.stages or "all"
     args.seed = 0 if args.seed is None else args.seed
@@ -104,13 +106,14 @@ def plan(args):
 
 
 def plan_branch(args):
-    """--from: ([(out, config, stages to train)], the branch record of cli.plan_branch)."""
+    """--from: ([(out, config, stages to train)], the branch record of cli.plan_branch, or
+    None with --resume: then the branch in --out goes on with the stages it trains)."""
+    import json
+
     from jaxtrust import config
     from jaxtrust.cli import UsageError, load_run, plan_branch as branch_of, select_stages
 
     src = Path(args.from_run)
-    if args.resume:
-        raise UsageError("--from starts a new run and --resume continues one; pass one")
     if args.out is None:
         raise UsageError("--from needs --out, the new run's directory")
     out = Path(args.out)
@@ -130,6 +133,14 @@ def plan_branch(args):
         cfg = config.replace(cfg, seeds=args.seeds)
     cfg = config.apply_overrides(cfg, args.set)
     stages = (select_stages(args.stages, config.STAGES) if "stages" in args.given else None)
+    if args.resume:  # the config is checked against out's by prepare_run_dir
+        path = out / "branch.json"
+        if not path.is_file():
+            raise UsageError(f"--from with --resume: {out} is not a branch (no branch.json)")
+        made = json.loads(path.read_text())
+        if Path(made["from"]).resolve() != src.resolve():
+            raise UsageError(f"--from with --resume: {out} is a branch of {made['from']}")
+        return [(out, cfg, stages or tuple(made["train"]))], None
     branch = branch_of(src, src_cfg, cfg, stages, NEEDS)
     return [(out, cfg, tuple(branch["train"]))], branch
 

@@ -62,6 +62,13 @@ def test_a_seed_is_reproducible_in_a_branch(tiny_run, tmp_path):
     assert "trustees" in rows and "mep_population" in rows and rows[-1] == "pomdp"
     assert json.loads((again / "config.json").read_text()) == json.loads(
         (tiny_run / "config.json").read_text())
+    # the same command with --resume goes on with the branch (here: nothing left), and
+    # refuses another config or a directory that is no branch of that run
+    branch_args = ["--from", str(tiny_run), "--out", str(again), "--no-eval", "--resume"]
+    assert train.main(branch_args) == 0
+    assert train.main(branch_args + ["--set", "trustor.gate_noise=0.2"]) == 2
+    assert train.main(["--from", str(again), "--out", str(tiny_run), "--resume"]) == 2
+    assert json.loads((again / "summary.json").read_text())["stages"] == new
 
 
 @pytest.mark.slow

@@ -271,7 +271,7 @@ def test_branch_trains_what_a_change_reaches_and_copies_the_rest(tmp_path, capsy
         plan_branch(half, base, base, ("trustpomdp",), train_cli.NEEDS)
     # through the command line: one line and exit 2 before anything is written
     out = tmp_path / "new"
-    for args in (["--from", str(src), "--out", str(out), "--resume"],
+    for args in (["--from", str(src), "--out", str(out), "--resume"],  # not a branch
                  ["--from", str(src)],
                  ["--from", str(src), "--out", str(src), "--stages", "pomdp"],
                  ["--from", str(src), "--out", str(out), "--layout", "divided_room"],
