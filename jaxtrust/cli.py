@@ -19,11 +19,22 @@ def fail(msg: str, code: int = 2) -> int:
     return code
 
 
+class _Absent:
+    """A field one of two configs lacks (not the same as one stored as null)."""
+
+    def __repr__(self):
+        return "absent"
+
+
+ABSENT = _Absent()
+
+
 def changed_fields(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
-    """(dotted name, value in a, value in b) of every leaf field that differs."""
+    """(dotted name, value in a, value in b) of every leaf field that differs; ABSENT
+    for a field (or a whole section) that one side lacks."""
     out = []
     for k in sorted(set(a) | set(b)):
-        x, y = a.get(k), b.get(k)
+        x, y = a.get(k, ABSENT), b.get(k, ABSENT)
         if isinstance(x, dict) and isinstance(y, dict):
             out += changed_fields(x, y, f"{prefix}{k}.")
         elif x != y:
@@ -31,19 +42,13 @@ def changed_fields(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object
     return out
 
 
+def _as_json(cfg: RunConfig) -> dict:
+    """The config as config.json holds it (tuples as lists), for comparisons."""
+    return json.loads(json.dumps(to_dict(cfg)))
+
+
 def _diff(a: dict, b: dict) -> list[str]:
     return [f"{k}: {x!r} there, {y!r} now" for k, x, y in changed_fields(a, b)]
-
-
-def _missing(stored: dict, full: dict, prefix: str = "") -> list[str]:
-    """The dotted names of the fields of `full` that `stored` lacks."""
-    out = []
-    for k, v in full.items():
-        if k not in stored:
-            out.append(prefix + k)
-        elif isinstance(v, dict) and isinstance(stored[k], dict):
-            out += _missing(stored[k], v, f"{prefix}{k}.")
-    return out
 
 
 def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> None:
@@ -58,14 +63,14 @@ def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> Non
             raise UsageError(f"--resume: cannot read {cfg_path}: {exc}") from None
         stored = old
         try:  # fields added since the run was made count at their defaults
-            old = json.loads(json.dumps(to_dict(from_dict(old, type(cfg)))))
+            old = _as_json(from_dict(old, type(cfg)))
         except (ConfigError, TypeError, ValueError):
             pass  # compared as written: the diff names what differs
-        diff = _diff(old, json.loads(json.dumps(to_dict(cfg))))
+        diff = _diff(old, _as_json(cfg))
         if diff:
             raise UsageError(f"--resume: {out} was made with another config ("
                              + "; ".join(diff[:4]) + (" ..." if len(diff) > 4 else "") + ")")
-        added = _missing(stored, old)
+        added = [k for k, x, _ in changed_fields(stored, old) if x is ABSENT]
         if added:  # pinned, so that a later change of their defaults is caught here
             checkpoint.write_json(str(cfg_path), to_dict(cfg))
             print(f"{cfg_path}: {len(added)} field(s) added since the run was made, "
@@ -170,8 +175,7 @@ def plan_branch(src: Path, src_cfg: RunConfig, cfg: RunConfig, stages, needs: di
     to train."""
     from .config import STAGES, stage_reads
 
-    changed = changed_fields(json.loads(json.dumps(to_dict(src_cfg))),
-                             json.loads(json.dumps(to_dict(cfg))))
+    changed = changed_fields(_as_json(src_cfg), _as_json(cfg))
     done = [s for s in STAGES if stage_done(src, s)]
     reads = {s: [k for k, _, _ in changed if stage_reads(s, k)] for s in STAGES}
 
@@ -208,7 +212,7 @@ def copy_stages(src: Path, out: Path, branch: dict) -> None:
     the branch record to out/branch.json."""
     import shutil
 
-    names = set()
+    names, records = set(), json.loads((src / "summary.json").read_text())["stages"]
     for stage in branch["copy"]:
         parts = [stage] + ([f"{stage}_population"] if stage in ("fcp", "mep") else [])
         names.update(parts)
@@ -216,8 +220,7 @@ def copy_stages(src: Path, out: Path, branch: dict) -> None:
             for sub in ("models", "checkpoints"):
                 if (src / sub / part).is_dir():
                     shutil.copytree(src / sub / part, out / sub / part)
-        record = json.loads((src / "summary.json").read_text())["stages"][stage]
-        update_summary(out, stage, dict(record, copied_from=str(src)))
+        update_summary(out, stage, dict(records[stage], copied_from=str(src)))
     metrics = src / "metrics.jsonl"
     if metrics.is_file():
         rows = [r for r in metrics.read_text().splitlines()
