@@ -80,11 +80,9 @@ def plan(args):
     """Resolve and check everything (UsageError/ConfigError/LayoutError) before compiling:
     a list of (run dir, config, stages)."""
     from jaxtrust import config
-    from jaxtrust.cli import UsageError, check_needs, select_stages
+    from jaxtrust.cli import check_needs, select_stages
     from jaxtrust.layout import load
 
-    if args.seeds is not None and args.seeds < 1:
-        raise UsageError("--seeds must be at least 1")
     layouts = PAPER_LAYOUTS if args.layout == "all" else (args.layout or
                                                            "resource_asymmetry",)
     stages = select_stages(args.stages, config.STAGES)
@@ -124,8 +122,6 @@ def plan_branch(args):
         if name in args.given and getattr(args, name) != getattr(src_cfg, name):
             raise UsageError(f"--from takes the {name} of {src} ({getattr(src_cfg, name)}); "
                              f"drop --{name} or start a new run")
-    if args.seeds is not None and args.seeds < 1:
-        raise UsageError("--seeds must be at least 1")
     cfg = src_cfg
     if "seed" in args.given:
         cfg = config.replace(cfg, seed=args.seed)
@@ -158,6 +154,10 @@ def prepare_runs(runs, resume: bool, force: bool, start_missing: bool = False) -
 
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
+    if args.seeds is not None and args.seeds < 1:  # every path: kitchen, --from, coins
+        from jaxtrust.cli import fail
+
+        return fail("--seeds must be at least 1")
     if args.env == "coins":
         from jaxtrust.cli import fail
         from jaxtrust.coins.pipeline import main as coins_main

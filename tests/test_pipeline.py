@@ -199,5 +199,10 @@ def test_stage_needs_are_checked_before_compiling(tmp_path, capsys):
     assert code == 2
     assert "needs stage trustees" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
-    assert train.main(["--preset", "tiny", "--seeds", "0", "--out", str(tmp_path / "s")]) == 2
+    for extra in ([], ["--env", "coins"], ["--from", str(tmp_path / "r")]):  # every path
+        capsys.readouterr()
+        assert train.main(["--preset", "tiny", "--seeds", "0", "--out", str(tmp_path / "s"),
+                           *extra]) == 2
+        assert "--seeds must be at least 1" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
     assert train.main(["--layout", "all", "--preset", "nope", "--out", str(tmp_path)]) == 2

@@ -153,8 +153,6 @@ def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
     from ..config import apply_overrides
     from .game import load
 
-    if args.seeds is not None and args.seeds < 1:
-        raise UsageError("--seeds must be at least 1")
     if args.layout == "all":
         raise UsageError("--layout all is for the kitchen; the coin game takes one layout")
     if args.preset not in COIN_PRESETS:
