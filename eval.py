@@ -7,13 +7,17 @@
     python eval.py --run runs/coins_fast           # a coin run (train.py --env coins)
     python eval.py --run runs/all --sample --unit episode   # sampled actions, per episode
     python eval.py --run runs/all --belief labels   # stated B, I labels for the belief
+    python eval.py --pool runs/ra4 runs/dr4 --out runs/pooled   # evaluations made apart
 
 With neither --trustees nor --inference, every trained method (trustpomdp,
 trustpomdp_continuous, pomdp, fcp, mep) of every layout is played against the
 rule-based partners (all seeds, partners and episodes of a method in one vmapped
 rollout), and RUN/results.json, RUN/figures/*.png and RUN/report.md are written:
 team reward with 95% CIs, Mann-Whitney U tests with Holm correction, per layout and
-pooled, and the belief dynamics with switching partners.
+pooled, and the belief dynamics with switching partners; RUN/episodes.csv holds the
+per-episode team rewards behind them. --pool reads those of runs evaluated apart (one
+layout each, trained in different sessions or on different machines) and writes the
+statistics over all of them into --out, as one evaluation of all would give them.
 The statistics are over (layout, seed, partner) cells by default: with greedy learners
 (the default; --sample makes them sample) every episode of a cell is the same, so
 episodes are not independent samples (--unit episode treats them as such).
@@ -149,6 +153,7 @@ def evaluate_methods(run: Path, args) -> int:
     results["meta"]["partners"] = list(evaluation.partners.EVAL_PARTNERS)
     results["meta"]["belief"] = args.belief
     report.write_results(out, results)
+    report.write_episodes(out, rows)  # the records behind it, for eval.py --pool
     figs = {"team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png"),
             **figs}
     if any("trustpomdp_continuous" in t["methods"] and "trustpomdp" in t["methods"]
@@ -165,10 +170,66 @@ def evaluate_methods(run: Path, args) -> int:
     return 0
 
 
+def pool_runs(args) -> int:
+    """--pool: one results.json, episodes.csv, team-reward figure and report.md in --out
+    over evaluations made apart (report.pool_sources), without loading any model."""
+    import json
+
+    from jaxtrust import evaluation, figures, report
+    from jaxtrust.cli import UsageError, fail
+
+    try:
+        if args.out is None:
+            raise UsageError("--pool needs --out, the directory for the pooled results")
+        given = [flag for flag, on in (
+            ("--run", args.run is not None), ("--trustees", args.trustees),
+            ("--inference", args.inference), ("--episodes", args.episodes is not None),
+            ("--layouts", args.layouts is not None), ("--sample", args.sample),
+            ("--belief", args.belief != "inferred")) if on]
+        if given:
+            raise UsageError(f"--pool pools finished evaluations; {given[0]} is an option "
+                             "of an evaluation (eval.py --run)")
+        out, sources = Path(args.out), [Path(s) for s in args.pool]
+        if any(out.resolve() == s.resolve() for s in sources):
+            raise UsageError("--pool: --out must be another directory than its sources")
+        if (out / "results.json").is_file():
+            try:
+                made = json.loads((out / "results.json").read_text()).get("meta", {})
+            except (OSError, ValueError, AttributeError):
+                made = {}
+            if "sources" not in made:  # an evaluation of a run, not an earlier pool
+                raise UsageError(f"{out} holds an evaluation of its own (results.json); "
+                                 "pool into another directory")
+        rows, results = report.pool_sources(sources, unit=args.unit)
+    except (UsageError, ValueError, OSError) as exc:
+        return fail(str(exc))
+    report.write_results(out, results)
+    report.write_episodes(out, rows)
+    fig_dir = out / "figures"
+    figs = {"team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png")}
+    if any("trustpomdp_continuous" in t["methods"] and "trustpomdp" in t["methods"]
+           for t in results["layouts"].values()):
+        figs["binary_vs_continuous"] = figures.binary_vs_continuous(
+            results, fig_dir / "binary_vs_continuous.png")
+    listing = "\n".join(f"- `{s['path']}`: {', '.join(s['layouts'])} ({', '.join(s['methods'])})"
+                        for s in results["meta"]["sources"])
+    extra = {"Sources": "Pooled by `eval.py --pool` from these evaluations (each "
+                        "directory's episodes.csv):\n\n" + listing,
+             "What the learners do per partner": evaluation.behaviour_text(results)}
+    path = report.write_report(out, results, figs, extra,
+                               title="Evaluation against rule-based partners, pooled")
+    print(f"results: {out / 'results.json'}; report: {path}")
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--run", required=True, help="run directory made by train.py")
+    p.add_argument("--run", default=None, help="run directory made by train.py")
+    p.add_argument("--pool", nargs="+", default=None, metavar="DIR",
+                   help="pool finished evaluations (directories with episodes.csv and "
+                        "results.json, e.g. runs of one layout each) into --out")
+    p.add_argument("--out", default=None, help="where --pool writes (a new directory)")
     p.add_argument("--trustees", action="store_true", help="trait check of the population")
     p.add_argument("--inference", action="store_true", help="held-out ABI inference report")
     p.add_argument("--episodes", type=int, default=None,
@@ -187,6 +248,13 @@ def main(argv=None) -> int:
                         "of each (layout, seed, partner), or 'episode' (right only when "
                         "the episodes differ; see jaxtrust.report)")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    if args.pool is not None:  # no model is loaded: nothing for XLA to set up
+        return pool_runs(args)
+    if args.run is None or args.out is not None:
+        from jaxtrust.cli import fail
+
+        return fail("give --run RUN (an evaluation of a run, written into it) or --pool "
+                    "DIR ... --out OUT" + (" (--out is for --pool)" if args.run else ""))
     use_all_cores(extra_flags=FAST_COMPILE_FLAGS if _fast_compile(Path(args.run)) else ())
     from jaxtrust import checkpoint, trustees
     from jaxtrust.cli import UsageError, fail, load_run

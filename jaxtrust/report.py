@@ -303,6 +303,108 @@ def load_results(path, methods=METHODS) -> dict:
     return results
 
 
+EPISODES = "episodes.csv"
+
+
+def write_episodes(run_dir, episodes) -> Path:
+    """Write the per-episode records behind a results.json (FIELDS columns, one row an
+    episode) to RUN/episodes.csv atomically; return its path. With them, results from
+    several runs can be pooled later without their models (``pool_sources``)."""
+    import csv
+
+    cols = _columns(episodes)
+    path = Path(run_dir) / EPISODES
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".csv")
+    with os.fdopen(fd, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(FIELDS)
+        w.writerows(zip(*(cols[k].tolist() for k in FIELDS)))
+    os.replace(tmp, path)
+    return path
+
+
+def read_episodes(path) -> dict[str, np.ndarray]:
+    """The columns of an episodes.csv (write_episodes); ValueError naming the file and
+    line on a wrong header or a value that does not parse."""
+    import csv
+
+    path = Path(path)
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows or tuple(rows[0]) != FIELDS:
+        raise ValueError(f"{path}: the header must be {','.join(FIELDS)}")
+    out = {k: [] for k in FIELDS}
+    for n, row in enumerate(rows[1:], start=2):
+        try:
+            if len(row) != len(FIELDS):
+                raise ValueError(f"{len(row)} fields")
+            rec = dict(zip(FIELDS, row))
+            for k in ("seed", "episode"):
+                rec[k] = int(rec[k])
+            rec["team_reward"] = float(rec["team_reward"])
+            if not math.isfinite(rec["team_reward"]):
+                raise ValueError("a team reward that is not finite")
+        except ValueError as exc:
+            raise ValueError(f"{path}, line {n}: {exc}") from None
+        for k in FIELDS:
+            out[k].append(rec[k])
+    if len(rows) < 2:
+        raise ValueError(f"{path}: no episodes")
+    return _columns(out)
+
+
+BEHAVIOUR_KEYS = ("per_partner_wait", "per_partner_belief")
+
+
+def pool_sources(sources, unit: str = "cell", methods=METHODS) -> tuple[dict, dict]:
+    """Pool evaluations made apart: `sources` are directories, each with an episodes.csv
+    and the results.json written beside it (eval.py). Returns (the columns of all
+    their episodes, the results dict over them: every layout's table and the tests
+    pooled over the layouts, as one evaluation of all of them would give, with the
+    sources' per-partner behaviour kept in the layout cells and ``meta["sources"]``).
+    ValueError if a (layout, method) is in two sources, or the sources were evaluated
+    differently (greedy against sampled learners, inferred against labelled beliefs)."""
+    if not sources:
+        raise ValueError("no sources to pool")
+    parts, owner, metas = [], {}, {}
+    for src in map(Path, sources):
+        if not (src / EPISODES).is_file():
+            raise ValueError(f"{src} has no {EPISODES} (evaluate it with eval.py --run "
+                             f"{src}; evaluations before episodes.csv existed lack it)")
+        cols = read_episodes(src / EPISODES)
+        res = load_results(src / "results.json", methods) if (src / "results.json").is_file() \
+            else {}
+        for lay, m in dict.fromkeys(zip(cols["layout"].tolist(), cols["method"].tolist())):
+            if (lay, m) in owner:
+                raise ValueError(f"{lay} {m} is in both {owner[lay, m]} and {src}")
+            owner[lay, m] = src
+        metas[src] = res.get("meta", {})
+        parts.append((src, cols, res))
+    for key in ("greedy_learner", "belief"):
+        seen = {str(m.get(key)) for m in metas.values() if key in m}
+        if len(seen) > 1:
+            raise ValueError(f"the sources differ in {key} ({', '.join(sorted(seen))}); "
+                             "pool evaluations made the same way")
+    cols = {k: np.concatenate([c[k] for _, c, _ in parts]) for k in FIELDS}
+    results = summarise(cols, unit=unit, methods=methods)
+    for src, _, res in parts:  # the behaviour eval.py measured beside each cell
+        for lay, table in res.get("layouts", {}).items():
+            for m, cell in table["methods"].items():
+                if owner.get((lay, m)) == src and lay in results["layouts"]:
+                    results["layouts"][lay]["methods"][m].update(
+                        {k: cell[k] for k in BEHAVIOUR_KEYS if k in cell})
+    first = next(iter(metas.values()))
+    results["meta"].update({k: first[k] for k in ("greedy_learner", "belief", "partners")
+                            if k in first})
+    results["meta"]["sources"] = [
+        {"path": str(src), "layouts": list(dict.fromkeys(c["layout"].tolist())),
+         "methods": list(dict.fromkeys(c["method"].tolist())),
+         "episodes_per_partner": metas[src].get("episodes_per_partner")}
+        for src, c, _ in parts]
+    return cols, results
+
+
 # ---- report.md ---------------------------------------------------------------------
 
 def _fmt(x, digits=1) -> str:

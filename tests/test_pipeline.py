@@ -94,7 +94,7 @@ def test_seeds_split_over_two_devices_train_as_on_one(tiny_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_eval_writes_a_valid_report(tiny_run):
+def test_eval_writes_a_valid_report(tiny_run, capsys):
     assert evaluate.main(["--run", str(tiny_run), "--episodes", "1"]) == 0
     results = report.load_results(tiny_run / "results.json")  # validates the schema
     table = results["layouts"]["resource_asymmetry"]["methods"]
@@ -116,6 +116,28 @@ def test_eval_writes_a_valid_report(tiny_run):
     for png in ("team_reward.png", "belief_dynamics_resource_asymmetry.png",
                 "binary_vs_continuous.png", "trust_examples_resource_asymmetry.png"):
         assert (tiny_run / "figures" / png).stat().st_size > 1000
+    # the episodes behind it pool into the same statistics, without the models
+    cols = report.read_episodes(tiny_run / "episodes.csv")
+    assert len(cols["team_reward"]) == len(METHODS) * 2 * 11
+    pooled = tiny_run.parent / "pooled"
+    assert evaluate.main(["--pool", str(tiny_run), "--out", str(pooled)]) == 0
+    again = report.load_results(pooled / "results.json")
+    assert again["pooled"] == results["pooled"]
+    assert again["layouts"]["resource_asymmetry"]["methods"] == table  # behaviour kept
+    assert "## Sources" in (pooled / "report.md").read_text()
+    assert (pooled / "figures" / "team_reward.png").stat().st_size > 1000
+    before = (tiny_run / "results.json").read_bytes()
+    for bad, says in ((["--pool", str(tiny_run), str(pooled)], "is in both"),
+                      (["--pool", str(tiny_run), "--out", str(tiny_run)], "another directory"),
+                      (["--run", str(tiny_run), "--out", str(pooled)], "--out is for --pool"),
+                      (["--pool", str(pooled), "--out", str(tiny_run.parent / "x"),
+                        "--episodes", "2"], "--episodes is an option"),
+                      (["--pool", str(pooled), "--out", str(tiny_run)], "its own")):
+        capsys.readouterr()
+        assert evaluate.main(bad + (["--out", str(tiny_run.parent / "y")]
+                                    if "--out" not in bad else [])) == 2, bad
+        assert says in capsys.readouterr().err, bad
+    assert (tiny_run / "results.json").read_bytes() == before
 
 
 @pytest.mark.slow

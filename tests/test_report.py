@@ -186,6 +186,59 @@ def test_write_results_and_report(results, tmp_path):
     assert "paired test(s)" in text and "trustpomdp > fcp (mean difference" in text
 
 
+def _source(directory, rows, **meta):
+    """An evaluation directory as eval.py leaves it: results.json and episodes.csv."""
+    res = report.summarise(rows)
+    res["meta"].update(meta)
+    report.write_results(directory, res)
+    report.write_episodes(directory, rows)
+    return directory
+
+
+def test_episodes_csv_round_trips_and_names_a_bad_line(tmp_path):
+    rows = _episodes()
+    cols = report.read_episodes(report.write_episodes(tmp_path, rows))
+    assert cols["seed"].tolist() == [r[2] for r in rows]
+    assert cols["partner"].tolist() == [r[3] for r in rows]
+    np.testing.assert_array_equal(cols["team_reward"], [r[5] for r in rows])  # exact
+    text = (tmp_path / "episodes.csv").read_text().splitlines()
+    text[3] = text[3].rsplit(",", 1)[0] + ",lots"
+    (tmp_path / "episodes.csv").write_text("\n".join(text))
+    with pytest.raises(ValueError, match="episodes.csv, line 4"):
+        report.read_episodes(tmp_path / "episodes.csv")
+    (tmp_path / "episodes.csv").write_text("layout,method\n")
+    with pytest.raises(ValueError, match="the header must be"):
+        report.read_episodes(tmp_path / "episodes.csv")
+
+
+def test_pooling_evaluations_made_apart_equals_one_evaluation(tmp_path):
+    rows = _episodes()
+    a = _source(tmp_path / "a", [r for r in rows if r[0] == LAYOUTS[0]],
+                greedy_learner=True, belief="inferred")
+    b = _source(tmp_path / "b", [r for r in rows if r[0] == LAYOUTS[1]],
+                greedy_learner=True, belief="inferred")
+    res_b = json.loads((b / "results.json").read_text())
+    res_b["layouts"][LAYOUTS[1]]["methods"]["pomdp"]["per_partner_wait"] = {"pass_plate": 0.5}
+    (b / "results.json").write_text(json.dumps(res_b))
+    cols, pooled = report.pool_sources([a, b])
+    whole = report.summarise(rows)
+    assert pooled["pooled"] == whole["pooled"]  # the tests over both layouts' cells
+    assert pooled["layouts"][LAYOUTS[0]] == whole["layouts"][LAYOUTS[0]]
+    assert len(cols["team_reward"]) == len(rows)
+    cell = pooled["layouts"][LAYOUTS[1]]["methods"]["pomdp"]
+    assert cell["per_partner_wait"] == {"pass_plate": 0.5}  # the source's behaviour kept
+    assert [s["layouts"] for s in pooled["meta"]["sources"]] == [[LAYOUTS[0]], [LAYOUTS[1]]]
+    assert pooled["meta"]["greedy_learner"] is True
+    with pytest.raises(ValueError, match="is in both"):
+        report.pool_sources([a, b, a])
+    c = _source(tmp_path / "c", [r for r in rows if r[0] == LAYOUTS[1]],
+                greedy_learner=False, belief="inferred")
+    with pytest.raises(ValueError, match="differ in greedy_learner"):
+        report.pool_sources([a, c])
+    with pytest.raises(ValueError, match="has no episodes.csv"):
+        report.pool_sources([a, tmp_path])
+
+
 def _size(path):
     with Image.open(path) as im:
         return im.size
