@@ -108,7 +108,7 @@ LABELS_TEXT = (
 
 def evaluate_methods(run: Path, args) -> int:
     """The main evaluation: results.json, figures and report.md in `run`."""
-    from jaxtrust import checkpoint, evaluation, figures, report
+    from jaxtrust import checkpoint, evaluation, figures, report, runner
     from jaxtrust.cli import UsageError, fail, load_run
 
     try:
@@ -135,6 +135,10 @@ def evaluate_methods(run: Path, args) -> int:
             rows += evaluation.records(name, method, rewards)
             print(f"[eval] {name} {method}: mean team reward {rewards.mean():.1f} over "
                   f"{rewards.size} episodes", file=sys.stderr)
+        curves = runner.learning_curves(d, methods)
+        if curves and not labelled:
+            figs[f"training_curves_{name}"] = figures.training_curves(
+                curves, fig_dir / f"training_curves_{name}.png", title=name)
         if "trustpomdp" in methods and not labelled:
             belief, waiting, ret = evaluation.belief_dynamics(cfg, d)
             step = evaluation.switch_step_of(cfg)

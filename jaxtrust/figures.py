@@ -7,7 +7,9 @@ Every function takes plain dicts and arrays and an output path, draws a figure o
 - ``belief_dynamics``: inferred A, B, I against the step for each switching partner,
   the switch step drawn, the trustor's waiting shaded (Fig. 6 and 11);
 - ``binary_vs_continuous``: binary against continuous ABI per layout (Fig. 12);
-- ``frame_grid``: rendered frames (``render.render_frame``) in labelled rows (Fig. 7).
+- ``frame_grid``: rendered frames (``render.render_frame``) in labelled rows (Fig. 7);
+- ``training_curves``: each learner's team reward per episode in its own training
+  co-play against the environment steps, a line per seed and their mean.
 """
 
 from __future__ import annotations
@@ -99,6 +101,33 @@ def binary_vs_continuous(results: dict, path, binary="trustpomdp",
     if not panels:
         ax.text(0.5, 0.5, f"no table holds both {binary} and {continuous}",
                 ha="center", transform=ax.transAxes)
+    return _save(fig, path, dpi)
+
+
+def training_curves(curves: dict, path, title=None, size_px=(900, 420), dpi=DPI) -> Path:
+    """Team reward per episode of each learner in its training co-play, against the env
+    steps per seed. curves: {method: (steps [N], reward [N, seeds])}; thin lines are the
+    seeds, the thick line their mean. The partners differ by method (the trustee pool
+    for the co-play learners, the self-play population for FCP and MEP), so the curves
+    show how far each learner got with its own partners, not a comparison across them."""
+    fig = _figure(size_px, dpi)
+    ax = fig.subplots()
+    for m, (steps, reward) in curves.items():
+        steps, reward = np.asarray(steps, np.float64), np.asarray(reward, np.float64)
+        if reward.ndim != 2 or reward.shape[0] != steps.shape[0]:
+            raise ValueError(f"{m}: reward [N, seeds] over steps [N] expected, got "
+                             f"{reward.shape} and {steps.shape}")
+        colour = METHOD_COLOURS.get(m, "#7f7f7f")
+        ax.plot(steps, reward, color=colour, lw=0.6, alpha=0.45)
+        ax.plot(steps, reward.mean(1), color=colour, lw=2.0, label=m)
+    ax.set_xlabel("env steps per seed")
+    ax.set_ylabel("team reward per episode (training)")
+    ax.axhline(0, color="black", lw=0.6)
+    if title:
+        ax.set_title(title, fontsize=10)
+    if curves:
+        ax.legend(fontsize=8, loc="lower right")
+    fig.subplots_adjust(left=0.09, right=0.98, top=0.92, bottom=0.12)
     return _save(fig, path, dpi)
 
 

@@ -56,6 +56,10 @@ FIGURE_CAPTIONS = {
                       "the partner; the caption names A's action): waiting for an "
                       "untrustworthy partner is over-trust, fetching one's own beside a "
                       "helper under-trust (Fig. 7).",
+    "training_curves": "Team reward per episode in each learner's training co-play "
+                       "(thin: seeds, thick: their mean; trustpomdp and pomdp beside the "
+                       "trustees, fcp and mep beside their self-play populations), "
+                       "against the env steps per seed.",
     "coin_team_reward": "Coin game: team reward against each of the eight ABI partner "
                         "types, 95% CIs over seeds and episodes (Fig. 20).",
 }

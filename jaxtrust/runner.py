@@ -33,6 +33,30 @@ def digest(tree) -> str:
     return h.hexdigest()
 
 
+def learning_curves(run_dir: Path, stages, key: str = "team_reward_per_episode") -> dict:
+    """{stage: (env steps per seed [N], metrics[key] [N, seeds])} from metrics.jsonl for
+    the stages whose rows carry `key` (one value per seed); a chunk written twice (a
+    resumed or retrained stage) counts with its last row. {} without metrics.jsonl."""
+    path = Path(run_dir) / "metrics.jsonl"
+    rows: dict = {}
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                r = json.loads(line)
+            except ValueError:  # a line cut short by a stopped run
+                continue
+            if r.get("stage") in stages and isinstance(r.get(key), list) and r[key]:
+                rows.setdefault(r["stage"], {})[r["chunk"]] = r
+    out = {}
+    for stage in stages:
+        chunks = [rows[stage][c] for c in sorted(rows.get(stage, {}))]
+        if chunks and len({len(r[key]) for r in chunks}) == 1:
+            seeds = len(chunks[0][key])
+            out[stage] = (np.array([r["env_steps"] / seeds for r in chunks]),
+                          np.array([r[key] for r in chunks], np.float64))
+    return out
+
+
 def _fmt_time(s: float) -> str:
     s = max(0, int(s))
     return f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"

@@ -114,7 +114,8 @@ def test_eval_writes_a_valid_report(tiny_run, capsys):
     text = (tiny_run / "report.md").read_text()
     assert "Belief dynamics" in text and "What the learners do per partner" in text
     for png in ("team_reward.png", "belief_dynamics_resource_asymmetry.png",
-                "binary_vs_continuous.png", "trust_examples_resource_asymmetry.png"):
+                "binary_vs_continuous.png", "trust_examples_resource_asymmetry.png",
+                "training_curves_resource_asymmetry.png"):
         assert (tiny_run / "figures" / png).stat().st_size > 1000
     # the episodes behind it pool into the same statistics, without the models
     cols = report.read_episodes(tiny_run / "episodes.csv")

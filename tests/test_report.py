@@ -262,6 +262,30 @@ def test_figures_write_pngs_of_the_expected_size(results, tmp_path):
         figures.belief_dynamics(beliefs, beliefs[:2, :, 1] > 0.5, tmp_path / "e.png")
 
 
+def test_learning_curves_read_the_last_row_of_each_chunk(tmp_path):
+    from jaxtrust import runner
+
+    def row(stage, chunk, reward, **extra):
+        return json.dumps(dict(stage=stage, chunk=chunk, env_steps=100 * chunk * len(reward),
+                               team_reward_per_episode=reward, **extra))
+
+    lines = [row("trustees", 1, [1.0, 2.0]),  # not a learner stage asked for
+             row("pomdp", 1, [10.0, 20.0]), row("pomdp", 2, [30.0, 40.0]),
+             row("pomdp", 2, [35.0, 45.0]),  # chunk 2 again after a resume: this one counts
+             row("fcp", 1, [5.0, 6.0]), '{"stage": "fcp", "chu']  # a line cut short
+    (tmp_path / "metrics.jsonl").write_text("\n".join(lines))
+    curves = runner.learning_curves(tmp_path, ("pomdp", "fcp", "mep"))
+    assert set(curves) == {"pomdp", "fcp"}
+    steps, reward = curves["pomdp"]
+    np.testing.assert_array_equal(steps, [100.0, 200.0])  # per seed
+    np.testing.assert_array_equal(reward, [[10.0, 20.0], [35.0, 45.0]])
+    assert runner.learning_curves(tmp_path / "none", ("pomdp",)) == {}
+    p = figures.training_curves(curves, tmp_path / "t.png", title="x")
+    assert p.stat().st_size > 1000 and _size(p) == (900, 420)
+    with pytest.raises(ValueError, match="expected"):
+        figures.training_curves({"pomdp": (steps, reward[0])}, tmp_path / "u.png")
+
+
 def test_frame_grid_lays_out_rendered_frames(tmp_path):
     lay = load("divided_room")
     _, state = env.reset(None, env.make_params(lay))
