@@ -106,6 +106,19 @@ LABELS_TEXT = (
     "the inference model's reading of these partners costs or gains each learner.")
 
 
+def summary_figures(results: dict, fig_dir: Path) -> dict:
+    """The figures drawn from results.json alone: team reward (Fig. 5, 10) and, where a
+    layout has both ABI variants, binary against continuous (Fig. 12)."""
+    from jaxtrust import figures
+
+    figs = {"team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png")}
+    if any("trustpomdp_continuous" in t["methods"] and "trustpomdp" in t["methods"]
+           for t in results["layouts"].values()):
+        figs["binary_vs_continuous"] = figures.binary_vs_continuous(
+            results, fig_dir / "binary_vs_continuous.png")
+    return figs
+
+
 def evaluate_methods(run: Path, args) -> int:
     """The main evaluation: results.json, figures and report.md in `run`."""
     from jaxtrust import checkpoint, evaluation, figures, report, runner
@@ -158,12 +171,7 @@ def evaluate_methods(run: Path, args) -> int:
     results["meta"]["belief"] = args.belief
     report.write_results(out, results)
     report.write_episodes(out, rows)  # the records behind it, for eval.py --pool
-    figs = {"team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png"),
-            **figs}
-    if any("trustpomdp_continuous" in t["methods"] and "trustpomdp" in t["methods"]
-           for t in results["layouts"].values()):
-        figs["binary_vs_continuous"] = figures.binary_vs_continuous(
-            results, fig_dir / "binary_vs_continuous.png")
+    figs = {**summary_figures(results, fig_dir), **figs}
     extra = {"What the learners do per partner": evaluation.behaviour_text(results)}
     if dynamics:
         extra["Belief dynamics with switching partners"] = evaluation.dynamics_text(dynamics)
@@ -179,7 +187,7 @@ def pool_runs(args) -> int:
     over evaluations made apart (report.pool_sources), without loading any model."""
     import json
 
-    from jaxtrust import evaluation, figures, report
+    from jaxtrust import evaluation, report
     from jaxtrust.cli import UsageError, fail
 
     try:
@@ -209,12 +217,7 @@ def pool_runs(args) -> int:
         return fail(str(exc))
     report.write_results(out, results)
     report.write_episodes(out, rows)
-    fig_dir = out / "figures"
-    figs = {"team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png")}
-    if any("trustpomdp_continuous" in t["methods"] and "trustpomdp" in t["methods"]
-           for t in results["layouts"].values()):
-        figs["binary_vs_continuous"] = figures.binary_vs_continuous(
-            results, fig_dir / "binary_vs_continuous.png")
+    figs = summary_figures(results, out / "figures")
     listing = "\n".join(f"- `{s['path']}`: {', '.join(s['layouts'])} ({', '.join(s['methods'])})"
                         for s in results["meta"]["sources"])
     extra = {"Sources": "Pooled by `eval.py --pool` from these evaluations (each "

@@ -288,16 +288,26 @@ def validate(results, methods=METHODS) -> None:
         raise ValueError("invalid results:\n  " + "\n  ".join(errs))
 
 
+def _write_atomically(path: Path, write) -> Path:
+    """write(text file) into a temporary file beside `path`, then replace `path` with
+    it: a reader never sees half a file, and a failed write leaves the old one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
 def write_results(run_dir, results, methods=METHODS) -> Path:
     """Validate and write RUN/results.json atomically; return its path."""
     validate(results, methods)
-    path = Path(run_dir) / "results.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
-    with os.fdopen(fd, "w") as f:
-        json.dump(results, f, indent=2)
-    os.replace(tmp, path)
-    return path
+    return _write_atomically(Path(run_dir) / "results.json",
+                             lambda f: json.dump(results, f, indent=2))
 
 
 def load_results(path, methods=METHODS) -> dict:
@@ -317,15 +327,13 @@ def write_episodes(run_dir, episodes) -> Path:
     import csv
 
     cols = _columns(episodes)
-    path = Path(run_dir) / EPISODES
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".csv")
-    with os.fdopen(fd, "w", newline="") as f:
+
+    def write(f):
         w = csv.writer(f)
         w.writerow(FIELDS)
         w.writerows(zip(*(cols[k].tolist() for k in FIELDS)))
-    os.replace(tmp, path)
-    return path
+
+    return _write_atomically(Path(run_dir) / EPISODES, write)
 
 
 def read_episodes(path) -> dict[str, np.ndarray]:
@@ -338,6 +346,8 @@ def read_episodes(path) -> dict[str, np.ndarray]:
         rows = list(csv.reader(f))
     if not rows or tuple(rows[0]) != FIELDS:
         raise ValueError(f"{path}: the header must be {','.join(FIELDS)}")
+    if len(rows) < 2:
+        raise ValueError(f"{path}: no episodes")
     out = {k: [] for k in FIELDS}
     for n, row in enumerate(rows[1:], start=2):
         try:
@@ -353,8 +363,6 @@ def read_episodes(path) -> dict[str, np.ndarray]:
             raise ValueError(f"{path}, line {n}: {exc}") from None
         for k in FIELDS:
             out[k].append(rec[k])
-    if len(rows) < 2:
-        raise ValueError(f"{path}: no episodes")
     return _columns(out)
 
 
