@@ -1,5 +1,6 @@
-"""Benchmarks: ``python -m jaxtrust.bench env|train|coplay [--json]`` (train, coplay:
-see bench_ppo; ``coplay --seeds N [--run runs/NAME]``).
+"""Benchmarks: ``python -m jaxtrust.bench env|train|coplay|gated [--json]`` (train,
+coplay, gated: see bench_ppo; ``coplay --seeds N [--run runs/NAME] [--compare]``;
+``gated [--minibatch-size ROWS]``).
 
 env: 4096 kitchens vmapped, a lax.scan of 1000 steps of random high-level actions,
 timed after compilation (best of 5 runs), the environment axis sharded over one XLA
@@ -104,14 +105,22 @@ def bench_train(layout: str = "resource_asymmetry", num_envs: int | None = None,
 
 
 def bench_coplay(layout: str = "resource_asymmetry", seeds: int = 1, run: str | None = None,
-                 **_) -> dict:
-    """Co-play training throughput per method, fast preset (jaxtrust.bench_ppo)."""
+                 compare: bool = False, **_) -> dict:
+    """Co-play training throughput per learner, fast preset (jaxtrust.bench_ppo)."""
     from .bench_ppo import bench_coplay as bench
 
-    return bench(layout=layout, seeds=seeds, run=run)
+    return bench(layout=layout, seeds=seeds, run=run, compare=compare)
 
 
-BENCHES = {"env": bench_env, "train": bench_train, "coplay": bench_coplay}
+def bench_gated(rows: int | None = None, **_) -> dict:
+    """The gated network's gradient step per gate_impl (jaxtrust.bench_ppo)."""
+    from .bench_ppo import bench_gated as bench
+
+    return bench(**({} if rows is None else {"rows": rows}))
+
+
+BENCHES = {"env": bench_env, "train": bench_train, "coplay": bench_coplay,
+           "gated": bench_gated}
 CODEGEN_FLAGS = {"env": ENV_XLA_FLAGS}  # XLA flags each benchmark runs with
 
 
@@ -124,13 +133,18 @@ def main(argv=None) -> int:
                         help="env: 4096; train: 256")
     parser.add_argument("--steps", type=int, default=None,
                         help="env: scan length, 1000; train: rollout length, 128")
-    parser.add_argument("--minibatch-size", type=int, default=None, help="train: 4096")
+    parser.add_argument("--minibatch-size", type=int, default=None,
+                        help="train: 4096; gated: the rows of a gradient step, 2048")
     parser.add_argument("--seeds", type=int, default=1,
                         help="coplay: seeds trained side by side, split over the host "
                              "devices when their count divides it")
     parser.add_argument("--run", default=None,
                         help="coplay: a run directory whose trained trustees, belief "
                              "model and config to use (default: random ones, fast preset)")
+    parser.add_argument("--compare", action="store_true",
+                        help="coplay: also time the reference implementations (the "
+                             "gated copies, every partner network on every env), "
+                             "interleaved in this process, and print the ratios")
     parser.add_argument("--default-codegen", action="store_true",
                         help="run without the benchmark's XLA code generation flags")
     args = parser.parse_args(argv)
@@ -140,6 +154,12 @@ def main(argv=None) -> int:
           if v is not None}
     if args.which == "train" and args.minibatch_size is not None:
         kw["minibatch_size"] = args.minibatch_size
+    if args.which == "gated":
+        if args.minibatch_size is not None and args.minibatch_size < 1:
+            from .cli import fail
+
+            return fail("--minibatch-size must be at least 1")
+        kw = {"rows": args.minibatch_size}
     if args.which == "coplay":
         from pathlib import Path
 
@@ -152,7 +172,7 @@ def main(argv=None) -> int:
                 load_run(Path(args.run))  # one clear message for a directory without a run
         except UsageError as exc:
             return fail(str(exc))
-        kw.update(seeds=args.seeds, run=args.run)
+        kw.update(seeds=args.seeds, run=args.run, compare=args.compare)
     res = BENCHES[args.which](layout=args.layout, **kw)
     if args.json:
         print(json.dumps(res))

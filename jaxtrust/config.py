@@ -32,6 +32,9 @@ NARROW_FIELDS = {
     "trustor.ppo.gate_init": ("trustpomdp", "trustpomdp_continuous"),
     "trustor.ppo.gate_shared": ("trustpomdp", "trustpomdp_continuous"),
     "trustor.ppo.network": (),  # each co-play stage sets its own (trustor.method_ppo)
+    # how the same function is computed (exact reformulations): no stage's result
+    "trustor.ppo.gate_impl": (),
+    "trustor.partner_eval": (),
 }
 
 
@@ -176,8 +179,15 @@ class TrustorConfig:
     # inferred ones, so that every gate configuration meets every partner
     # (coplay.NoisyGateKitchen); 0 = off. Training only: evaluation sees the belief
     gate_noise: float = 0.0
+    # how the partner networks of every co-play, FCP and MEP learner run: "grouped"
+    # (each env's own partner network only, envs grouped by partner) or "all" (every
+    # pool network on every env, the member's row kept: the reference); the same actions
+    partner_eval: str = "grouped"
 
     def __post_init__(self):
+        if self.partner_eval not in ("grouped", "all"):
+            raise ValueError(f"partner_eval must be 'grouped' or 'all', not "
+                             f"{self.partner_eval!r}")
         if (self.solo_bonus < 0 or self.solo_potential < 0
                 or not 0 <= self.own_credit <= 1 or not 0 < self.solo_bonus_fraction <= 1):
             raise ValueError("solo_bonus and solo_potential must be >= 0, own_credit in "

@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.custom_batching import custom_vmap
 
 from . import env as kitchen
 from .networks import NUM_SIGNALS
@@ -123,18 +124,62 @@ class PoolState:
 
 
 class NetPartners:
-    """Pool members that are trained networks (any registered flax module)."""
+    """Pool members that are trained networks (any registered flax module).
 
-    def __init__(self, network):
-        self.network = network
+    Each env's partner network runs on that env's partner observation only: under
+    ``jax.vmap`` over envs (a custom vmap rule) the envs are grouped by their pool
+    network into tiles (networks.grouped_apply), one batched forward pass per tile,
+    instead of every pool network on every env. ``grouped=False`` keeps the plain
+    vmap of one env's rule, which evaluates all pool networks and selects the
+    member's row (the reference the grouping is tested and measured against).
+    """
+
+    def __init__(self, network, grouped: bool = True):
+        self.network, self.grouped = network, grouped
+        self._logits = _member_logits_fn(network) if grouped else None
+
+    def logits(self, pool, net: jax.Array, obs: jax.Array) -> jax.Array:
+        """The logits [n] of pool network `net` (of the stacked `pool`) at obs [D]."""
+        if self.grouped:
+            return self._logits(pool, net, obs)
+        logits_all, _ = jax.vmap(self.network.apply, in_axes=(0, None))(pool, obs)
+        return logits_all[net]
 
     def __call__(self, key, state: PoolState, params: PoolParams) -> jax.Array:
-        logits_all, _ = jax.vmap(self.network.apply, in_axes=(0, None))(params.pool,
-                                                                        state.partner_obs)
         m = state.member
-        logits = logits_all[params.net_index[m]]
+        logits = self.logits(params.pool, params.net_index[m], state.partner_obs)
         noisy = jax.random.categorical(key, params.beta[m] * logits)
         return jnp.where(params.greedy[m], jnp.argmax(logits), noisy).astype(jnp.int32)
+
+
+@functools.lru_cache(maxsize=32)
+def _member_logits_fn(network):
+    """logits(pool, net, obs) of one env, grouped by network under vmap over envs."""
+    from .networks import grouped_apply
+
+    def one(pool, net, obs):
+        return network.apply(jax.tree.map(lambda x: x[net], pool), obs)[0]
+
+    @custom_vmap
+    def logits(pool, net, obs):
+        return one(pool, net, obs)
+
+    @logits.def_vmap
+    def _rule(axis_size, in_batched, pool, net, obs):
+        pool_b, net_b, obs_b = in_batched
+        if any(jax.tree.leaves(pool_b)):  # a pool per env: the generic vmap
+            axes = (jax.tree.map(lambda b: 0 if b else None, pool_b),
+                    0 if net_b else None, 0 if obs_b else None)
+            return jax.vmap(one, in_axes=axes)(pool, net, obs), True
+
+        def full(x, batched):
+            return x if batched else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
+
+        out = grouped_apply(lambda p, rows: network.apply(p, rows)[0], pool,
+                            full(net, net_b), full(obs, obs_b))
+        return out, True
+
+    return logits
 
 
 class RulePartners:

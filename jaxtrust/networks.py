@@ -148,9 +148,21 @@ class ABIGatedExtractor(nn.Module):
         return jnp.concatenate([streams, f, sig] if self.shared else [streams, sig], axis=-1)
 
 
+GATE_IMPLS = ("grouped", "factored", "copies")
+
+
 class ABIGatedActorCritic(nn.Module):
     """The TrustPOMDP network: the gated extractor, then separate policy and value MLPs
-    (heads, [128, 64] in B.3) on its 390 features (the extractor is shared, as in SB3)."""
+    (heads, [128, 64] in B.3) on its 390 features (the extractor is shared, as in SB3).
+
+    The parameters are those of the gated features fed to two MLPs (``impl`` "copies",
+    the reference: it builds the 390 features and multiplies them by the heads' first
+    kernels). The other ``impl``s compute the same function from the same parameters
+    without the copies of f (``gated_heads_first_layer``): "grouped" (binary gates:
+    one combined kernel per gate configuration, rows grouped by configuration;
+    continuous gates fall back to "factored") and "factored" (f times the sum of the
+    minus kernels, plus each value times f times its plus-minus difference).
+    """
 
     num_actions: int
     heads: Sequence[int] = (128, 64)
@@ -160,9 +172,15 @@ class ABIGatedActorCritic(nn.Module):
     gate_prior: str = "minus"
     gate_init: str = "independent"  # "tied": the heads start blind to the gates (tied_streams)
     gate_shared: bool = False  # the heads also see the ungated features (ABIGatedExtractor)
+    impl: str = "grouped"  # GATE_IMPLS: how the heads' first layer is computed
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        if self.impl not in GATE_IMPLS:
+            raise ValueError(f"unknown gate impl {self.impl!r} (choose from "
+                             f"{', '.join(GATE_IMPLS)})")
+        if self.impl != "copies" and not self.is_initializing():
+            return _gated_apply(self, self.variables["params"], obs)
         feat = ABIGatedExtractor(tuple(self.backbone), self.gating, self.gate_prior,
                                  self.gate_shared, name="extractor")(obs)
         tie = (self.backbone[-1], 3) if self.gate_init == "tied" else None
@@ -171,6 +189,185 @@ class ABIGatedActorCritic(nn.Module):
         vf = MLP(tuple(self.heads), self.activation, "vf", tie, name="critic")(feat)
         value = _dense(1, 1.0, "value_head")(vf)[..., 0]
         return logits, value
+
+
+def _mlp_apply(layers, x, act):
+    for layer in layers:
+        x = act(x @ layer["kernel"] + layer["bias"])
+    return x
+
+
+def _gated_apply(net: ABIGatedActorCritic, p, obs: jax.Array):
+    """ABIGatedActorCritic's function from its parameters `p`, without the gated copies
+    (the heads' first layer by gated_heads_first_layer)."""
+    obs = obs.astype(jnp.float32)
+    lead = obs.shape[:-1]
+    obs = obs.reshape((-1, obs.shape[-1]))
+    x, sig = obs[:, :-NUM_SIGNALS], obs[:, -NUM_SIGNALS:]
+    bb = p["extractor"]["backbone"]
+    f = _mlp_apply([bb[f"backbone_{i}"] for i in range(len(net.backbone))], x, nn.relu)
+    actor, critic = p["actor"], p["critic"]
+    kernels = [actor["pi_0"]["kernel"], critic["vf_0"]["kernel"]]
+    biases = [actor["pi_0"]["bias"], critic["vf_0"]["bias"]]
+    act = ACTIVATIONS[net.activation]
+    h, rest = net.heads[0], range(1, len(net.heads))
+    ph, vh = p["policy_head"], p["value_head"]
+
+    def heads(first):  # first-layer pre-activations [M, 2h] -> [M, num_actions + 1]
+        pi = _mlp_apply([actor[f"pi_{i}"] for i in rest], act(first[:, :h]), act)
+        vf = _mlp_apply([critic[f"vf_{i}"] for i in rest], act(first[:, h:]), act)
+        return jnp.concatenate([pi @ ph["kernel"] + ph["bias"],
+                                vf @ vh["kernel"] + vh["bias"]], axis=-1)
+
+    out = heads(gated_heads_first_layer(
+        f, sig, kernels, biases, net.gating, net.gate_prior, net.gate_shared,
+        "factored" if net.impl == "factored" else "grouped"))
+    return out[:, :-1].reshape(lead + (-1,)), out[:, -1].reshape(lead)
+
+
+# the 8 binary gate configurations: row c is (A, B, I) high (bit 2, 1, 0 of c)
+_CONFIGS = np.array([[(c >> (2 - d)) & 1 for d in range(3)] for c in range(8)], bool)
+
+
+def gate_configs(values, gate_prior: str = "minus"):
+    """The binary gate configuration (0-7, A B I high as bits 2 1 0) of belief values
+    [N, 3] (ABIGatedExtractor's binarisation)."""
+    high = values >= 0.5 if gate_prior == "plus" else values > 0.5
+    return (high.astype(jnp.int32) * jnp.array([4, 2, 1], jnp.int32)).sum(-1)
+
+
+def split_gated_kernels(kernels, biases, width: int, shared: bool):
+    """Dense layers over the gated features (kernels [R, H_i], concatenated along H):
+    (streams [3, 2, F, H]: per dimension its plus and minus rows, the shared rows
+    [F, H] or None, the signals' rows [6, H], the bias [H])."""
+    w = jnp.concatenate(kernels, axis=-1)
+    streams = w[:6 * width].reshape(3, 2, width, w.shape[-1])
+    w_f = w[6 * width:7 * width] if shared else None
+    w_sig = w[7 * width:] if shared else w[6 * width:]
+    return streams, w_f, w_sig, jnp.concatenate(biases, axis=-1)
+
+
+def config_kernels(streams, w_f=None):
+    """[8, F, H]: for each binary gate configuration the sum of its open streams'
+    kernels (plus the shared rows): f times it is the gated features' layer."""
+    # static slices (their gradient adds, where a gather's would scatter)
+    k = jnp.stack([sum(streams[d, 0 if high else 1] for d, high in enumerate(row))
+                   for row in _CONFIGS])
+    return k if w_f is None else k + w_f
+
+
+def gated_heads_first_layer(f, sig, kernels, biases, gating: str = "binary",
+                            gate_prior: str = "minus", shared: bool = False,
+                            impl: str = "grouped", tile: int | None = None):
+    """The pre-activations [N, sum H] of dense layers (kernels [R, H], biases [H],
+    concatenated along H) over the gated features of ABIGatedExtractor, from the
+    backbone features f [N, F] and the signals sig [N, 6], without building them.
+
+    Rows of each kernel: the streams A+, A-, B+, B-, I+, I- (F each), with `shared` f
+    itself (F), then the six signals. A pair (plus, minus) of a dimension contributes
+    f (g+ W+ + g- W-). Binary gates are (1, 0) or (0, 1): per gate configuration c
+    the layer is f K_c (config_kernels), so "grouped" runs one matrix product per
+    configuration (grouped_matmul). Continuous gates are (v, 1 - v): f W- +
+    v f (W+ - W-), one product of f with the minus sum and the three differences
+    (F x 4H: "factored", also possible for binary gates with v in {0, 1}).
+    """
+    streams, w_f, w_sig, b = split_gated_kernels(kernels, biases, f.shape[-1], shared)
+    out = sig @ w_sig + b
+    if gating == "binary":
+        if impl == "grouped":
+            code = gate_configs(sig[:, :3], gate_prior)
+            return out + grouped_matmul(f, code, config_kernels(streams, w_f), tile)
+        v = (gate_configs(sig[:, :3], gate_prior)[:, None] >> jnp.array([2, 1, 0])) & 1
+        v = v.astype(f.dtype)
+    else:
+        v = sig[:, :3]
+    base = streams[:, 1].sum(0)
+    if shared:
+        base = base + w_f
+    m = jnp.concatenate([base[None], streams[:, 0] - streams[:, 1]])  # [4, F, H]
+    width = f.shape[-1]
+    y = (f @ jnp.moveaxis(m, 0, 1).reshape(width, -1)).reshape(f.shape[0], 4, -1)
+    return out + y[:, 0] + jnp.einsum("nd,ndh->nh", v, y[:, 1:])
+
+
+def default_tile(n: int, groups: int) -> int:
+    """Rows per tile of grouped_matmul for n rows in `groups` groups: a power of two
+    near n / (4 groups), so that the padding (at most groups - 1 tiles) stays about a
+    quarter of n, and at least 16."""
+    t = 16
+    while 2 * t * 4 * groups <= n:
+        t *= 2
+    return t
+
+
+def tile_layout(group, groups: int, tile: int):
+    """Rows of `group` (int [N] in [0, groups)) placed in tiles of `tile` rows, each
+    tile holding rows of one group, in order of the groups (the rank of a row among
+    its group's rows from a cumulative count, no sort). ceil(N / tile) + groups - 1
+    tiles hold any split of the rows. Returns (num_tiles, slot [N]: each row's place,
+    source [num_tiles * tile]: each place's row, N where empty, tile_group
+    [num_tiles]: each tile's group, clipped to groups - 1 for unused tiles)."""
+    n = group.shape[0]
+    num_tiles = min(n, -(-n // tile) + groups - 1)
+    onehot = (group[:, None] == jnp.arange(groups)).astype(jnp.int32)  # [N, G]
+    rank = jnp.sum((jnp.cumsum(onehot, 0) - 1) * onehot, -1)
+    tiles = (jnp.sum(onehot, 0) + tile - 1) // tile  # tiles per group [G]
+    end = jnp.cumsum(tiles)
+    slot = (end - tiles)[group] * tile + rank  # [N] distinct places
+    source = jnp.full((num_tiles * tile,), n, jnp.int32).at[slot].set(
+        jnp.arange(n, dtype=jnp.int32), unique_indices=True)
+    tile_group = jnp.sum(end[None, :] <= jnp.arange(num_tiles)[:, None], -1)
+    return num_tiles, slot, source, jnp.minimum(tile_group, groups - 1)
+
+
+def grouped_apply(fn, stacked, group, x, tile: int | None = None):
+    """fn(tree, rows [T, ...]) -> [T, ...] applied to each row x[n] with the member
+    group[n] of `stacked` (a pytree with leading axis G): one call of fn per tile of
+    rows of one group (tile_layout) under vmap over the tiles, so each member runs
+    only on its own rows (plus at most a tile of padding each), not on all N."""
+    n = x.shape[0]
+    g = jax.tree.leaves(stacked)[0].shape[0]
+    tile = default_tile(n, g) if tile is None else tile
+    if n <= tile:  # one tile: every row with its own member
+        return jax.vmap(lambda t, r: fn(t, r[None])[0])(
+            jax.tree.map(lambda a: a[group], stacked), x)
+    num_tiles, slot, source, tile_group = tile_layout(group, g, tile)
+    members = jax.tree.map(lambda a: a[tile_group], stacked)
+    padded = _move_rows(x, source, slot).reshape((num_tiles, tile) + x.shape[1:])
+    y = jax.vmap(fn)(members, padded)
+    return _move_rows(y.reshape((num_tiles * tile,) + y.shape[2:]), slot, source)
+
+
+def grouped_matmul(x, group, kernels, tile: int | None = None):
+    """Row n of x [N, K] times kernels[group[n]] ([G, K, H]): [N, H], one batched
+    product over tiles of rows of one group (grouped_apply), the empty places zero
+    rows whose products are dropped. The rows move by gathers both ways
+    (``_move_rows``), in the product and in its gradient."""
+    return grouped_apply(lambda k, rows: rows @ k, kernels, group, x, tile)
+
+
+@jax.custom_vjp
+def _move_rows(x, index, back):
+    """Rows x[index] (a row index of len(x) or more gives zeros), where `back` is the
+    inverse map (x's row i went to slot back[i], or to none when back[i] is out of
+    range): the gradient is the cotangent's rows at `back`, a gather, not a scatter."""
+    return _gather_rows(x, index)
+
+
+def _gather_rows(x, index):
+    return jnp.take(x, index, axis=0, mode="fill", fill_value=0)
+
+
+def _move_rows_fwd(x, index, back):
+    return _gather_rows(x, index), (index, back)
+
+
+def _move_rows_bwd(res, ct):
+    index, back = res
+    return _gather_rows(ct, back), None, None
+
+
+_move_rows.defvjp(_move_rows_fwd, _move_rows_bwd)
 
 
 class BackboneActorCritic(nn.Module):
@@ -197,18 +394,21 @@ NETWORKS = ("mlp", "abi_gated", "abi_gated_continuous", "backbone_mlp")
 
 def make_network(name: str, num_actions: int, hidden: Sequence[int], activation: str,
                  backbone: Sequence[int] = (64, 64), gate_prior: str = "minus",
-                 gate_init: str = "independent", gate_shared: bool = False) -> nn.Module:
+                 gate_init: str = "independent", gate_shared: bool = False,
+                 gate_impl: str = "grouped") -> nn.Module:
     """Build a registered network by name; `hidden` is the MLP trunk ("mlp") or the
     policy/value head sizes (the others, whose shared ReLU trunk is `backbone`);
     `gate_prior`: the binary gates a signal of exactly 0.5 opens (ABIGatedExtractor);
     `gate_init`: "tied" starts the gated heads' plus and minus streams equal;
-    `gate_shared`: the gated heads also see the ungated backbone features."""
+    `gate_shared`: the gated heads also see the ungated backbone features;
+    `gate_impl`: how the gated heads' first layer is computed (GATE_IMPLS, the same
+    function of the same parameters)."""
     if name == "mlp":
         return ActorCritic(num_actions=num_actions, hidden=tuple(hidden), activation=activation)
     if name in ("abi_gated", "abi_gated_continuous"):
         return ABIGatedActorCritic(num_actions, tuple(hidden), tuple(backbone), activation,
                                    "binary" if name == "abi_gated" else "continuous",
-                                   gate_prior, gate_init, gate_shared)
+                                   gate_prior, gate_init, gate_shared, gate_impl)
     if name == "backbone_mlp":
         return BackboneActorCritic(num_actions, tuple(hidden), tuple(backbone), activation)
     raise ValueError(f"unknown network {name!r} (choose from {', '.join(NETWORKS)})")

@@ -51,6 +51,10 @@ class PPOConfig:
     # abi_gated / abi_gated_continuous: the heads also see the backbone's features ungated
     # (ours; networks.ABIGatedExtractor), so the gated policies share what is common
     gate_shared: bool = False
+    # abi_gated / abi_gated_continuous: how the heads' first layer is computed
+    # (networks.GATE_IMPLS): the same function of the same parameters, "grouped" the
+    # fastest, "copies" the reference that builds the 390 gated features
+    gate_impl: str = "grouped"
     total_steps: int = 4_100_000  # env steps summed over all envs (num_updates * batch_size)
     anneal_lr: bool = False
     clip_value: bool = False  # SB3 default clip_range_vf=None
@@ -66,6 +70,9 @@ class PPOConfig:
     def __post_init__(self):
         if self.gate_prior not in ("minus", "plus"):
             raise ValueError(f"gate_prior must be 'minus' or 'plus', not {self.gate_prior!r}")
+        if self.gate_impl not in ("grouped", "factored", "copies"):
+            raise ValueError("gate_impl must be 'grouped', 'factored' or 'copies', "
+                             f"not {self.gate_impl!r}")
         if self.gate_init not in ("independent", "tied"):
             raise ValueError(f"gate_init must be 'independent' or 'tied', not {self.gate_init!r}")
         if self.batch_size % self.num_minibatches:
@@ -291,7 +298,7 @@ def make_update(cfg: PPOConfig, env: Any, apply_fn: Callable, tx: optax.Gradient
 def network_of(cfg: PPOConfig, num_actions: int):
     """The flax module a PPOConfig names."""
     return make_network(cfg.network, num_actions, cfg.hidden, cfg.activation, cfg.backbone,
-                        cfg.gate_prior, cfg.gate_init, cfg.gate_shared)
+                        cfg.gate_prior, cfg.gate_init, cfg.gate_shared, cfg.gate_impl)
 
 
 def init_agent_params(network, key: jax.Array, num_agents: int, obs_dim: int):

@@ -75,11 +75,12 @@ def pool_env(cfg, pool, model, with_belief: bool) -> tuple[PoolKitchen, PoolPara
         beta=jnp.full((len(members),), cfg.trustee.low_ability_beta, jnp.float32),
         probs=jnp.full((len(members),), 1.0 / len(members), jnp.float32), model=model)
     belief = belief_hooks(cfg) if with_belief else None
+    partners = NetPartners(net, grouped=cfg.trustor.partner_eval == "grouped")
     if with_belief and cfg.trustor.gate_noise > 0:
-        env = NoisyGateKitchen(NetPartners(net), belief, cfg.trustor.gate_noise,
+        env = NoisyGateKitchen(partners, belief, cfg.trustor.gate_noise,
                                keep_potential=cfg.trustor.keep_potential)
     else:
-        env = PoolKitchen(NetPartners(net), belief, keep_potential=cfg.trustor.keep_potential)
+        env = PoolKitchen(partners, belief, keep_potential=cfg.trustor.keep_potential)
     return env, with_shaping(cfg, params, cfg.trustor.ppo.gamma)
 
 

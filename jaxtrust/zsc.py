@@ -166,7 +166,8 @@ def partner_env(cfg, snaps, mep: bool) -> tuple[PoolKitchen, PoolParams]:
         greedy=jnp.full((m,), cfg.zsc.partner_greedy),
         beta=jnp.ones((m,), jnp.float32), probs=jnp.full((m,), 1.0 / m, jnp.float32),
         model=jnp.zeros(()))
-    return (PoolKitchen(NetPartners(net), keep_potential=cfg.trustor.keep_potential),
+    partners = NetPartners(net, grouped=cfg.trustor.partner_eval == "grouped")
+    return (PoolKitchen(partners, keep_potential=cfg.trustor.keep_potential),
             with_shaping(cfg, params, learner_ppo(cfg).gamma))
 
 
