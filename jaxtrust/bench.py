@@ -105,11 +105,12 @@ def bench_train(layout: str = "resource_asymmetry", num_envs: int | None = None,
 
 
 def bench_coplay(layout: str = "resource_asymmetry", seeds: int = 1, run: str | None = None,
-                 compare: bool = False, **_) -> dict:
+                 compare: bool = False, learners=None, **_) -> dict:
     """Co-play training throughput per learner, fast preset (jaxtrust.bench_ppo)."""
-    from .bench_ppo import bench_coplay as bench
+    from .bench_ppo import LEARNERS, bench_coplay as bench
 
-    return bench(layout=layout, seeds=seeds, run=run, compare=compare)
+    return bench(layout=layout, seeds=seeds, run=run, compare=compare,
+                 learners=learners or LEARNERS)
 
 
 def bench_gated(rows: int | None = None, **_) -> dict:
@@ -145,6 +146,9 @@ def main(argv=None) -> int:
                         help="coplay: also time the reference implementations (the "
                              "gated copies, every partner network on every env), "
                              "interleaved in this process, and print the ratios")
+    parser.add_argument("--learners", default=None,
+                        help="coplay: a comma-separated subset of trustpomdp, "
+                             "trustpomdp_continuous, pomdp, fcp, mep (default: all)")
     parser.add_argument("--default-codegen", action="store_true",
                         help="run without the benchmark's XLA code generation flags")
     args = parser.parse_args(argv)
@@ -172,7 +176,15 @@ def main(argv=None) -> int:
                 load_run(Path(args.run))  # one clear message for a directory without a run
         except UsageError as exc:
             return fail(str(exc))
-        kw.update(seeds=args.seeds, run=args.run, compare=args.compare)
+        from .bench_ppo import LEARNERS
+        from .cli import select_stages
+
+        try:
+            learners = (None if args.learners is None
+                        else select_stages(args.learners, LEARNERS, "learner"))
+        except UsageError as exc:
+            return fail(str(exc))
+        kw.update(seeds=args.seeds, run=args.run, compare=args.compare, learners=learners)
     res = BENCHES[args.which](layout=args.layout, **kw)
     if args.json:
         print(json.dumps(res))

@@ -56,12 +56,17 @@ def _rel(a, b):
 def test_reformulated_gated_heads_equal_the_gated_copies(name, prior, init, shared):
     nets = _nets(name, prior, init, shared)
     p = _random_params(nets["copies"])
-    for n in (1, 300):  # fewer rows than a tile (each its own kernel), several tiles
-        x = _inputs(n)
-        ref = nets["copies"].apply(p, x)
-        for impl in ("grouped", "factored"):
-            out = jax.jit(nets[impl].apply)(p, x)
-            assert _rel(out[0], ref[0]) < 1e-5 and _rel(out[1], ref[1]) < 1e-5, (impl, n)
+    # fewer rows than a tile (each row its own kernel), and several tiles
+    xs = (_inputs(1), _inputs(300))
+
+    @jax.jit  # one program for every form and size
+    def outputs(p):
+        return {impl: [net.apply(p, x) for x in xs] for impl, net in nets.items()}
+
+    out = outputs(p)
+    for impl in ("grouped", "factored"):
+        for (logits, value), (ref_l, ref_v) in zip(out[impl], out["copies"]):
+            assert _rel(logits, ref_l) < 1e-5 and _rel(value, ref_v) < 1e-5, impl
 
 
 @pytest.mark.parametrize("name", ["abi_gated", "abi_gated_continuous"])
