@@ -210,10 +210,10 @@ def test_partner_draws_follow_the_pools_probabilities(probs):
 
 
 def _tiny_coplay(method, reference: bool):
-    """A tiny co-play run (the tiny preset's trustor or FCP learner, random trustee
-    networks, belief model and self-play snapshots): its metrics and final learners."""
-    from jaxtrust import config, env as kitchen, inference, population, trustor, zsc
-    from jaxtrust.bench_ppo import REFERENCE, random_snapshots
+    """A tiny co-play run (the tiny preset's learner of `method`, random trustee
+    networks and belief model): its metrics and final learners."""
+    from jaxtrust import config, env as kitchen, inference, population, trustor
+    from jaxtrust.bench_ppo import REFERENCE
     from jaxtrust.ppo import network_of
 
     cfg = config.preset("tiny")
@@ -228,10 +228,7 @@ def _tiny_coplay(method, reference: bool):
         return trustor.pool_env(cfg, pool, inference.init_params(jax.random.key(1),
                                                                 cfg.inference), with_belief)
 
-    if method == "fcp":
-        init, chunk, chunks, *_ = zsc.build_learner(cfg, method, random_snapshots(cfg))
-    else:
-        init, chunk, chunks, *_ = trustor.build(cfg, method, Path("."), make_env)
+    init, chunk, chunks, *_ = trustor.build(cfg, method, Path("."), make_env)
     rs, rows = init(), []
     for _ in range(chunks):
         rs, metrics = chunk(rs)
@@ -240,12 +237,12 @@ def _tiny_coplay(method, reference: bool):
     return metrics, rs.agents.params
 
 
-@pytest.mark.parametrize("method", ["trustpomdp", "fcp"])
-def test_a_tiny_coplay_run_learns_as_with_the_reference_implementations(method):
+def test_a_tiny_coplay_run_learns_as_with_the_reference_implementations():
     """The gated copies and every partner network on every env against the grouped
-    forms: the same learning curve and learners, to float tolerance."""
-    new_m, new_p = _tiny_coplay(method, reference=False)
-    ref_m, ref_p = _tiny_coplay(method, reference=True)
+    forms (trustpomdp has both; FCP's 25 partners are held to the reference's logits
+    above): the same learning curve and learners, to float tolerance."""
+    new_m, new_p = _tiny_coplay("trustpomdp", reference=False)
+    ref_m, ref_p = _tiny_coplay("trustpomdp", reference=True)
     for key in ("mean_team_reward", "pg_loss", "v_loss", "entropy", "grad_norm"):
         np.testing.assert_allclose(np.asarray(new_m[key]), np.asarray(ref_m[key]),
                                    rtol=1e-4, atol=1e-6, err_msg=key)
