@@ -138,8 +138,7 @@ class ABIGatedExtractor(nn.Module):
         f = MLP(tuple(self.backbone), "relu", "backbone", name="backbone")(x)
         v = sig[..., :3]
         if self.gating == "binary":
-            high = v >= 0.5 if self.gate_prior == "plus" else v > 0.5
-            b = jnp.where(high, 1.0, -1.0)
+            b = jnp.where(gates_high(v, self.gate_prior), 1.0, -1.0)
             plus, minus = nn.relu(b), nn.relu(-b)
         else:
             plus, minus = v, 1.0 - v
@@ -229,11 +228,17 @@ def _gated_apply(net: ABIGatedActorCritic, p, obs: jax.Array):
 _CONFIGS = np.array([[(c >> (2 - d)) & 1 for d in range(3)] for c in range(8)], bool)
 
 
+def gates_high(values, gate_prior: str = "minus"):
+    """Which binary gates are high (bool, the shape of `values`): above 0.5, or from
+    0.5 on with gate_prior "plus" (ABIGatedExtractor)."""
+    return values >= 0.5 if gate_prior == "plus" else values > 0.5
+
+
 def gate_configs(values, gate_prior: str = "minus"):
     """The binary gate configuration (0-7, A B I high as bits 2 1 0) of belief values
-    [N, 3] (ABIGatedExtractor's binarisation)."""
-    high = values >= 0.5 if gate_prior == "plus" else values > 0.5
-    return (high.astype(jnp.int32) * jnp.array([4, 2, 1], jnp.int32)).sum(-1)
+    [N, 3]."""
+    high = gates_high(values, gate_prior).astype(jnp.int32)
+    return (high * jnp.array([4, 2, 1], jnp.int32)).sum(-1)
 
 
 def split_gated_kernels(kernels, biases, width: int, shared: bool):
@@ -277,8 +282,7 @@ def gated_heads_first_layer(f, sig, kernels, biases, gating: str = "binary",
         if impl == "grouped":
             code = gate_configs(sig[:, :3], gate_prior)
             return out + grouped_matmul(f, code, config_kernels(streams, w_f), tile)
-        v = (gate_configs(sig[:, :3], gate_prior)[:, None] >> jnp.array([2, 1, 0])) & 1
-        v = v.astype(f.dtype)
+        v = gates_high(sig[:, :3], gate_prior).astype(f.dtype)
     else:
         v = sig[:, :3]
     base = streams[:, 1].sum(0)
