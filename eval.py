@@ -40,7 +40,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from jaxtrust.devices import FAST_COMPILE_FLAGS, use_all_cores
+from jaxtrust.rl.devices import FAST_COMPILE_FLAGS, use_all_cores
 
 COLUMNS = [("name", "trustee", "{}"), ("label_ABI", "A,B,I", "{}"),
            ("team_return", "team return", "{:.1f}"),
@@ -77,8 +77,8 @@ def _fast_compile(run: Path) -> bool:
 
 def run_dirs(run: Path, layouts: str | None):
     """[(layout name, run dir)] of a single- or multi-layout run (UsageError if none)."""
-    from jaxtrust.cli import UsageError, load_run
-    from jaxtrust.layout import PAPER_LAYOUTS
+    from jaxtrust.pipeline.cli import UsageError, load_run
+    from jaxtrust.kitchen.layout import PAPER_LAYOUTS
 
     if (run / "config.json").is_file():
         found = {Path(load_run(run).layout).stem: run}
@@ -109,7 +109,7 @@ LABELS_TEXT = (
 def summary_figures(results: dict, fig_dir: Path) -> dict:
     """The figures drawn from results.json alone: team reward (Fig. 5, 10) and, where a
     layout has both ABI variants, binary against continuous (Fig. 12)."""
-    from jaxtrust import figures
+    from jaxtrust.eval import figures
 
     figs = {"team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png")}
     if any("trustpomdp_continuous" in t["methods"] and "trustpomdp" in t["methods"]
@@ -121,8 +121,10 @@ def summary_figures(results: dict, fig_dir: Path) -> dict:
 
 def evaluate_methods(run: Path, args) -> int:
     """The main evaluation: results.json, figures and report.md in `run`."""
-    from jaxtrust import checkpoint, evaluation, figures, report, runner
-    from jaxtrust.cli import UsageError, fail, load_run
+    from jaxtrust.rl import checkpoint, runner
+    from jaxtrust.eval import evaluation, figures, report
+    from jaxtrust.eval import results as results_io
+    from jaxtrust.pipeline.cli import UsageError, fail, load_run
 
     try:
         dirs = run_dirs(run, args.layouts)
@@ -162,15 +164,15 @@ def evaluate_methods(run: Path, args) -> int:
                 switch_step=step)
             figs[f"trust_examples_{name}"] = figures.frame_grid(
                 evaluation.trust_episodes(cfg, d), fig_dir / f"trust_examples_{name}.png")
-    results = report.summarise(rows, unit=args.unit)
+    results = results_io.summarise(rows, unit=args.unit)
     for (name, method), extra in behaviour.items():  # beside the team reward of each cell
         results["layouts"][name]["methods"][method].update(extra)
     results["meta"]["episodes_per_partner"] = episodes
     results["meta"]["greedy_learner"] = not args.sample
     results["meta"]["partners"] = list(evaluation.partners.EVAL_PARTNERS)
     results["meta"]["belief"] = args.belief
-    report.write_results(out, results)
-    report.write_episodes(out, rows)  # the records behind it, for eval.py --pool
+    results_io.write_results(out, results)
+    results_io.write_episodes(out, rows)  # the records behind it, for eval.py --pool
     figs = {**summary_figures(results, fig_dir), **figs}
     extra = {"What the learners do per partner": evaluation.behaviour_text(results)}
     if dynamics:
@@ -184,11 +186,12 @@ def evaluate_methods(run: Path, args) -> int:
 
 def pool_runs(args) -> int:
     """--pool: one results.json, episodes.csv, team-reward figure and report.md in --out
-    over evaluations made apart (report.pool_sources), without loading any model."""
+    over evaluations made apart (results_io.pool_sources), without loading any model."""
     import json
 
-    from jaxtrust import evaluation, report
-    from jaxtrust.cli import UsageError, fail
+    from jaxtrust.eval import evaluation, report
+    from jaxtrust.eval import results as results_io
+    from jaxtrust.pipeline.cli import UsageError, fail
 
     try:
         if args.out is None:
@@ -212,11 +215,11 @@ def pool_runs(args) -> int:
             if "sources" not in made:  # an evaluation of a run, not an earlier pool
                 raise UsageError(f"{out} holds an evaluation of its own (results.json); "
                                  "pool into another directory")
-        rows, results = report.pool_sources(sources, unit=args.unit)
+        rows, results = results_io.pool_sources(sources, unit=args.unit)
     except (UsageError, ValueError, OSError) as exc:
         return fail(str(exc))
-    report.write_results(out, results)
-    report.write_episodes(out, rows)
+    results_io.write_results(out, results)
+    results_io.write_episodes(out, rows)
     figs = summary_figures(results, out / "figures")
     listing = "\n".join(f"- `{s['path']}`: {', '.join(s['layouts'])} ({', '.join(s['methods'])})"
                         for s in results["meta"]["sources"])
@@ -258,13 +261,14 @@ def main(argv=None) -> int:
     if args.pool is not None:  # no model is loaded: nothing for XLA to set up
         return pool_runs(args)
     if args.run is None or args.out is not None:
-        from jaxtrust.cli import fail
+        from jaxtrust.pipeline.cli import fail
 
         return fail("give --run RUN (an evaluation of a run, written into it) or --pool "
                     "DIR ... --out OUT" + (" (--out is for --pool)" if args.run else ""))
     use_all_cores(extra_flags=FAST_COMPILE_FLAGS if _fast_compile(Path(args.run)) else ())
-    from jaxtrust import checkpoint, trustees
-    from jaxtrust.cli import UsageError, fail, load_run
+    from jaxtrust.rl import checkpoint
+    from jaxtrust.trust import trustees
+    from jaxtrust.pipeline.cli import UsageError, fail, load_run
 
     run = Path(args.run)
     try:
@@ -295,7 +299,7 @@ def main(argv=None) -> int:
     if args.inference:
         import dataclasses
 
-        from jaxtrust import inference
+        from jaxtrust.trust import inference
 
         icfg = cfg.inference
         if args.episodes is not None:

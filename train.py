@@ -32,7 +32,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from jaxtrust.devices import FAST_COMPILE_FLAGS, use_all_cores
+from jaxtrust.rl.devices import FAST_COMPILE_FLAGS, use_all_cores
 
 PAPER_LAYOUTS = ("resource_asymmetry", "resource_asymmetry_easy", "divided_room",
                  "divided_room_easy")
@@ -79,9 +79,9 @@ def parse_args(argv):
 def plan(args):
     """Resolve and check everything (UsageError/ConfigError/LayoutError) before compiling:
     a list of (run dir, config, stages)."""
-    from jaxtrust import config
-    from jaxtrust.cli import check_needs, select_stages
-    from jaxtrust.layout import load
+    from jaxtrust.pipeline import config
+    from jaxtrust.pipeline.cli import check_needs, select_stages
+    from jaxtrust.kitchen.layout import load
 
     layouts = PAPER_LAYOUTS if args.layout == "all" else (args.layout or
                                                            "resource_asymmetry",)
@@ -108,8 +108,8 @@ def plan_branch(args):
     None with --resume: then the branch in --out goes on with the stages it trains)."""
     import json
 
-    from jaxtrust import config
-    from jaxtrust.cli import UsageError, load_run, plan_branch as branch_of, select_stages
+    from jaxtrust.pipeline import config
+    from jaxtrust.pipeline.cli import UsageError, load_run, plan_branch as branch_of, select_stages
 
     src = Path(args.from_run)
     if args.out is None:
@@ -145,7 +145,7 @@ def prepare_runs(runs, resume: bool, force: bool, start_missing: bool = False) -
     """prepare_run_dir for every run; with start_missing (--layout all), --resume starts
     the layouts whose run directory does not exist yet, so that a four-layout run
     resumes where it stopped, also before its later layouts began."""
-    from jaxtrust.cli import prepare_run_dir
+    from jaxtrust.pipeline.cli import prepare_run_dir
 
     for out, cfg, _ in runs:
         new = resume and start_missing and not (out.exists() and any(out.iterdir()))
@@ -155,26 +155,26 @@ def prepare_runs(runs, resume: bool, force: bool, start_missing: bool = False) -
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if args.seeds is not None and args.seeds < 1:  # every path: kitchen, --from, coins
-        from jaxtrust.cli import fail
+        from jaxtrust.pipeline.cli import fail
 
         return fail("--seeds must be at least 1")
     if args.env == "coins":
-        from jaxtrust.cli import fail
+        from jaxtrust.pipeline.cli import fail
         from jaxtrust.coins.pipeline import main as coins_main
 
         if args.from_run:
             return fail("--from is for the kitchen pipeline (not --env coins)")
         return coins_main(args)
-    from jaxtrust import config
-    from jaxtrust.cli import UsageError, fail, run_stages
-    from jaxtrust.layout import LayoutError
+    from jaxtrust.pipeline import config
+    from jaxtrust.pipeline.cli import UsageError, fail, run_stages
+    from jaxtrust.kitchen.layout import LayoutError
 
     try:
         # touches no XLA backend, so the config can choose its flags
         runs, branch = plan_branch(args) if args.from_run else (plan(args), None)
         use_all_cores(extra_flags=FAST_COMPILE_FLAGS if runs[0][1].fast_compile else ())
         if args.demo:
-            from jaxtrust.demo import run_demo
+            from jaxtrust.kitchen.demo import run_demo
             import json
 
             out, cfg, _ = runs[0]
@@ -182,7 +182,7 @@ def main(argv=None) -> int:
             return 0
         prepare_runs(runs, args.resume, args.force, start_missing=args.layout == "all")
         if branch is not None:
-            from jaxtrust.cli import copy_stages
+            from jaxtrust.pipeline.cli import copy_stages
 
             copy_stages(Path(args.from_run), runs[0][0], branch)
             left = "; ".join(f"{s} ({', '.join(w)})" for s, w in branch["left_out"].items())
@@ -194,8 +194,8 @@ def main(argv=None) -> int:
     except (LayoutError, config.ConfigError, UsageError) as exc:
         return fail(str(exc))
 
-    from jaxtrust import stages as stage_fns
-    from jaxtrust.runner import StageError
+    from jaxtrust.pipeline import stages as stage_fns
+    from jaxtrust.rl.runner import StageError
 
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
     header = lambda out, cfg, stages: (  # noqa: E731

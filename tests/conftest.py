@@ -5,7 +5,7 @@ XLA compilation, not running."""
 
 import os
 
-from jaxtrust.devices import FAST_COMPILE_FLAGS
+from jaxtrust.rl.devices import FAST_COMPILE_FLAGS
 
 # one host device: the tests' runs keep their seeds on one device (the split over two
 # is tested in a subprocess, tests/test_pipeline.py)
@@ -16,7 +16,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
 
-from jaxtrust import env  # noqa: E402
+from jaxtrust.kitchen import env
 
 STEP = jax.jit(env.step)
 RESET = jax.jit(env.reset)

@@ -1,4 +1,4 @@
-"""The coin game in co-play (D.3): the kitchen's PoolKitchen with the coin game plugged in.
+"""The coin game in co-play (D.3): the engine's PoolEnv with the coin game plugged in.
 
 The learner (the ego, seat 0) plays beside a member of the trained ABI population
 (seat 1, ``PopulationPartners``: its policy with ability and feint applied). A member
@@ -21,14 +21,14 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from .. import coplay
-from ..coplay import PoolKitchen, PoolParams
-from . import game, population, stage
-from .game import EGO, PARTNER
+from jaxtrust.rl import coplay
+from jaxtrust.rl.coplay import PoolEnv, PoolParams
+from jaxtrust.coins import game, population, stage
+from jaxtrust.coins.game import EGO, PARTNER
 
 
 def coin_game(params: game.CoinParams) -> coplay.Game:
-    """The coin game as a PoolKitchen game: the partner's 4-number feature row, a
+    """The coin game as a PoolEnv game: the partner's 4-number feature row, a
     belief update at every step, team reward and coin events passed on."""
     return coplay.Game(game.reset, game.step, game.obs_dim(params), game.NUM_ACTIONS,
                        features=lambda info: info["partner_features"][PARTNER],
@@ -54,27 +54,27 @@ def ego_params(cfg, g: game.CoinParams) -> game.CoinParams:
 def belief_hooks(cfg) -> coplay.Belief:
     """The online belief over the partner's 4-number rows, updated at every step.
 
-    Every env updates at every step, so inference.step_one (under vmap: the model on
+    Every env updates at every step, so online_belief.step_one (under vmap: the model on
     every env, nothing skipped) is the right form; belief_step's sparse rule would only
     add its gather and loop (measured 1.2 against 0.8 ms per step of 128 envs)."""
-    from .. import inference
+    from jaxtrust.trust import belief as online_belief
 
     icfg = cfg.inference
     return coplay.Belief(
-        init=lambda: inference.init_belief(icfg, game.PARTNER_FEATURES),
-        step=lambda m, b, f, p: inference.step_one(m, b, f, p, icfg),
-        signals=lambda b: inference.signals_of(b, icfg))
+        init=lambda: online_belief.init_belief(icfg, game.PARTNER_FEATURES),
+        step=lambda m, b, f, p: online_belief.step_one(m, b, f, p, icfg),
+        signals=lambda b: online_belief.signals_of(b, icfg))
 
 
-def env_of(cfg, with_belief: bool) -> PoolKitchen:
+def env_of(cfg, with_belief: bool) -> PoolEnv:
     """The co-play environment's structure (no arrays): the coin game of cfg's layout,
     the population's partners, the belief hooks if `with_belief`, D.3's switching."""
     g = stage.game_params(cfg.coins)
-    return PoolKitchen(PopulationPartners(), belief_hooks(cfg) if with_belief else None,
-                       game=coin_game(g), switch_episodes=cfg.coins.partner_switch_episodes)
+    return PoolEnv(PopulationPartners(), belief_hooks(cfg) if with_belief else None,
+                   game=coin_game(g), switch_episodes=cfg.coins.partner_switch_episodes)
 
 
-def make_env(cfg, pop: population.PartnerPopulation, model=None) -> tuple[PoolKitchen,
+def make_env(cfg, pop: population.PartnerPopulation, model=None) -> tuple[PoolEnv,
                                                                           PoolParams]:
     """The co-play environment with population `pop`; with a belief `model` (Beta
     parameters) the ego reads the six ABI signals (TrustPOMDP)."""
@@ -87,15 +87,15 @@ def make_env(cfg, pop: population.PartnerPopulation, model=None) -> tuple[PoolKi
     return env_of(cfg, model is not None), params
 
 
-def coin_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolKitchen, PoolParams]:
+def coin_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolEnv, PoolParams]:
     """make_env for trustor.build: the population (and belief model) of `run_dir`."""
-    from . import infer
+    from jaxtrust.coins import infer
 
     pop = stage.load_partners(cfg, run_dir)
     return make_env(cfg, pop, infer.load(cfg, run_dir) if with_belief else None)
 
 
-def play(env: PoolKitchen, apply_fn, agent_params, params: PoolParams, key,
+def play(env: PoolEnv, apply_fn, agent_params, params: PoolParams, key,
          members: jax.Array, episodes: int, greedy: bool = True,
          max_steps: int | None = None) -> dict:
     """Each entry of `members` plays `episodes` episodes in a row beside the learner

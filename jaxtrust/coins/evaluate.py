@@ -5,7 +5,7 @@ partners in blocks of ``partner_switch_episodes`` (5) episodes in a row, the bel
 carried across a block as in training (coplay.play; one jitted vmapped rollout per
 method). The learner acts greedily (its most probable action); low-ability partners
 sample, and the game's contested-cell coin flips are random, so episodes differ.
-Written: RUN/results.json (report.summarise's schema; the layout is the coin layout,
+Written: RUN/results.json (results_io.summarise's schema; the layout is the coin layout,
 the partners the eight members), RUN/figures/coin_team_reward.png (Fig. 20: team
 reward per partner type, both methods, 95% t-intervals over all seeds' episodes),
 RUN/figures/team_reward.png and RUN/report.md.
@@ -20,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import figures, report, stats
-from . import coplay, population, trustor
-from .pipeline import METHODS, is_coin_config, load_run
+from jaxtrust.eval import results as results_io
+from jaxtrust.eval import figures, report, stats
+from jaxtrust.coins import coplay, population, trustor
+from jaxtrust.coins.pipeline import METHODS, is_coin_config, load_run
 
 TITLE = "Coin game: TrustPOMDP against POMDP (appendix D, Fig. 20)"
 
@@ -48,7 +49,7 @@ def evaluate_method(cfg, run: Path, method: str, blocks: int, seed: int = 0) -> 
 
 
 def records(layout: str, method: str, team: np.ndarray) -> list[dict]:
-    """Flat per-episode rows for report.summarise from team [seeds, members, episodes]."""
+    """Flat per-episode rows for results.summarise from team [seeds, members, episodes]."""
     names = [m.name for m in population.members()]
     return [{"layout": layout, "method": method, "seed": s, "partner": names[p],
              "episode": e, "team_reward": float(team[s, p, e])}
@@ -118,9 +119,9 @@ def comparison(cells: dict, recs: dict) -> tuple[str, dict]:
         diff = ca["mean"] - cb["mean"]
         if diff >= 0:
             verdict["at_least"].append(m.name)
-        elif test["p"] < report.ALPHA:
+        elif test["p"] < results_io.ALPHA:
             verdict["significantly_below"].append(m.name)
-        if ca["ci95"][0] > cb["ci95"][1] and test["p"] < report.ALPHA:
+        if ca["ci95"][0] > cb["ci95"][1] and test["p"] < results_io.ALPHA:
             verdict["clearly_above"].append(m.name)
         rows.append(f"| {m.name} | {','.join(map(str, m.label))} | {_fmt_ci(ca)} | "
                     f"{_fmt_ci(cb)} | {diff:+.2f} | {test['p']:.4f} |")
@@ -129,7 +130,7 @@ def comparison(cells: dict, recs: dict) -> tuple[str, dict]:
                         and set(low_b) <= set(verdict["clearly_above"]))
     text = ("\n".join(rows) + "\n\n"
             f"TrustPOMDP's mean is at least POMDP's on {len(verdict['at_least'])} of 8 partner "
-            f"types; significantly below (p < {report.ALPHA}) on "
+            f"types; significantly below (p < {results_io.ALPHA}) on "
             f"{len(verdict['significantly_below'])}"
             + (f" ({', '.join(verdict['significantly_below'])})" if
                verdict["significantly_below"] else "")
@@ -176,8 +177,8 @@ def adaptation(recs: dict, k: int) -> str:
 
 def stage_sections(run: Path) -> dict:
     """Report sections from summary.json: the partners' traits, held-out inference."""
-    from .infer import heldout_table
-    from .stage import traits_table
+    from jaxtrust.coins.infer import heldout_table
+    from jaxtrust.coins.stage import traits_table
 
     path = run / "summary.json"
     stages = json.loads(path.read_text()).get("stages", {}) if path.is_file() else {}
@@ -199,7 +200,7 @@ def stage_sections(run: Path) -> dict:
 
 def main(run, episodes: int | None = None) -> int:
     """Write results.json, the figures and report.md of a coin run; 0 on success."""
-    from ..cli import UsageError, fail
+    from jaxtrust.pipeline.cli import UsageError, fail
 
     run = Path(run)
     try:
@@ -222,7 +223,7 @@ def main(run, episodes: int | None = None) -> int:
         print(f"[eval] coins {layout} {method}: mean team reward "
               f"{recs[method]['team'].mean():.2f} over {recs[method]['team'].size} episodes",
               file=sys.stderr)
-    results = report.summarise(rows, methods=METHODS)
+    results = results_io.summarise(rows, methods=METHODS)
     cells = partner_cells(recs)
     text, verdict = comparison(cells, recs)
     results["meta"].update(env="coins", episodes_per_partner=blocks * k,
@@ -230,7 +231,7 @@ def main(run, episodes: int | None = None) -> int:
                            partners=[m.name for m in population.members()],
                            ego_reward_weights=[cfg.ego_alpha, cfg.ego_beta],
                            per_partner_ci=cells, expectation=verdict)
-    report.write_results(run, results, methods=METHODS)
+    results_io.write_results(run, results, methods=METHODS)
     fig_dir = run / "figures"
     figs = {"coin_team_reward": figure(cells, fig_dir / "coin_team_reward.png"),
             "team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png",

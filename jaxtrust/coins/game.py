@@ -35,7 +35,6 @@ Observation of agent i [OBS_DIM], its own point of view (coordinates divided by
 
 from __future__ import annotations
 
-import dataclasses
 from enum import IntEnum
 from pathlib import Path
 
@@ -44,10 +43,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from .. import bfs
-from .. import layout as kitchen_layout
-from ..constants import Tile
-from ..layout import Layout, LayoutError
+from jaxtrust.kitchen import tables
+from jaxtrust.kitchen import layout as kitchen_layout
+from jaxtrust.kitchen.constants import Tile
+from jaxtrust.kitchen.layout import Layout, LayoutError
 
 
 class CoinAction(IntEnum):
@@ -78,7 +77,7 @@ class CoinParams:
 
     cell_rc: jax.Array  # int32 [N, 2]
     moves: jax.Array  # int32 [N, 5] cell an action leads to (itself if blocked)
-    dist: jax.Array  # int32 [N, N] BFS moves between cells (bfs.INF if unreachable)
+    dist: jax.Array  # int32 [N, N] BFS moves between cells (tables.INF if unreachable)
     wall_obs: jax.Array  # float32 [(H-2)*(W-2)] interior wall mask
     norm: jax.Array  # float32 [2] (H-1, W-1)
     dist_norm: jax.Array  # float32 [] largest finite distance
@@ -108,14 +107,7 @@ class CoinState:
 
 def resolve(name_or_path: str | Path) -> Path:
     """Map a coin layout name (layouts/coins/NAME.txt) or a file path to a path."""
-    p = Path(name_or_path)
-    if p.suffix == "" and not p.exists():
-        p = LAYOUT_DIR / f"{name_or_path}.txt"
-    if not p.is_file():
-        known = ", ".join(sorted(x.stem for x in LAYOUT_DIR.glob("*.txt")))
-        raise LayoutError(f"no such coin layout file or name (layouts/coins: {known})",
-                          str(name_or_path))
-    return p
+    return kitchen_layout.resolve(name_or_path, LAYOUT_DIR, "coin layout")
 
 
 def parse(text: str, source: str = "<string>", name: str | None = None) -> Layout:
@@ -134,11 +126,7 @@ def parse(text: str, source: str = "<string>", name: str | None = None) -> Layou
 def load(name_or_path: str | Path) -> Layout:
     """Load a coin layout by name (e.g. 'paper', 'tiny') or path."""
     path = resolve(name_or_path)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LayoutError(f"cannot read: {exc}", str(path)) from None
-    return parse(text, source=str(path), name=path.stem)
+    return parse(kitchen_layout.read(path), source=str(path), name=path.stem)
 
 
 def make_params(layout: Layout | str, **overrides) -> CoinParams:
@@ -150,8 +138,8 @@ def make_params(layout: Layout | str, **overrides) -> CoinParams:
     n = h * w
     cell_rc = np.stack(np.divmod(np.arange(n), w), axis=1).astype(np.int32)
     moves = np.concatenate([lay.nbr, np.arange(n, dtype=np.int32)[:, None]], axis=1)
-    dist = bfs.all_pairs(lay.walk)
-    finite = dist[dist < bfs.INF]
+    dist = tables.all_pairs(lay.walk)
+    finite = dist[dist < tables.INF]
     spawn = np.zeros(n, bool)
     spawn[[r * w + c for r, row in enumerate(lay.rows) for c, ch in enumerate(row)
            if ch in ("A", "H", "b", "r", SPAWN_CHAR)]] = True
@@ -300,25 +288,3 @@ def partner_features(state: CoinState, params: CoinParams) -> jax.Array:
     rc, _, present, d, _ = _views(state, params)
     return jnp.concatenate([rc / params.norm, jnp.where(present, d / params.dist_norm, -1.0)],
                            axis=1)
-
-
-@dataclasses.dataclass(frozen=True)
-class CoinEnv:
-    """The coin game behind the engine's interface (both agents learn; reward by the
-    params' alpha, beta). obs_dim follows the layout: CoinEnv.for_params(params)."""
-
-    obs_dim: int
-    num_agents: int = 2
-    num_actions: int = NUM_ACTIONS
-
-    @classmethod
-    def for_params(cls, params: CoinParams) -> "CoinEnv":
-        return cls(obs_dim=obs_dim(params))
-
-    @staticmethod
-    def reset(key, params):
-        return reset(key, params)
-
-    @staticmethod
-    def step(key, state, actions, params):
-        return step(key, state, actions, params)

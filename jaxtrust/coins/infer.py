@@ -23,11 +23,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import checkpoint, inference, inference_data
-from ..inference_report import binary_metrics
-from ..runner import digest, run_stage
-from . import game, population, stage
-from .game import PARTNER
+from jaxtrust.rl import checkpoint
+from jaxtrust.trust import belief as online_belief
+from jaxtrust.trust import model as trust_model
+from jaxtrust.trust import inference, inference_data
+from jaxtrust.trust.inference_report import binary_metrics
+from jaxtrust.rl.runner import digest, run_stage
+from jaxtrust.coins import game, population, stage
+from jaxtrust.coins.game import PARTNER
 
 STAGE = inference.STAGE  # "inference": the same stage name and model directory
 
@@ -98,9 +101,9 @@ def load(cfg, run_dir: Path, variant: str = "beta"):
 def _online_fn(icfg):
     def stream(params, feats):
         def body(b, f):
-            return inference.belief_step(params, b, f, jnp.bool_(True), icfg)
+            return online_belief.belief_step(params, b, f, jnp.bool_(True), icfg)
 
-        b0 = inference.init_belief(icfg, game.PARTNER_FEATURES)
+        b0 = online_belief.init_belief(icfg, game.PARTNER_FEATURES)
         return jax.lax.scan(body, b0, feats)[1][-1]  # signals after the last step
 
     return jax.jit(jax.vmap(jax.vmap(stream, in_axes=(None, 0)), in_axes=(None, 0)))
@@ -113,11 +116,11 @@ def heldout(cfg, pop, params: dict) -> dict:
     icfg = cfg.inference
     ro, data, record = collect(cfg, pop, "eval")
     metrics, preds = {}, {}
-    for v in inference.VARIANTS:
-        p = np.asarray(inference.predict(params[v], data.x, data.valid, icfg, v)[0])
+    for v in trust_model.VARIANTS:
+        p = np.asarray(trust_model.predict(params[v], data.x, data.valid, icfg, v)[0])
         preds[v] = p
         metrics[v] = {d: binary_metrics(p[:, j], data.y[:, j])
-                      for j, d in enumerate(inference.DIMS)}
+                      for j, d in enumerate(trust_model.DIMS)}
     final = np.asarray(_online_fn(icfg)(params["beta"], ro.feats))  # [M, S, 6]
     members = []
     for k, name in enumerate(names()):
@@ -165,7 +168,7 @@ def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
     res = heldout(cfg, pop, carry.params)
     log(f"[{STAGE}] held out (beta): accuracy A,B,I " + ", ".join(
         f"{res['metrics']['beta'][d].get('accuracy', float('nan')):.3f}"
-        for d in inference.DIMS))
+        for d in trust_model.DIMS))
     summary.update(wall_s=round(time.perf_counter() - t0, 3), snapshots=record["snapshots"],
                    label_share_high=record["label_share_high"], heldout=res,
                    digest=digest(carry.params))

@@ -18,9 +18,9 @@ import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from ..config import InferenceConfig, TrustorConfig
-from ..ppo import PPOConfig
-from .presets import COIN_PRESETS, CoinConfig, coin_preset
+from jaxtrust.pipeline.config import InferenceConfig, TrustorConfig
+from jaxtrust.rl.ppo import PPOConfig
+from jaxtrust.coins.presets import COIN_PRESETS, CoinConfig, coin_preset
 
 STAGES = ("coin_partners", "inference", "trustpomdp", "pomdp")
 METHODS = ("trustpomdp", "pomdp")
@@ -84,7 +84,7 @@ class CoinRunConfig:
 def run_preset(name: str, layout: str | None = None, seed: int = 0) -> CoinRunConfig:
     """The coin pipeline's preset (ValueError for an unknown one)."""
     coins = coin_preset(name, layout, seed=seed)
-    from .game import load
+    from jaxtrust.coins.game import load
 
     steps = coins.partner_switch_episodes * (coins.max_steps or load(coins.layout).max_steps)
     win = coins.belief_window
@@ -123,8 +123,8 @@ def is_coin_config(d: dict) -> bool:
 
 def load_run(run: Path) -> CoinRunConfig:
     """The CoinRunConfig of a coin run directory (UsageError if there is none)."""
-    from ..cli import UsageError
-    from ..config import ConfigError, from_dict
+    from jaxtrust.pipeline.cli import UsageError
+    from jaxtrust.pipeline.config import ConfigError, from_dict
 
     path = Path(run) / "config.json"
     try:
@@ -135,23 +135,23 @@ def load_run(run: Path) -> CoinRunConfig:
 
 def _run_stage(stage: str, cfg, out: Path, resume: bool, log):
     if stage == "coin_partners":
-        from .stage import train_partners
+        from jaxtrust.coins.stage import train_partners
 
         return train_partners(cfg, out, resume, log, check_traits=cfg.trait_check)
     if stage == "inference":
-        from . import infer
+        from jaxtrust.coins import infer
 
         return infer.train(cfg, out, resume, log)
-    from . import trustor
+    from jaxtrust.coins import trustor
 
     return trustor.train(cfg, out, resume, log, method=stage)
 
 
 def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
     """Resolve and check the request (UsageError, ConfigError, LayoutError, ValueError)."""
-    from ..cli import UsageError, check_needs, select_stages
-    from ..config import apply_overrides
-    from .game import load
+    from jaxtrust.pipeline.cli import UsageError, check_needs, select_stages
+    from jaxtrust.pipeline.config import apply_overrides
+    from jaxtrust.coins.game import load
 
     if args.layout == "all":
         raise UsageError("--layout all is for the kitchen; the coin game takes one layout")
@@ -173,11 +173,11 @@ def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
 
 def main(args) -> int:
     """train.py --env coins: run the stages, then (unless --no-eval) eval.py's report."""
-    from ..cli import UsageError, fail, prepare_run_dir, run_stages
-    from ..config import ConfigError
-    from ..devices import FAST_COMPILE_FLAGS, use_all_cores
-    from ..layout import LayoutError
-    from ..runner import StageError
+    from jaxtrust.pipeline.cli import UsageError, fail, prepare_run_dir, run_stages
+    from jaxtrust.pipeline.config import ConfigError
+    from jaxtrust.rl.devices import FAST_COMPILE_FLAGS, use_all_cores
+    from jaxtrust.kitchen.layout import LayoutError
+    from jaxtrust.rl.runner import StageError
 
     try:
         if args.demo:
@@ -195,7 +195,7 @@ def main(args) -> int:
     except StageError as exc:
         return fail(str(exc), code=1)
     if any(s in METHODS for s in stages) and not args.no_eval:
-        from . import evaluate
+        from jaxtrust.coins import evaluate
 
         code = evaluate.main(out)
         if code:

@@ -16,31 +16,19 @@ from __future__ import annotations
 
 import dataclasses
 from enum import IntEnum
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from .. import bfs
-from ..ppo import PPOConfig, network_of
-from . import game
-from .game import EGO, NUM_ACTIONS, PARTNER, CoinAction, CoinParams, CoinState
+from jaxtrust.kitchen import tables
+from jaxtrust.rl.ppo import PPOConfig, network_of
+from jaxtrust.trust.population import Member, benevolence_integrity
+from jaxtrust.coins import game
+from jaxtrust.coins.game import EGO, NUM_ACTIONS, PARTNER, CoinAction, CoinParams, CoinState
 
 PROFILES = ("highB_highI", "highB_lowI", "lowB_highI", "lowB_lowI")
-
-
-class Member(NamedTuple):
-    """One of the eight partners: a trained profile and an ability."""
-
-    name: str  # e.g. "lowA_highB_lowI"
-    profile: int  # index into PROFILES (which trained policy)
-    high_ability: bool
-    label: tuple[int, int, int]  # ground-truth (A, B, I) in {0, 1}
-
-
-def _bi(profile: str) -> tuple[int, int]:
-    return int(profile.startswith("highB")), int(profile.endswith("_highI"))
 
 
 def members() -> list[Member]:
@@ -48,7 +36,7 @@ def members() -> list[Member]:
     out = []
     for high_a in (True, False):
         for k, prof in enumerate(PROFILES):
-            b, i = _bi(prof)
+            b, i = benevolence_integrity(prof)
             out.append(Member(("highA_" if high_a else "lowA_") + prof, k, high_a,
                               (int(high_a), b, i)))
     return out
@@ -57,7 +45,7 @@ def members() -> list[Member]:
 def decoy_of(profile: str) -> int:
     """Coin a profile's feint walks towards: -1 (honest), the ego's coin (high B, a
     false negative) or its own coin (low B, a false positive)."""
-    b, i = _bi(profile)
+    b, i = benevolence_integrity(profile)
     return -1 if i else (EGO if b else PARTNER)
 
 
@@ -73,7 +61,7 @@ def greedy_move(cell, target, blocked, params: CoinParams) -> jax.Array:
     """Action (0-3) of a move that shortens the BFS path from cell to target and does
     not enter a blocked cell (bool [N]); STAY if none does. Ties: up, down, left, right."""
     nxt = params.moves[cell, :4]  # [4]
-    d = jnp.where(blocked[nxt] | (nxt == cell), bfs.INF, params.dist[nxt, target])
+    d = jnp.where(blocked[nxt] | (nxt == cell), tables.INF, params.dist[nxt, target])
     best = jnp.argmin(d)
     return jnp.where(d[best] < params.dist[cell, target], best, CoinAction.STAY).astype(
         jnp.int32)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-from ..ppo import PPOConfig
+from jaxtrust.fields import check_ranges, ranged
+from jaxtrust.rl.ppo import PPOConfig
 
 COIN_PRESETS = ("tiny", "fast", "paper")
 
@@ -25,34 +26,40 @@ class CoinConfig:
 
     layout: str = "paper"  # layouts/coins/NAME.txt or a path
     preset: str = "paper"
-    seed: int = 0
+    seed: int = ranged(0, ge=0)  # jax.random.key(seed); numpy's generators take >= 0
     ppo: PPOConfig = field(default_factory=paper_ppo)
     # D.1 and Table 7 (the text says -5 for a stolen coin; the table -8)
-    max_steps: int = 0  # 0: the layout file's max_steps
+    max_steps: int = ranged(0, ge=0)  # 0: the layout file's max_steps
     random_spawn: bool = False  # draw agents and coins over the spawn cells each episode
-    own_coin_reward: float = 5.0
-    steal_reward: float = 10.0
-    stolen_penalty: float = -8.0
-    timeout_penalty: float = -1.0
-    step_cost: float = -0.1
-    # D.2: Eq. 2 weights (own reward, the other's reward), Eq. 1 rationality, feints
-    alpha_high_b: float = 0.5
-    beta_high_b: float = 0.5
-    alpha_low_b: float = 1.0
-    beta_low_b: float = 0.0
-    low_ability_beta: float = 0.1
-    feint_steps: int = 2  # steps of the deceptive opening of low-integrity partners
+    # the game's rewards and penalties: signed (any finite number)
+    own_coin_reward: float = ranged(5.0)
+    steal_reward: float = ranged(10.0)
+    stolen_penalty: float = ranged(-8.0)
+    timeout_penalty: float = ranged(-1.0)
+    step_cost: float = ranged(-0.1)
+    # D.2: Eq. 2 weights (own reward, the other's reward; each >= 0, no share: the
+    # team reward is 1, 1), Eq. 1 rationality, feints
+    alpha_high_b: float = ranged(0.5, ge=0)
+    beta_high_b: float = ranged(0.5, ge=0)
+    alpha_low_b: float = ranged(1.0, ge=0)
+    beta_low_b: float = ranged(0.0, ge=0)
+    low_ability_beta: float = ranged(0.1, ge=0)  # softmax(beta * logits); 0 = uniform
+    # steps of the deceptive opening of low-integrity partners; 0 = none
+    feint_steps: int = ranged(2, ge=0)
     # the scripted ego the partners train against (probabilities of its EgoMode)
-    ego_own_prob: float = 0.6
-    ego_steal_prob: float = 0.2
-    ego_random_prob: float = 0.2
-    ego_noise: float = 0.1  # chance of a random action per step in OWN / STEAL mode
-    eval_episodes: int = 64  # per member, trait check
+    ego_own_prob: float = ranged(0.6, ge=0, le=1)
+    ego_steal_prob: float = ranged(0.2, ge=0, le=1)
+    ego_random_prob: float = ranged(0.2, ge=0, le=1)
+    # chance of a random action per step in OWN / STEAL mode
+    ego_noise: float = ranged(0.1, ge=0, le=1)
+    eval_episodes: int = ranged(64, ge=1)  # per member, trait check
     # D.3, for the co-play trainer (the game itself does not use them)
-    belief_window: int = 10  # the belief reads the most recent 10 steps
-    partner_switch_episodes: int = 5  # a new partner every five episodes
+    belief_window: int = ranged(10, ge=1)  # the belief reads the most recent 10 steps
+    # a new partner every five episodes
+    partner_switch_episodes: int = ranged(5, ge=1)
 
     def __post_init__(self):
+        check_ranges(self)
         probs = (self.ego_own_prob, self.ego_steal_prob, self.ego_random_prob)
         if min(probs) < 0 or abs(sum(probs) - 1.0) > 1e-6:
             raise ValueError(f"ego mode probabilities {probs} must be >= 0 and sum to 1")

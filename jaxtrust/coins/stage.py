@@ -9,12 +9,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import checkpoint
-from ..ppo import make_train
-from ..runner import digest, run_stage
-from . import game, population as pop_mod
-from .population import EGO, PARTNER, EgoMode, PartnerPopulation, TrainParams
-from .presets import CoinConfig
+from jaxtrust.rl import checkpoint
+from jaxtrust.rl.ppo import make_train
+from jaxtrust.rl.runner import digest, run_stage
+from jaxtrust.coins import game, population as pop_mod
+from jaxtrust.coins.population import EGO, PARTNER, EgoMode, PartnerPopulation, TrainParams
+from jaxtrust.coins.presets import CoinConfig
 
 STAGE = "coin_partners"
 
@@ -34,7 +34,7 @@ def train_params(cfg: CoinConfig) -> TrainParams:
     g = game_params(cfg)
     rows = []
     for prof in pop_mod.PROFILES:
-        b, _ = pop_mod._bi(prof)
+        b, _ = pop_mod.benevolence_integrity(prof)
         rows.append(TrainParams(
             game=g,
             alpha=jnp.float32(cfg.alpha_high_b if b else cfg.alpha_low_b),

@@ -16,11 +16,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import trustor
-from ..devices import seed_devices
-from ..ppo import network_of
-from ..runner import digest, run_stage
-from . import coplay, game, population, stage
+from jaxtrust.methods import trustor
+from jaxtrust.rl.devices import seed_devices
+from jaxtrust.rl.ppo import network_of
+from jaxtrust.rl.runner import digest, run_stage
+from jaxtrust.coins import coplay, game, population, stage
 
 METHODS = ("trustpomdp", "pomdp")
 

@@ -1,0 +1,1 @@
+"""Benchmarks: ``python -m jaxtrust.bench env|train|coplay|gated [--json]``."""

@@ -1,0 +1,2 @@
+"""Evaluation against the rule-based partners, statistics, results files, the report
+and figures."""

@@ -1,0 +1,130 @@
+"""Host loop of a training stage: compiled chunks, checkpoints, progress, metrics, summary.
+
+A stage is an ``init() -> carry`` and a jitted ``chunk(carry) -> (carry, metrics)``;
+the loop runs chunks, checks the metrics for NaN/inf on the host (costing nothing inside
+the scan), appends them to metrics.jsonl, checkpoints the carry with orbax after every
+chunk and resumes from the last checkpoint.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import numpy as np
+
+from jaxtrust.rl import checkpoint
+
+
+class StageError(RuntimeError):
+    """Training cannot go on (non-finite losses or parameters)."""
+
+
+def digest(tree) -> str:
+    """sha256 over the bytes of every leaf of a pytree, in tree order."""
+    h = hashlib.sha256()
+    for leaf in jax.tree.leaves(tree):
+        h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+    return h.hexdigest()
+
+
+def learning_curves(run_dir: Path, stages, key: str = "team_reward_per_episode") -> dict:
+    """{stage: (env steps per seed [N], metrics[key] [N, seeds])} from metrics.jsonl for
+    the stages whose rows carry `key` (one value per seed); a chunk written twice (a
+    resumed or retrained stage) counts with its last row. {} without metrics.jsonl."""
+    path = Path(run_dir) / "metrics.jsonl"
+    rows: dict = {}
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                r = json.loads(line)
+            except ValueError:  # a line cut short by a stopped run
+                continue
+            if r.get("stage") in stages and isinstance(r.get(key), list) and r[key]:
+                rows.setdefault(r["stage"], {})[r["chunk"]] = r
+    out = {}
+    for stage in stages:
+        chunks = [rows[stage][c] for c in sorted(rows.get(stage, {}))]
+        if chunks and len({len(r[key]) for r in chunks}) == 1:
+            seeds = len(chunks[0][key])
+            out[stage] = (np.array([r["env_steps"] / seeds for r in chunks]),
+                          np.array([r[key] for r in chunks], np.float64))
+    return out
+
+
+def _fmt_time(s: float) -> str:
+    s = max(0, int(s))
+    return f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"
+
+
+class Progress:
+    """One line per chunk: steps, steps per second, time left, and stage-specific fields.
+
+    The rate counts from the end of the first chunk run here, so that compilation
+    (which the first chunk pays) does not distort it; the first line reports it.
+    """
+
+    def __init__(self, stage: str, total_steps: int, stream=None):
+        self.stage, self.total = stage, total_steps
+        self.stream = stream or sys.stderr
+        self.created = time.perf_counter()
+        self.t0 = self.start_steps = None
+
+    def update(self, steps: int, extra: str = "") -> None:
+        now = time.perf_counter()
+        if self.start_steps is None:
+            self.start_steps, self.t0 = steps, now
+            speed = f"first chunk (with compilation) {now - self.created:.1f}s"
+            left = ""
+        else:
+            rate = (steps - self.start_steps) / max(now - self.t0, 1e-9)
+            speed = f"{rate:,.0f} steps/s"
+            left = f"  left {_fmt_time((self.total - steps) / rate)}" if rate > 0 else ""
+        pct = 100.0 * steps / max(self.total, 1)
+        print(f"[{self.stage}] {steps:,}/{self.total:,} env steps ({pct:5.1f}%)  {speed}{left}"
+              f"  {extra}", file=self.stream, flush=True)
+
+
+def run_stage(run_dir: Path, stage: str, init: Callable, chunk: Callable, num_chunks: int,
+              steps_per_chunk: int, resume: bool, describe: Callable[[dict], tuple[dict, str]],
+              log=print):
+    """Run a stage to its end; return (final carry, summary dict for summary.json)."""
+    ckpt_dir = run_dir / "checkpoints" / stage
+    carry = init()
+    start = 0
+    if resume and checkpoint.latest_step(str(ckpt_dir)) is not None:
+        start = checkpoint.latest_step(str(ckpt_dir))
+        carry = checkpoint.restore(str(ckpt_dir), start, carry)
+        log(f"[{stage}] resumed from checkpoint {start}/{num_chunks}")
+    total = num_chunks * steps_per_chunk
+    progress = Progress(stage, total)
+    t0 = time.perf_counter()
+    last = {}
+    with open(run_dir / "metrics.jsonl", "a") as mfile:
+        for c in range(start, num_chunks):
+            new, metrics = chunk(carry)
+            metrics = jax.device_get(metrics)
+            finite = np.asarray(metrics["finite"])  # [..., updates in the chunk]
+            ok = finite.reshape(-1, finite.shape[-1]).all(axis=0)
+            if not ok.all():
+                update = c * ok.size + int(np.argmin(ok)) + 1
+                raise StageError(
+                    f"[{stage}] non-finite loss or parameters at update {update} (chunk "
+                    f"{c + 1}); stopped, and checkpoint {c} stays the latest")
+            carry = new
+            checkpoint.save(str(ckpt_dir), c + 1, carry)
+            row, extra = describe(metrics)
+            steps = (c + 1) * steps_per_chunk
+            last = dict(row, stage=stage, chunk=c + 1, env_steps=steps,
+                        wall_s=round(time.perf_counter() - t0, 3))
+            mfile.write(json.dumps(last) + "\n")
+            mfile.flush()
+            progress.update(steps, extra)
+    summary = {"wall_s": round(time.perf_counter() - t0, 3), "env_steps": total,
+               "chunks": num_chunks, "resumed_from": start, "last_metrics": last}
+    return carry, summary
