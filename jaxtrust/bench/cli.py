@@ -107,7 +107,8 @@ def bench_train(layout: str = "resource_asymmetry", num_envs: int | None = None,
 def bench_coplay(layout: str = "resource_asymmetry", seeds: int = 1, run: str | None = None,
                  compare: bool = False, learners=None, **_) -> dict:
     """Co-play training throughput per learner, fast preset (jaxtrust.bench_ppo)."""
-    from jaxtrust.bench.ppo import LEARNERS, bench_coplay as bench
+    from jaxtrust.bench.ppo import LEARNERS
+    from jaxtrust.bench.ppo import bench_coplay as bench
 
     return bench(layout=layout, seeds=seeds, run=run, compare=compare,
                  learners=learners or LEARNERS)

@@ -19,12 +19,29 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from jaxtrust.kitchen import env as kitchen
+from jaxtrust.methods import trustor, zsc
+from jaxtrust.methods.trustor import pool_env, trustee_env
+from jaxtrust.pipeline import config
+from jaxtrust.pipeline.cli import load_run
+from jaxtrust.rl import checkpoint
+from jaxtrust.rl.devices import jit_over_seeds, seed_devices
 from jaxtrust.rl.losses import Batch
-from jaxtrust.rl.ppo import (PPOConfig, make_agent_update, make_components, make_optimizer,
-                  make_rollout_step, make_train, network_of)
 from jaxtrust.rl.networks import make_network
+from jaxtrust.rl.ppo import (
+    PPOConfig,
+    init_agent_params,
+    make_agent_update,
+    make_components,
+    make_optimizer,
+    make_rollout_step,
+    make_train,
+    network_of,
+)
+from jaxtrust.trust import model as trust_model
+from jaxtrust.trust import population
 
 
 def matmul_gflops(n: int = 2048, repeats: int = 5) -> float:
@@ -114,8 +131,6 @@ def cpu_model() -> str:
 def devices_matmul_gflops(devices: int, n: int = 2048, repeats: int = 5) -> float:
     """Measured float32 GFLOP/s of one n x n matrix product on each of `devices` host
     devices at once (the rate the co-play learners' seeds, split over them, share)."""
-    from jaxtrust.rl.devices import jit_over_seeds
-
     if devices <= 1:
         return matmul_gflops(n, repeats)
     a = jax.random.normal(jax.random.key(0), (devices, n, n), jnp.float32)
@@ -130,8 +145,6 @@ def random_snapshots(cfg, key=None):
     """Self-play snapshots [K, F, 2, ...] of randomly initialised networks, shaped as
     zsc.train_population's (the cost of the FCP and MEP learners does not depend on
     what the partners learned, only on how many there are)."""
-    from jaxtrust.rl.ppo import init_agent_params
-
     k, nf = cfg.zsc.population, len(cfg.zsc.snapshot_fractions)
     net = network_of(cfg.zsc.sp_ppo, kitchen.NUM_HL_ACTIONS)
     keys = jax.random.split(jax.random.key(2) if key is None else key, k * nf)
@@ -163,13 +176,11 @@ def coplay_flops_per_step(ppo: PPOConfig, env, params) -> float:
 
 def _coplay_learner(cfg, method: str, run: str | None, make_env, snaps):
     """(init, jitted chunk, env steps per chunk, PPOConfig, env, params)."""
-    from jaxtrust.methods import trustor, zsc
-
     if method in trustor.METHODS:
-        init, chunk, _, steps, env, params = trustor.build(
+        (init, chunk, _, steps), env, params = trustor.build(
             cfg, method, Path(run or "."), make_env)
         return init, chunk, steps, trustor.method_ppo(cfg, method), env, params
-    init, chunk, _, steps, env, params = zsc.build_learner(cfg, method, snaps[method])
+    (init, chunk, _, steps), env, params = zsc.build_learner(cfg, method, snaps[method])
     return init, chunk, steps, zsc.learner_ppo(cfg), env, params
 
 
@@ -194,12 +205,6 @@ def bench_coplay(layout: str = "resource_asymmetry", updates: int = 4, repeats: 
     seeds run on. `compare` also builds every learner with the REFERENCE
     implementations and times both, interleaved, with their ratio.
     """
-    from jaxtrust.pipeline import config
-    from jaxtrust.trust import model as trust_model
-    from jaxtrust.trust import population
-    from jaxtrust.rl.devices import seed_devices
-    from jaxtrust.methods.trustor import pool_env, trustee_env
-
     if run is None:
         cfg = config.preset("fast", layout)
 
@@ -211,8 +216,6 @@ def bench_coplay(layout: str = "resource_asymmetry", updates: int = 4, repeats: 
             return pool_env(cfg, pool, trust_model.init_params(jax.random.key(1),
                                                             cfg.inference), with_belief)
     else:
-        from jaxtrust.pipeline.cli import load_run
-
         cfg, make_env = load_run(Path(run)), trustee_env
     cfg = config.apply_overrides(config.replace(cfg, seeds=seeds),
                                  [f"trustor.ppo.updates_per_chunk={updates}",
@@ -268,13 +271,10 @@ def bench_coplay(layout: str = "resource_asymmetry", updates: int = 4, repeats: 
 def _run_snapshots(cfg, run: str | None, method: str):
     """The run's self-play snapshots of `method` (fcp, mep) if it has them, else
     random ones."""
-    from jaxtrust.rl import checkpoint
-    from jaxtrust.methods import zsc
-
     if run is not None:
         model_dir = Path(run) / "models" / f"{method}_population"
         if checkpoint.latest_step(str(model_dir)) is not None:
-            init = zsc.build_population(cfg, method == "mep")[0]
+            init = zsc.build_population(cfg, method == "mep").init
             like = jax.eval_shape(lambda: init()[1])
             like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
             return checkpoint.restore(str(model_dir), 0, like)
@@ -286,8 +286,6 @@ def bench_gated(rows: int = 2048, steps: int = 16, repeats: int = 5, **_) -> dic
     and a squared value, then Adam) on `rows` random rows, for each gate_impl of the
     binary and continuous networks and POMDP's network of the same size, `steps` steps
     in one jitted scan, best of `repeats`, every variant in turn within each round."""
-    import optax
-
     obs = jax.random.normal(jax.random.key(1), (rows, kitchen.OBS_DIM + 6))
     obs = obs.at[:, kitchen.OBS_DIM:kitchen.OBS_DIM + 3].set(
         jax.random.uniform(jax.random.key(2), (rows, 3)))

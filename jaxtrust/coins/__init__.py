@@ -8,6 +8,7 @@ same layout compiler, PPO engine and stage runner as the kitchen.
     coplay.py      the coin game in the engine's PoolEnv: partners, switching, play
     infer.py       stage 'inference': the Beta ABI model on the partners' histories
     trustor.py     stages 'trustpomdp' and 'pomdp' through trustor.build
-    pipeline.py    CoinRunConfig, presets, train.py --env coins
+    config.py      CoinRunConfig, its presets, the stages and methods
+    pipeline.py    train.py --env coins: plan, run the stages, evaluate
     evaluate.py    eval.py on a coin run: results.json, Fig. 20, report.md
 """

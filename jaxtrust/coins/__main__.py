@@ -25,13 +25,12 @@ def main(argv=None) -> int:
     p.add_argument("--resume", action="store_true")
     p.add_argument("--force", action="store_true")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
-    from jaxtrust.pipeline.cli import UsageError, fail, prepare_run_dir, update_summary
-    from jaxtrust.pipeline.config import ConfigError, apply_overrides
-    from jaxtrust.kitchen.layout import LayoutError
-
     from jaxtrust.coins.game import load
     from jaxtrust.coins.presets import coin_preset
-    from jaxtrust.coins.stage import traits_table, train_partners
+    from jaxtrust.coins.stage import train_partners, traits_table
+    from jaxtrust.kitchen.layout import LayoutError
+    from jaxtrust.pipeline.cli import UsageError, fail, prepare_run_dir, update_summary
+    from jaxtrust.pipeline.config import ConfigError, apply_overrides
 
     try:
         cfg = coin_preset(args.preset, args.layout, seed=args.seed)

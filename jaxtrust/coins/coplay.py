@@ -21,10 +21,11 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
+from jaxtrust.coins import game, infer, population, stage
+from jaxtrust.coins.game import EGO, PARTNER
 from jaxtrust.rl import coplay
 from jaxtrust.rl.coplay import PoolEnv, PoolParams
-from jaxtrust.coins import game, population, stage
-from jaxtrust.coins.game import EGO, PARTNER
+from jaxtrust.trust import belief as online_belief
 
 
 def coin_game(params: game.CoinParams) -> coplay.Game:
@@ -57,8 +58,6 @@ def belief_hooks(cfg) -> coplay.Belief:
     Every env updates at every step, so online_belief.step_one (under vmap: the model on
     every env, nothing skipped) is the right form; belief_step's sparse rule would only
     add its gather and loop (measured 1.2 against 0.8 ms per step of 128 envs)."""
-    from jaxtrust.trust import belief as online_belief
-
     icfg = cfg.inference
     return coplay.Belief(
         init=lambda: online_belief.init_belief(icfg, game.PARTNER_FEATURES),
@@ -89,8 +88,6 @@ def make_env(cfg, pop: population.PartnerPopulation, model=None) -> tuple[PoolEn
 
 def coin_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolEnv, PoolParams]:
     """make_env for trustor.build: the population (and belief model) of `run_dir`."""
-    from jaxtrust.coins import infer
-
     pop = stage.load_partners(cfg, run_dir)
     return make_env(cfg, pop, infer.load(cfg, run_dir) if with_belief else None)
 

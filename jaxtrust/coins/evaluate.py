@@ -20,10 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxtrust.eval import results as results_io
-from jaxtrust.eval import figures, report, stats
 from jaxtrust.coins import coplay, population, trustor
-from jaxtrust.coins.pipeline import METHODS, is_coin_config, load_run
+from jaxtrust.coins.config import METHODS, is_coin_config, load_run
+from jaxtrust.coins.infer import heldout_table
+from jaxtrust.coins.stage import traits_table
+from jaxtrust.eval import figures, report, stats
+from jaxtrust.eval import results as results_io
+from jaxtrust.pipeline.cli import UsageError, fail
 
 TITLE = "Coin game: TrustPOMDP against POMDP (appendix D, Fig. 20)"
 
@@ -177,9 +180,6 @@ def adaptation(recs: dict, k: int) -> str:
 
 def stage_sections(run: Path) -> dict:
     """Report sections from summary.json: the partners' traits, held-out inference."""
-    from jaxtrust.coins.infer import heldout_table
-    from jaxtrust.coins.stage import traits_table
-
     path = run / "summary.json"
     stages = json.loads(path.read_text()).get("stages", {}) if path.is_file() else {}
     out = {}
@@ -200,8 +200,6 @@ def stage_sections(run: Path) -> dict:
 
 def main(run, episodes: int | None = None) -> int:
     """Write results.json, the figures and report.md of a coin run; 0 on success."""
-    from jaxtrust.pipeline.cli import UsageError, fail
-
     run = Path(run)
     try:
         cfg = load_run(run)

@@ -43,8 +43,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxtrust.kitchen import tables
 from jaxtrust.kitchen import layout as kitchen_layout
+from jaxtrust.kitchen import tables
 from jaxtrust.kitchen.constants import Tile
 from jaxtrust.kitchen.layout import Layout, LayoutError
 

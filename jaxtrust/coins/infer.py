@@ -23,14 +23,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrust.rl import checkpoint
-from jaxtrust.trust import belief as online_belief
-from jaxtrust.trust import model as trust_model
-from jaxtrust.trust import inference, inference_data
-from jaxtrust.trust.inference_report import binary_metrics
-from jaxtrust.rl.runner import digest, run_stage
 from jaxtrust.coins import game, population, stage
 from jaxtrust.coins.game import PARTNER
+from jaxtrust.rl import checkpoint
+from jaxtrust.rl.runner import digest, run_stage
+from jaxtrust.trust import belief as online_belief
+from jaxtrust.trust import inference, inference_data
+from jaxtrust.trust import model as trust_model
+from jaxtrust.trust.inference_report import binary_metrics
 
 STAGE = inference.STAGE  # "inference": the same stage name and model directory
 
@@ -94,7 +94,7 @@ def collect(cfg, pop, split: str):
 
 def load(cfg, run_dir: Path, variant: str = "beta"):
     """The trained model of a coin run (rows of game.PARTNER_FEATURES numbers)."""
-    return inference.load(cfg, run_dir, variant, features=game.PARTNER_FEATURES)
+    return trust_model.load(cfg, run_dir, variant, features=game.PARTNER_FEATURES)
 
 
 @functools.lru_cache(maxsize=4)
@@ -158,9 +158,8 @@ def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
     _, data, record = collect(cfg, pop, "train")
     log(f"[{STAGE}] {record['snapshots']} training snapshots from {record['env_steps']:,} "
         f"env steps ({time.perf_counter() - t0:.1f}s)")
-    init, chunk, num_chunks, steps = inference.build(cfg, data)
-    carry, summary = run_stage(run_dir, STAGE, init, chunk, num_chunks, steps, resume,
-                               inference._describe, log)
+    carry, summary = run_stage(run_dir, STAGE, inference.build(cfg, data), resume,
+                               inference.describe, log)
     model_dir = run_dir / "models" / STAGE
     if model_dir.exists():  # a resumed run that had finished: the carry is the same
         shutil.rmtree(model_dir)

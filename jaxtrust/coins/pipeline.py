@@ -13,145 +13,39 @@ run); ``--set`` reaches every field, e.g. ``--set trustor.ppo.lr=5e-4``,
 
 from __future__ import annotations
 
-import json
 import sys
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 
-from jaxtrust.pipeline.config import InferenceConfig, TrustorConfig
-from jaxtrust.rl.ppo import PPOConfig
-from jaxtrust.coins.presets import COIN_PRESETS, CoinConfig, coin_preset
-
-STAGES = ("coin_partners", "inference", "trustpomdp", "pomdp")
-METHODS = ("trustpomdp", "pomdp")
-NEEDS = {"inference": ("coin_partners",), "trustpomdp": ("coin_partners", "inference"),
-         "pomdp": ("coin_partners",)}
-GATED = dict(network="abi_gated", hidden=(128, 64), backbone=(64, 64))  # B.3
-
-
-def coin_trustor_ppo() -> PPOConfig:
-    """D.3: lr 3e-4, rollout 2048, minibatch 64, 10 epochs, gamma 0.99, lambda 0.98,
-    entropy 0.2, clip 0.3, value 0.7, grad clip 1.0, 2.5M steps; B.3's networks."""
-    return PPOConfig(lr=3e-4, num_envs=1, num_steps=2048, num_minibatches=32,
-                     update_epochs=10, gamma=0.99, gae_lambda=0.98, clip_eps=0.3,
-                     ent_coef=0.2, vf_coef=0.7, max_grad_norm=1.0, total_steps=2_500_000,
-                     updates_per_chunk=61, **GATED)
-
-
-def coin_inference(window: int = 10, stream_steps: int = 150, **sizes) -> InferenceConfig:
-    """B.3's model over D.3's 10-step history (every k = window), a snapshot at every
-    step of a stream (max_snapshots = its length), one model pass for all envs."""
-    base = dict(train_episodes=128, eval_episodes=32, epochs=50, epochs_per_chunk=10,
-                minibatch=256)
-    base.update(sizes)
-    return InferenceConfig(window=window, k_a=window, k_b=window, k_i=window,
-                           max_snapshots=stream_steps, online_block=1.0, **base)
-
-
-@dataclass(frozen=True)
-class CoinRunConfig:
-    """Everything a coin run depends on; written to runs/NAME/config.json."""
-
-    env: str = "coins"  # marks a coin run for eval.py
-    preset: str = "paper"
-    seed: int = 0
-    seeds: int = 1  # learners per method, trained side by side under vmap
-    coins: CoinConfig = field(default_factory=CoinConfig)  # game, partners, D.3 numbers
-    inference: InferenceConfig = field(default_factory=coin_inference)
-    # trustor.eval_episodes: blocks of partner_switch_episodes episodes per member and
-    # seed, in the stage summaries and (by default) in eval.py
-    trustor: TrustorConfig = field(default_factory=lambda: TrustorConfig(
-        ppo=coin_trustor_ppo(), eval_episodes=20))
-    ego_alpha: float = 1.0  # the ego's Eq. 2 weights: (1, 1) is D.3's team reward
-    ego_beta: float = 1.0
-    trait_check: bool = True  # the partner stage's trait table (its compile is the cost)
-    fast_compile: bool = False  # as RunConfig.fast_compile (the tiny preset's choice)
-
-    def __post_init__(self):
-        if self.env != "coins":
-            raise ValueError("a CoinRunConfig has env 'coins'")
-        if self.seeds < 1:
-            raise ValueError("seeds must be at least 1")
-        if self.inference.window != self.coins.belief_window:
-            raise ValueError(f"inference.window ({self.inference.window}) must equal "
-                             f"coins.belief_window ({self.coins.belief_window})")
-
-    @property
-    def layout(self) -> str:
-        return self.coins.layout
-
-
-def run_preset(name: str, layout: str | None = None, seed: int = 0) -> CoinRunConfig:
-    """The coin pipeline's preset (ValueError for an unknown one)."""
-    coins = coin_preset(name, layout, seed=seed)
-    from jaxtrust.coins.game import load
-
-    steps = coins.partner_switch_episodes * (coins.max_steps or load(coins.layout).max_steps)
-    win = coins.belief_window
-    if name == "tiny":
-        ppo = PPOConfig(lr=1e-3, num_envs=8, num_steps=16, num_minibatches=2,
-                        update_epochs=2, gamma=0.99, gae_lambda=0.98, clip_eps=0.3,
-                        ent_coef=0.2, vf_coef=0.7, max_grad_norm=1.0, network="abi_gated",
-                        hidden=(16, 16), backbone=(16, 16), total_steps=8 * 16 * 4,
-                        updates_per_chunk=2)
-        inf = coin_inference(win, steps, train_episodes=2, eval_episodes=2, epochs=2,
-                             epochs_per_chunk=1, minibatch=32, hidden=16, ff=32,
-                             head_hidden=16)
-        trustor = TrustorConfig(ppo=ppo, eval_episodes=1)
-        return CoinRunConfig(preset=name, seed=seed, coins=coins, inference=inf,
-                             trustor=trustor, trait_check=False, fast_compile=True)
-    elif name == "fast":  # measured on the 2-core CPU: see the design notes
-        ppo = replace(coin_trustor_ppo(), lr=1e-3, num_envs=64, num_steps=32,
-                      num_minibatches=4, update_epochs=4, total_steps=2048 * 240,
-                      updates_per_chunk=40)
-        inf = coin_inference(win, steps, train_episodes=32, eval_episodes=8, epochs=10,
-                             epochs_per_chunk=5, minibatch=256)
-        trustor = TrustorConfig(ppo=ppo, eval_episodes=8)
-        return CoinRunConfig(preset=name, seed=seed, seeds=2, coins=coins, inference=inf,
-                             trustor=trustor)
-    elif name == "paper":
-        inf = coin_inference(win, steps)
-        trustor = TrustorConfig(ppo=coin_trustor_ppo(), eval_episodes=20)
-    else:
-        raise ValueError(f"unknown coin preset {name!r} (choose from {', '.join(COIN_PRESETS)})")
-    return CoinRunConfig(preset=name, seed=seed, coins=coins, inference=inf, trustor=trustor)
-
-
-def is_coin_config(d: dict) -> bool:
-    return isinstance(d, dict) and d.get("env") == "coins"
-
-
-def load_run(run: Path) -> CoinRunConfig:
-    """The CoinRunConfig of a coin run directory (UsageError if there is none)."""
-    from jaxtrust.pipeline.cli import UsageError
-    from jaxtrust.pipeline.config import ConfigError, from_dict
-
-    path = Path(run) / "config.json"
-    try:
-        return from_dict(json.loads(path.read_text()), CoinRunConfig)
-    except (OSError, json.JSONDecodeError, ConfigError, TypeError, ValueError) as exc:
-        raise UsageError(f"cannot read {path}: {exc}") from None
+from jaxtrust.coins import evaluate, infer, trustor
+from jaxtrust.coins.config import METHODS, NEEDS, STAGES, CoinRunConfig, run_preset
+from jaxtrust.coins.game import load
+from jaxtrust.coins.presets import COIN_PRESETS
+from jaxtrust.coins.stage import train_partners
+from jaxtrust.kitchen.layout import LayoutError
+from jaxtrust.pipeline.cli import (
+    UsageError,
+    check_needs,
+    fail,
+    prepare_run_dir,
+    run_stages,
+    select_stages,
+)
+from jaxtrust.pipeline.config import ConfigError, apply_overrides
+from jaxtrust.rl.devices import FAST_COMPILE_FLAGS, use_all_cores
+from jaxtrust.rl.runner import StageError
 
 
 def _run_stage(stage: str, cfg, out: Path, resume: bool, log):
     if stage == "coin_partners":
-        from jaxtrust.coins.stage import train_partners
-
         return train_partners(cfg, out, resume, log, check_traits=cfg.trait_check)
     if stage == "inference":
-        from jaxtrust.coins import infer
-
         return infer.train(cfg, out, resume, log)
-    from jaxtrust.coins import trustor
-
     return trustor.train(cfg, out, resume, log, method=stage)
 
 
 def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
     """Resolve and check the request (UsageError, ConfigError, LayoutError, ValueError)."""
-    from jaxtrust.pipeline.cli import UsageError, check_needs, select_stages
-    from jaxtrust.pipeline.config import apply_overrides
-    from jaxtrust.coins.game import load
 
     if args.layout == "all":
         raise UsageError("--layout all is for the kitchen; the coin game takes one layout")
@@ -173,11 +67,6 @@ def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
 
 def main(args) -> int:
     """train.py --env coins: run the stages, then (unless --no-eval) eval.py's report."""
-    from jaxtrust.pipeline.cli import UsageError, fail, prepare_run_dir, run_stages
-    from jaxtrust.pipeline.config import ConfigError
-    from jaxtrust.rl.devices import FAST_COMPILE_FLAGS, use_all_cores
-    from jaxtrust.kitchen.layout import LayoutError
-    from jaxtrust.rl.runner import StageError
 
     try:
         if args.demo:
@@ -195,8 +84,6 @@ def main(args) -> int:
     except StageError as exc:
         return fail(str(exc), code=1)
     if any(s in METHODS for s in stages) and not args.no_eval:
-        from jaxtrust.coins import evaluate
-
         code = evaluate.main(out)
         if code:
             return code

@@ -22,11 +22,18 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxtrust.coins import game
+from jaxtrust.coins.game import (
+    EGO,
+    NUM_ACTIONS,
+    PARTNER,
+    CoinAction,
+    CoinParams,
+    CoinState,
+)
 from jaxtrust.kitchen import tables
 from jaxtrust.rl.ppo import PPOConfig, network_of
 from jaxtrust.trust.population import Member, benevolence_integrity
-from jaxtrust.coins import game
-from jaxtrust.coins.game import EGO, NUM_ACTIONS, PARTNER, CoinAction, CoinParams, CoinState
 
 PROFILES = ("highB_highI", "highB_lowI", "lowB_highI", "lowB_lowI")
 

@@ -9,12 +9,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxtrust.coins import game
+from jaxtrust.coins import population as pop_mod
+from jaxtrust.coins.population import (
+    EGO,
+    PARTNER,
+    EgoMode,
+    PartnerPopulation,
+    TrainParams,
+)
+from jaxtrust.coins.presets import CoinConfig
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.ppo import make_train
-from jaxtrust.rl.runner import digest, run_stage
-from jaxtrust.coins import game, population as pop_mod
-from jaxtrust.coins.population import EGO, PARTNER, EgoMode, PartnerPopulation, TrainParams
-from jaxtrust.coins.presets import CoinConfig
+from jaxtrust.rl.runner import Program, digest, run_stage
 
 STAGE = "coin_partners"
 
@@ -48,7 +55,7 @@ def train_params(cfg: CoinConfig) -> TrainParams:
 
 
 def build(cfg: CoinConfig):
-    """(init, jitted chunk, num_chunks, env steps per chunk) of the partner stage."""
+    """The partner stage's Program."""
     params = train_params(cfg)
     first = jax.tree.map(lambda x: x[0], params)
     env = pop_mod.PartnerTrainingEnv(obs_dim=game.obs_dim(first.game))
@@ -57,7 +64,8 @@ def build(cfg: CoinConfig):
     keys = jax.random.split(jax.random.key(cfg.seed), n)
     v_init = jax.jit(jax.vmap(init))
     steps = cfg.ppo.updates_per_chunk * cfg.ppo.batch_size * n
-    return (lambda: v_init(keys, params)), jax.jit(jax.vmap(chunk)), cfg.ppo.num_chunks, steps
+    return Program(lambda: v_init(keys, params), jax.jit(jax.vmap(chunk)),
+                   cfg.ppo.num_chunks, steps)
 
 
 def _describe(metrics, horizon: int):
@@ -81,9 +89,8 @@ def train_partners(cfg_like, run_dir: Path, resume: bool = False, log=print, *,
     cfg = coin_config(cfg_like)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    init, chunk, num_chunks, steps = build(cfg)
     horizon = int(game_params(cfg).max_steps)
-    carry, summary = run_stage(run_dir, STAGE, init, chunk, num_chunks, steps, resume,
+    carry, summary = run_stage(run_dir, STAGE, build(cfg), resume,
                                lambda m: _describe(m, horizon), log)
     policy = jax.tree.map(lambda x: x[:, 0], carry.agents.params)  # [profiles, ...]
     checkpoint.save(str(run_dir / "models" / STAGE), 0, policy)
@@ -114,7 +121,7 @@ def population(cfg: CoinConfig, policy) -> PartnerPopulation:
 def load_partners(cfg_like, run_dir: Path) -> PartnerPopulation:
     """The population saved by train_partners, ready for population.partner_action."""
     cfg = coin_config(cfg_like)
-    like = jax.eval_shape(lambda: build(cfg)[0]().agents.params)
+    like = jax.eval_shape(lambda: build(cfg).init().agents.params)
     like = jax.tree.map(lambda s: np.zeros((s.shape[0],) + s.shape[2:], s.dtype), like)
     policy = checkpoint.restore(str(Path(run_dir) / "models" / STAGE), 0, like)
     return population(cfg, policy)

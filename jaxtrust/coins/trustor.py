@@ -16,11 +16,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxtrust.coins import coplay, game, population, stage
 from jaxtrust.methods import trustor
 from jaxtrust.rl.devices import seed_devices
 from jaxtrust.rl.ppo import network_of
 from jaxtrust.rl.runner import digest, run_stage
-from jaxtrust.coins import coplay, game, population, stage
 
 METHODS = ("trustpomdp", "pomdp")
 
@@ -78,10 +78,8 @@ def _returns_fn(cfg, method: str, blocks: int):
 def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp") -> dict:
     """Train all seeds of a coin co-play method; save the learners; return the summary."""
     run_dir = Path(run_dir)
-    init, chunk, num_chunks, steps, env, params = trustor.build(cfg, method, run_dir,
-                                                                make_env=coplay.coin_env)
-    carry, summary = run_stage(run_dir, method, init, chunk, num_chunks, steps, resume,
-                               describe, log)
+    program, env, params = trustor.build(cfg, method, run_dir, make_env=coplay.coin_env)
+    carry, summary = run_stage(run_dir, method, program, resume, describe, log)
     agents = carry.agents.params  # [seeds, 1, ...]
     trustor.save_agents(run_dir, method, agents)
     rets = member_returns(cfg, method, params, agents, cfg.trustor.eval_episodes)["team"]

@@ -18,11 +18,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrust.kitchen import env as kitchen, partners
+from jaxtrust.eval.results import METHODS
+from jaxtrust.kitchen import env as kitchen
+from jaxtrust.kitchen import partners, render
+from jaxtrust.kitchen.constants import Action
+from jaxtrust.kitchen.layout import load
+from jaxtrust.methods import trustor, zsc
 from jaxtrust.methods.coplay import LabelledKitchen, PoolKitchen, rollout
 from jaxtrust.rl.coplay import PoolParams, RulePartners
 from jaxtrust.rl.ppo import agent_params_like, network_of
-from jaxtrust.eval.results import METHODS
+from jaxtrust.trust import model as trust_model
 
 SWITCH_STEP = 100  # Fig. 6 (Divided Room); partners.SWITCH_STEP has the per-layout steps
 
@@ -32,21 +37,15 @@ def trained_methods(run_dir: Path) -> list[str]:
 
 
 def method_ppo(cfg, method: str):
-    from jaxtrust.methods import trustor, zsc
-
     return trustor.method_ppo(cfg, method) if method in trustor.METHODS else zsc.learner_ppo(cfg)
 
 
 def uses_belief(method: str) -> bool:
-    from jaxtrust.methods import trustor
-
     return method in trustor.METHODS and trustor.METHODS[method][1]
 
 
 def load_agents(cfg, run_dir: Path, method: str):
     """The learners of a method, params [seeds, 1, ...]."""
-    from jaxtrust.methods import trustor
-
     ppo = method_ppo(cfg, method)
     net = network_of(ppo, kitchen.NUM_HL_ACTIONS)
     obs_dim = kitchen.OBS_DIM + (6 if uses_belief(method) else 0)
@@ -60,10 +59,7 @@ def rule_env(cfg, run_dir: Path, method: str, table, n_members: int, labels=None
     partners' stated labels in place of the inferred values (coplay.LabelledKitchen)."""
     belief, model = None, jnp.zeros(())
     if uses_belief(method):
-        from jaxtrust.trust import inference
-        from jaxtrust.methods import trustor
-
-        belief, model = trustor.belief_hooks(cfg), inference.load(cfg, run_dir)
+        belief, model = trustor.belief_hooks(cfg), trust_model.load(cfg, run_dir)
     params = PoolParams(env=kitchen.make_params(cfg.layout), pool=jnp.zeros(()),
                         net_index=jnp.arange(n_members, dtype=jnp.int32),
                         greedy=jnp.ones(n_members, bool), beta=jnp.ones(n_members),
@@ -201,10 +197,6 @@ def trust_episodes(cfg, run_dir: Path, pairs=TRUST_EPISODES, frames: int = 6,
     (k < frames); each caption gives the step and what the learner did there (waits, or
     its action); the frame shows what both agents hold. Pairs whose method was not
     trained are left out."""
-    from jaxtrust.kitchen import render
-    from jaxtrust.kitchen.constants import Action
-    from jaxtrust.kitchen.layout import load
-
     lay = load(cfg.layout)
     trained = set(trained_methods(run_dir))
     by_method: dict[str, list[str]] = {}

@@ -21,6 +21,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from PIL import Image, ImageDraw
 
+from jaxtrust.kitchen.partners import SWITCH_KINDS, SWITCHES
+
 METHOD_COLOURS = {"trustpomdp": "#1f77b4", "trustpomdp_continuous": "#17becf",
                   "pomdp": "#ff7f0e", "fcp": "#2ca02c", "mep": "#d62728"}
 TRAIT_COLOURS = ("#2ca02c", "#1f77b4", "#9467bd")  # A, B, I
@@ -132,8 +134,6 @@ def training_curves(curves: dict, path, title=None, size_px=(900, 420), dpi=DPI)
 
 
 def _switches(kind) -> bool:
-    from jaxtrust.kitchen.partners import SWITCHES
-
     spec = SWITCHES.get(kind)
     return spec is None or spec.before != spec.after
 
@@ -153,8 +153,6 @@ def belief_dynamics(beliefs, waiting, path, kinds=None, switch_step=None,
                          f"{beliefs.shape} and {waiting.shape}")
     k_n, t_n, _ = beliefs.shape
     if kinds is None:
-        from jaxtrust.kitchen.partners import SWITCH_KINDS
-
         kinds = (SWITCH_KINDS if k_n == len(SWITCH_KINDS)
                  else [f"kind {k}" for k in range(k_n)])
     if switch_step is None or np.ndim(switch_step) == 0:

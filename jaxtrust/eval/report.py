@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from jaxtrust.eval.results import ALPHA, METHODS, validate
+from jaxtrust.kitchen.partners import REGISTRY
 
 FIGURE_CAPTIONS = {
     "team_reward": "Team reward per method with 95% CIs, per layout and pooled "
@@ -107,8 +108,6 @@ def _partner_table(table, labels=None) -> tuple[str, str]:
     """Per-partner means (rows partners, columns methods) and a one-line reading.
     `labels` = (column title, {partner: text}); default: the kitchen partners'
     trustworthy flag."""
-    from jaxtrust.kitchen.partners import REGISTRY
-
     if labels is None:
         labels = ("trustworthy", {p: "yes" if r.trustworthy else "no"
                                   for p, r in REGISTRY.items()})

@@ -27,6 +27,7 @@ right when the episodes differ. Host-only.
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import os
@@ -38,6 +39,8 @@ from pathlib import Path
 import numpy as np
 
 from jaxtrust.eval import stats
+from jaxtrust.kitchen.layout import PAPER_LAYOUTS
+from jaxtrust.kitchen.partners import EVAL_PARTNERS
 
 METHODS = ("trustpomdp", "trustpomdp_continuous", "pomdp", "fcp", "mep")
 FIELDS = ("layout", "method", "seed", "partner", "episode", "team_reward")
@@ -105,8 +108,6 @@ def _cell(reward, seed, partner, ci_method, samples) -> dict:
 
 
 def _partner_order():
-    from jaxtrust.kitchen.partners import EVAL_PARTNERS
-
     return tuple(dict.fromkeys(EVAL_PARTNERS))
 
 
@@ -146,7 +147,6 @@ def summarise(episodes, ci_method: str = "t", methods=METHODS, unit: str = "cell
     if unknown:
         raise ValueError(f"unknown method(s) {', '.join(unknown)}; known: "
                          f"{', '.join(methods)}")
-    from jaxtrust.kitchen.layout import PAPER_LAYOUTS
 
     layouts = _ordered(cols["layout"], PAPER_LAYOUTS)
     results = {"layouts": {}}
@@ -306,8 +306,6 @@ def write_episodes(run_dir, episodes) -> Path:
     """Write the per-episode records behind a results.json (FIELDS columns, one row an
     episode) to RUN/episodes.csv atomically; return its path. With them, results from
     several runs can be pooled later without their models (``pool_sources``)."""
-    import csv
-
     cols = _columns(episodes)
 
     def write(f):
@@ -321,8 +319,6 @@ def write_episodes(run_dir, episodes) -> Path:
 def read_episodes(path) -> dict[str, np.ndarray]:
     """The columns of an episodes.csv (write_episodes); ValueError naming the file and
     line on a wrong header or a value that does not parse."""
-    import csv
-
     path = Path(path)
     with path.open(newline="") as f:
         rows = list(csv.reader(f))

@@ -21,7 +21,6 @@ from flax import struct
 from jax.custom_batching import custom_vmap
 
 from jaxtrust.kitchen import dynamics, routing, tables
-from jaxtrust.kitchen.dynamics import computed_once
 from jaxtrust.kitchen.constants import (
     DIRS,
     NUM_EVENTS,
@@ -31,6 +30,7 @@ from jaxtrust.kitchen.constants import (
     Event,
     team_event_weights,
 )
+from jaxtrust.kitchen.dynamics import computed_once
 from jaxtrust.kitchen.layout import Layout, load
 from jaxtrust.kitchen.observations import (
     OBS_DIM,

@@ -20,9 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrust.kitchen.tables import INF
 from jaxtrust.kitchen.constants import ITEM_ATTRS, Tile
 from jaxtrust.kitchen.layout import MAX_SLOTS
+from jaxtrust.kitchen.tables import INF
 
 STATIC_DIM = 2 + 8 + 2 * MAX_SLOTS
 OBS_DIM = STATIC_DIM + 10 + 5 * MAX_SLOTS + 3

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import jax
 import numpy as np
 from PIL import Image, ImageDraw
 
@@ -95,8 +96,6 @@ def render_frame(state, lay: Layout, cell_px: int = 32, caption: str = "") -> Im
 
 def unstack(states, n: int):
     """Split a pytree of stacked states [T, ...] into T single states."""
-    import jax
-
     return [jax.tree.map(lambda x, k=k: np.asarray(x)[k], states) for k in range(n)]
 
 

@@ -10,7 +10,12 @@ import jax.numpy as jnp
 
 from jaxtrust.kitchen.constants import NUM_HL_ACTIONS, NUM_ITEMS, Action
 from jaxtrust.kitchen.tables import (
-    CELL_BITS, CELL_MASK, FACE_SHIFT, NO_TARGET, STATION_BITS, STEP2_SHIFT,
+    CELL_BITS,
+    CELL_MASK,
+    FACE_SHIFT,
+    NO_TARGET,
+    STATION_BITS,
+    STEP2_SHIFT,
 )
 
 

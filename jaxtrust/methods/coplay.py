@@ -10,7 +10,7 @@ trace (``kitchen_trace``) for the evaluation.
 from __future__ import annotations
 
 import functools
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -20,6 +20,7 @@ from jaxtrust.kitchen import env as kitchen
 from jaxtrust.kitchen.constants import NUM_EVENTS, Event, Item, Tile
 from jaxtrust.rl import coplay
 from jaxtrust.rl.coplay import Belief, Game, PoolEnv, PoolParams, PoolState, Shaping
+from jaxtrust.rl.runner import Program
 
 
 def solo_potential(state, params) -> jax.Array:
@@ -37,6 +38,15 @@ KITCHEN = Game(kitchen.reset, kitchen.step, kitchen.OBS_DIM, kitchen.NUM_HL_ACTI
                update=lambda info: info["put_down"][1], extra=("events", "put_down"),
                learner_events=lambda info: kitchen.event_counts(info["events"][0]),
                potential=solo_potential, partner_credit=lambda info: info["r_self"][1])
+
+
+class Learner(NamedTuple):
+    """A co-play learner's stage: its Program, the co-play env and the env params it
+    trains on (what the evaluation of the stage's summary plays again)."""
+
+    program: Program
+    env: Any
+    params: PoolParams
 
 
 class PoolKitchen(PoolEnv):
@@ -78,7 +88,7 @@ class NoisyGateKitchen(PoolKitchen):
     sees random belief values (uniform in [0, 1] per dimension) in its observation in
     place of the inferred ones; the belief itself, its confidences and the partners are
     as in PoolKitchen. A training regulariser: each gate configuration of the gated
-    network then meets every partner (docs/RESULTS.md)."""
+    network then meets every partner."""
 
     def __init__(self, partners: Callable, belief: Belief, noise: float, **kw):
         super().__init__(partners, belief, **kw)

@@ -17,14 +17,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrust.rl import checkpoint
 from jaxtrust.kitchen import env as kitchen
-from jaxtrust.trust import population, trustees
-from jaxtrust.methods.coplay import NoisyGateKitchen, PoolKitchen, make_shaping, rollout
+from jaxtrust.methods.coplay import (
+    Learner,
+    NoisyGateKitchen,
+    PoolKitchen,
+    make_shaping,
+    rollout,
+)
+from jaxtrust.rl import checkpoint
 from jaxtrust.rl.coplay import Belief, NetPartners, PoolParams, shaping_schedule
 from jaxtrust.rl.devices import jit_over_seeds, seed_devices
 from jaxtrust.rl.ppo import RunnerState, make_train, network_of
-from jaxtrust.rl.runner import digest, run_stage
+from jaxtrust.rl.runner import Program, digest, run_stage
+from jaxtrust.trust import belief as online_belief
+from jaxtrust.trust import model as trust_model
+from jaxtrust.trust import population, trustees
 
 # method -> (network, reads the belief)
 METHODS = {"trustpomdp": ("abi_gated", True),
@@ -44,8 +52,6 @@ def method_ppo(cfg, method: str):
 
 
 def belief_hooks(cfg) -> Belief:
-    from jaxtrust.trust import belief as online_belief
-
     icfg = cfg.inference
     return Belief(init=lambda: online_belief.init_belief(icfg),
                   step=lambda m, b, f, p: online_belief.belief_step(m, b, f, p, icfg),
@@ -59,9 +65,7 @@ def trustee_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolKitchen, Poo
     pool = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[:, 1]), pairs)
     model = jnp.zeros(())
     if with_belief:
-        from jaxtrust.trust import inference
-
-        model = inference.load(cfg, run_dir)
+        model = trust_model.load(cfg, run_dir)
     return pool_env(cfg, pool, model, with_belief)
 
 
@@ -110,9 +114,9 @@ def schedule_of(cfg, ppo, params: PoolParams):
 
 
 def build(cfg, method: str, run_dir: Path, make_env=None):
-    """(init, jitted chunk, num_chunks, env steps per chunk, env, params) of a co-play stage;
-    make_env(cfg, run_dir, with_belief) -> (env, params) gives the co-play environment
-    (default trustee_env: the kitchen with the trained trustees)."""
+    """The Learner (Program, env, params) of a co-play stage; make_env(cfg, run_dir,
+    with_belief) -> (env, params) gives the co-play environment (default trustee_env:
+    the kitchen with the trained trustees)."""
     ppo = method_ppo(cfg, method)
     env, params = (make_env or trustee_env)(cfg, run_dir, METHODS[method][1])
     init, chunk = make_train(ppo, env, params, schedule_of(cfg, ppo, params))
@@ -129,7 +133,8 @@ def build(cfg, method: str, run_dir: Path, make_env=None):
                              cfg.seeds, ins=lambda b, s: (state(b, s),),
                              outs=lambda b, s: (state(b, s), b))
     steps = ppo.updates_per_chunk * ppo.batch_size * cfg.seeds
-    return (lambda: v_init(keys, params)), v_chunk, ppo.num_chunks, steps, env, params
+    return Learner(Program(lambda: v_init(keys, params), v_chunk, ppo.num_chunks, steps),
+                   env, params)
 
 
 def describe(metrics, horizon: int):
@@ -171,9 +176,9 @@ def population_returns(cfg, method: str, env, params, agents, episodes: int, see
 
 def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp") -> dict:
     """Train all seeds of a co-play method; save the learners; return the stage summary."""
-    init, chunk, num_chunks, steps, env, params = build(cfg, method, run_dir)
+    program, env, params = build(cfg, method, run_dir)
     horizon = int(params.env.max_steps)
-    carry, summary = run_stage(run_dir, method, init, chunk, num_chunks, steps, resume,
+    carry, summary = run_stage(run_dir, method, program, resume,
                                lambda m: describe(m, horizon), log)
     agents = carry.agents.params  # [seeds, 1, ...]
     save_agents(run_dir, method, agents)

@@ -27,14 +27,21 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxtrust.rl import checkpoint
 from jaxtrust.kitchen import env as kitchen
-from jaxtrust.methods.coplay import PoolKitchen, rollout
+from jaxtrust.methods.coplay import Learner, PoolKitchen, rollout
+from jaxtrust.methods.trustor import (
+    describe,
+    save_agents,
+    schedule_of,
+    seed_keys,
+    with_shaping,
+    without_shaping,
+)
+from jaxtrust.rl import checkpoint
 from jaxtrust.rl.coplay import NetPartners, PoolParams
 from jaxtrust.rl.devices import jit_over_seeds, seed_devices
 from jaxtrust.rl.ppo import agent_params_like, make_components, make_train, network_of
-from jaxtrust.rl.runner import digest, run_stage
-from jaxtrust.methods.trustor import schedule_of, seed_keys, with_shaping, without_shaping
+from jaxtrust.rl.runner import Program, digest, run_stage
 
 
 @struct.dataclass
@@ -125,7 +132,7 @@ def build_population(cfg, mep: bool):
         return carry, jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1), metrics)  # [K, U, ...]
 
     steps = ppo.updates_per_chunk * ppo.batch_size * k
-    return jax.jit(init_all), jax.jit(chunk), ppo.num_chunks, steps
+    return Program(jax.jit(init_all), jax.jit(chunk), ppo.num_chunks, steps)
 
 
 def _describe_population(metrics, horizon: int):
@@ -137,15 +144,15 @@ def _describe_population(metrics, horizon: int):
 def train_population(cfg, run_dir: Path, resume: bool, mep: bool, log=print):
     """Train (or, on resume, load) the self-play population; return (snapshots, summary)."""
     name = ("mep" if mep else "fcp") + "_population"
-    init, chunk, num_chunks, steps = build_population(cfg, mep)
+    program = build_population(cfg, mep)
     model_dir = run_dir / "models" / name
     if resume and checkpoint.latest_step(str(model_dir)) is not None:
-        like = jax.eval_shape(lambda: init()[1])
+        like = jax.eval_shape(lambda: program.init()[1])
         like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
         log(f"[{name}] already trained; loaded")
         return checkpoint.restore(str(model_dir), 0, like), {"loaded": True}
     horizon = int(kitchen.make_params(cfg.layout).max_steps)
-    (rs, snaps), summary = run_stage(run_dir, name, init, chunk, num_chunks, steps, resume,
+    (rs, snaps), summary = run_stage(run_dir, name, program, resume,
                                      lambda m: _describe_population(m, horizon), log)
     checkpoint.save_model(str(model_dir), snaps)
     summary.update(digest=digest(snaps), snapshot_updates=_targets(cfg).tolist())
@@ -211,17 +218,16 @@ def build_learner(cfg, method: str, snaps):
     v_init = jit_over_seeds(jax.vmap(init, in_axes=(0, None)), cfg.seeds, outs=every)
     v_chunk = jit_over_seeds(jax.vmap(run_chunk), cfg.seeds, ins=every, outs=every)
     steps = ppo.updates_per_chunk * ppo.batch_size * cfg.seeds
-    return (lambda: v_init(keys, params)), v_chunk, ppo.num_chunks, steps, env, params
+    return Learner(Program(lambda: v_init(keys, params), v_chunk, ppo.num_chunks, steps),
+                   env, params)
 
 
 def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "fcp") -> dict:
     """Self-play population, then the FCP or MEP learner (all seeds vmapped)."""
-    from jaxtrust.methods.trustor import describe, save_agents
-
     snaps, pop_summary = train_population(cfg, run_dir, resume, method == "mep", log)
-    init, chunk, num_chunks, steps, env, params = build_learner(cfg, method, snaps)
+    program, env, params = build_learner(cfg, method, snaps)
     horizon = int(params.env.max_steps)
-    carry, summary = run_stage(run_dir, method, init, chunk, num_chunks, steps, resume,
+    carry, summary = run_stage(run_dir, method, program, resume,
                                lambda m: describe(m, horizon), log)
     agents = carry.agents.params
     save_agents(run_dir, method, agents)

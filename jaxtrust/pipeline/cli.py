@@ -3,11 +3,20 @@
 from __future__ import annotations
 
 import json
+import shutil
 import sys
+import time
 from pathlib import Path
 
+from jaxtrust.pipeline.config import (
+    STAGES,
+    ConfigError,
+    RunConfig,
+    from_dict,
+    stage_reads,
+    to_dict,
+)
 from jaxtrust.rl import checkpoint
-from jaxtrust.pipeline.config import ConfigError, RunConfig, from_dict, to_dict
 
 
 class UsageError(Exception):
@@ -81,7 +90,6 @@ def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> Non
         if not force:
             raise UsageError(f"{out} already holds results; pass --resume to continue "
                              "that run or --force to replace it")
-        import shutil
 
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -140,8 +148,6 @@ def run_stages(runs, run_stage, resume: bool, log, header=None) -> None:
     the ``stage_wall_s`` added here the whole stage (building, compiling the init,
     restoring and the stage's summary rollouts too). ``header(out, cfg, stages)``, if
     given, is logged before each run's stages. StageError passes through."""
-    import time
-
     total = sum(len(s) for _, _, s in runs)
     k, t0 = 0, time.perf_counter()
     for out, cfg, stages in runs:
@@ -173,8 +179,6 @@ def plan_branch(src: Path, src_cfg: RunConfig, cfg: RunConfig, stages, needs: di
     finished stages that cannot be copied; otherwise exactly `stages`. UsageError when a
     stage to train needs one that is neither copied nor trained, or there is nothing
     to train."""
-    from jaxtrust.pipeline.config import STAGES, stage_reads
-
     changed = changed_fields(_as_json(src_cfg), _as_json(cfg))
     done = [s for s in STAGES if stage_done(src, s)]
     reads = {s: [k for k, _, _ in changed if stage_reads(s, k)] for s in STAGES}
@@ -210,8 +214,6 @@ def copy_stages(src: Path, out: Path, branch: dict) -> None:
     """Copy the finished stages branch["copy"] of run src into the new run out: models,
     checkpoints (FCP's and MEP's populations with them), summary and metrics rows; write
     the branch record to out/branch.json."""
-    import shutil
-
     names, records = set(), json.loads((src / "summary.json").read_text())["stages"]
     for stage in branch["copy"]:
         parts = [stage] + ([f"{stage}_population"] if stage in ("fcp", "mep") else [])

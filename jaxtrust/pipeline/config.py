@@ -60,9 +60,9 @@ def stage_reads(stage: str, field_name: str) -> bool:
     return head in STAGE_INPUTS[stage]
 
 
-# the presets' trustee.helper_chain_bonus per layout (ours): only Resource Asymmetry,
-# where highB_highI_1 trained without it idles (team return -400); the other layouts'
-# helpers find the chain unaided (docs/RESULTS.md)
+# the presets' trustee.helper_chain_bonus per layout (ours): Resource Asymmetry only,
+# the layout whose lettuce is far from the board (population.HELPER_CHAIN_EVENTS;
+# docs/DESIGN.md, "Trustee population")
 HELPER_CHAIN_BONUS = {"resource_asymmetry": 50.0}
 
 # B.3 recency windows (k_A, k_B, k_I) per paper layout; user layouts take the first set
@@ -118,7 +118,7 @@ def preset(name: str, layout: str = "resource_asymmetry") -> RunConfig:
                         hidden=(32, 32), total_steps=16 * 16 * 4, updates_per_chunk=2,
                         ent_coef=ent)
         trustee = TrusteeConfig(ppo=ppo, eval_episodes=2)
-    elif name == "fast":  # measured choice, see docs/PERFORMANCE.md and docs/RESULTS.md
+    elif name == "fast":  # sized for a 2-core CPU (docs/DESIGN.md, "Presets")
         ppo = PPOConfig(num_envs=256, num_steps=32, num_minibatches=4, update_epochs=4,
                         hidden=(64, 64), lr=5e-4, total_steps=256 * 32 * 384,
                         updates_per_chunk=48, ent_coef=ent)
@@ -136,8 +136,8 @@ def preset(name: str, layout: str = "resource_asymmetry") -> RunConfig:
 
 # Learner settings of the tiny and fast presets, the same for every method's learner
 # (co-play, FCP, MEP; not the trustees or the self-play populations): rewards scaled for
-# the critic (the B.1 rewards, -1 a step and +200 a salad, otherwise make the value loss
-# swallow the clipped gradient of the shared network, docs/RESULTS.md) and the annealed
+# the critic (with the B.1 rewards, -1 a step and +200 a salad, the value loss would
+# dominate the clipped gradient of the shared network) and the annealed
 # learner shaping (docs/DESIGN.md, "Learner shaping").
 LEARNER_REWARD_SCALE = 0.01
 LEARNER_SHAPING = dict(own_credit=1.0, solo_potential=1.0, solo_bonus=0.0,

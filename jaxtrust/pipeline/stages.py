@@ -2,23 +2,20 @@
 
 from __future__ import annotations
 
+from jaxtrust.methods import trustor, zsc
+from jaxtrust.trust import inference, trustees
+
 
 def _trustees(cfg, run_dir, resume, log=print):
-    from jaxtrust.trust import trustees
-
     return trustees.train(cfg, run_dir, resume, log)
 
 
 def _inference(cfg, run_dir, resume, log=print):
-    from jaxtrust.trust import inference
-
     return inference.train(cfg, run_dir, resume, log)
 
 
 def _coplay(method):
     def run(cfg, run_dir, resume, log=print):
-        from jaxtrust.methods import trustor
-
         return trustor.train(cfg, run_dir, resume, log, method=method)
 
     return run
@@ -26,8 +23,6 @@ def _coplay(method):
 
 def _zsc(method):
     def run(cfg, run_dir, resume, log=print):
-        from jaxtrust.methods import zsc
-
         return zsc.train(cfg, run_dir, resume, log, method=method)
 
     return run

@@ -6,6 +6,7 @@ import contextlib
 import json
 import logging
 import os
+import shutil
 import tempfile
 from typing import Any
 
@@ -171,8 +172,6 @@ def _json_default(o: Any) -> Any:
 def save_model(directory: str, pytree: Any) -> None:
     """Write a stage's final product as step 0 of `directory`, replacing an earlier one
     (from a try that stopped before its stage was recorded as done)."""
-    import shutil
-
     if os.path.exists(directory):
         shutil.rmtree(directory)
     save(directory, 0, pytree)

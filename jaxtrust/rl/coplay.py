@@ -33,7 +33,6 @@ game's D.3: k = 5; the kitchen's: k = 1, a new partner and belief every episode)
 from __future__ import annotations
 
 import functools
-
 from typing import Any, Callable, NamedTuple
 
 import jax

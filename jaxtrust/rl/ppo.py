@@ -1,16 +1,10 @@
-"""Generic multi-agent PPO engine (PureJaxRL style): every agent has its own params and optimizer.
-
-Env interface (duck-typed): ``env.num_agents``, ``env.obs_dim``, ``env.num_actions`` and pure
-``env.reset(key, params) -> (obs f32 [A, D], state)``,
-``env.step(key, state, actions i32 [A], params) -> (obs [A, D], state, reward f32 [A], done bool [],
-info)``; step auto-resets, ``info["truncated"]`` bool [] marks a time-limit end and (when
-``PPOConfig.bootstrap_truncation``) ``info["final_obs"]`` [A, D] is the pre-reset observation.
-"""
+"""Generic multi-agent PPO engine (PureJaxRL style): every agent has its own params and
+optimizer. Any game that satisfies ``EngineEnv`` trains here."""
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -19,6 +13,28 @@ import optax
 from jaxtrust.fields import check_ranges, ranged
 from jaxtrust.rl.losses import Batch, categorical_log_prob, compute_gae, ppo_loss
 from jaxtrust.rl.networks import make_network
+
+
+@runtime_checkable
+class EngineEnv(Protocol):
+    """What the engine needs from a game: static sizes and two pure functions.
+
+    ``reset(key, params) -> (obs f32 [A, D], state)`` and ``step(key, state, actions
+    i32 [A], params) -> (obs [A, D], state, reward f32 [A], done bool [], info)``;
+    step auto-resets, ``info["truncated"]`` bool [] marks a time-limit end and (when
+    ``PPOConfig.bootstrap_truncation``) ``info["final_obs"]`` [A, D] is the pre-reset
+    observation. A = num_agents learners, D = obs_dim, num_actions discrete actions.
+    The kitchen (kitchen.env.KitchenEnv and its shaped trustee form), co-play
+    (rl.coplay.PoolEnv, one learner) and the coin partners' training game satisfy it.
+    """
+
+    num_agents: int
+    obs_dim: int
+    num_actions: int
+
+    def reset(self, key, params): ...
+
+    def step(self, key, state, actions, params): ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,7 +60,7 @@ class PPOConfig:
     backbone: tuple[int, ...] = ranged((64, 64), ge=1)
     # abi_gated: which gates a signal of exactly 0.5 (the belief's prior, before any
     # evidence) opens: "minus" (PAPER-NOTES: binary(v) = +1 only if v > 0.5) or "plus"
-    # (v >= 0.5: an untested partner is gated as trustworthy; docs/RESULTS.md)
+    # (v >= 0.5: an untested partner is gated as trustworthy)
     gate_prior: str = "minus"
     # abi_gated / abi_gated_continuous: "independent" (every weight drawn on its own) or
     # "tied" (each minus stream's weights in the heads' first layer start equal to its
@@ -177,7 +193,7 @@ def apply_agents(apply_fn: Callable, params: Any, obs: jax.Array) -> tuple[jax.A
     return logits, values
 
 
-def make_rollout_step(cfg: PPOConfig, env: Any, apply_fn: Callable) -> Callable:
+def make_rollout_step(cfg: PPOConfig, env: EngineEnv, apply_fn: Callable) -> Callable:
     """Scan body for one vectorised env step: (RunnerState, None) -> (RunnerState, Transition)."""
 
     def rollout_step(rs: RunnerState, _):
@@ -322,7 +338,7 @@ def agent_params_like(cfg: PPOConfig, num_actions: int, obs_dim: int, num_agents
     return jax.tree.map(lambda s: jax.ShapeDtypeStruct(tuple(batch) + s.shape, s.dtype), one)
 
 
-def make_components(cfg: PPOConfig, env: Any, default_env_params: Any) -> tuple[Callable, Callable]:
+def make_components(cfg: PPOConfig, env: EngineEnv, default_env_params: Any) -> tuple[Callable, Callable]:
     """(init(key, env_params=None) -> RunnerState, update(RunnerState, None) -> (RunnerState,
     metrics)): one PPO update for stages that act between updates (e.g. MEP's population)."""
     network = network_of(cfg, env.num_actions)
@@ -348,7 +364,7 @@ def make_components(cfg: PPOConfig, env: Any, default_env_params: Any) -> tuple[
     return init, update
 
 
-def make_train(cfg: PPOConfig, env: Any, default_env_params: Any,
+def make_train(cfg: PPOConfig, env: EngineEnv, default_env_params: Any,
                schedule: Callable | None = None) -> tuple[Callable, Callable]:
     """Return pure (init(key, env_params=None) -> RunnerState, train_chunk(RunnerState) -> (RunnerState, metrics)).
 

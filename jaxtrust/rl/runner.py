@@ -1,7 +1,7 @@
 """Host loop of a training stage: compiled chunks, checkpoints, progress, metrics, summary.
 
-A stage is an ``init() -> carry`` and a jitted ``chunk(carry) -> (carry, metrics)``;
-the loop runs chunks, checks the metrics for NaN/inf on the host (costing nothing inside
+A stage is a ``Program``: an ``init() -> carry`` and a jitted ``chunk(carry) ->
+(carry, metrics)`` run ``num_chunks`` times; the loop runs chunks, checks the metrics for NaN/inf on the host (costing nothing inside
 the scan), appends them to metrics.jsonl, checkpoints the carry with orbax after every
 chunk and resumes from the last checkpoint.
 """
@@ -13,12 +13,23 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import jax
 import numpy as np
 
 from jaxtrust.rl import checkpoint
+
+
+class Program(NamedTuple):
+    """A stage's compiled training program: ``init() -> carry`` and ``chunk(carry) ->
+    (carry, metrics)``, the latter run ``num_chunks`` times, each ``steps_per_chunk``
+    steps (env steps summed over the vmapped runs, or the inference model's samples)."""
+
+    init: Callable
+    chunk: Callable
+    num_chunks: int
+    steps_per_chunk: int
 
 
 class StageError(RuntimeError):
@@ -90,10 +101,11 @@ class Progress:
               f"  {extra}", file=self.stream, flush=True)
 
 
-def run_stage(run_dir: Path, stage: str, init: Callable, chunk: Callable, num_chunks: int,
-              steps_per_chunk: int, resume: bool, describe: Callable[[dict], tuple[dict, str]],
-              log=print):
-    """Run a stage to its end; return (final carry, summary dict for summary.json)."""
+def run_stage(run_dir: Path, stage: str, program: Program, resume: bool,
+              describe: Callable[[dict], tuple[dict, str]], log=print):
+    """Run a stage's program to its end; return (final carry, summary dict for
+    summary.json)."""
+    init, chunk, num_chunks, steps_per_chunk = program
     ckpt_dir = run_dir / "checkpoints" / stage
     carry = init()
     start = 0

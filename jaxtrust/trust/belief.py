@@ -17,6 +17,7 @@ from jaxtrust.kitchen.observations import PARTNER_FEATURES
 from jaxtrust.trust.config import InferenceConfig
 from jaxtrust.trust.model import predict
 
+
 @struct.dataclass
 class Belief:
     """The trustor's belief about one partner (one environment)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import shutil
+import time
 from pathlib import Path
 from typing import NamedTuple
 
@@ -15,12 +16,19 @@ import optax
 
 from jaxtrust.kitchen.observations import PARTNER_FEATURES
 from jaxtrust.rl import checkpoint
-from jaxtrust.rl.runner import StageError, digest, run_stage
-from jaxtrust.trust import inference_data
+from jaxtrust.rl.runner import Program, StageError, digest, run_stage
+from jaxtrust.trust import inference_data, inference_report, trustees
 from jaxtrust.trust.config import InferenceConfig
-from jaxtrust.trust.model import VARIANTS, apply, beta_loss, init_params, sigmoid_loss
+from jaxtrust.trust.model import (
+    MODEL_DIR,
+    VARIANTS,
+    apply,
+    beta_loss,
+    init_params,
+    sigmoid_loss,
+)
 
-STAGE = "inference"
+STAGE = MODEL_DIR  # the stage writes models/inference, which model.load reads
 
 
 class TrainCarry(NamedTuple):
@@ -96,8 +104,6 @@ def _stage_key(cfg):
 
 def collect(cfg, run_dir: Path, split: str):
     """(Rollouts, Dataset, record) of one split from the run's trained trustees."""
-    from jaxtrust.trust import trustees
-
     icfg = cfg.inference
     episodes = icfg.train_episodes if split == "train" else icfg.eval_episodes
     ro = inference_data.rollouts(cfg, trustees.load_pairs(cfg, run_dir), episodes, split)
@@ -114,11 +120,12 @@ def build(cfg, data: inference_data.Dataset):
         raise StageError(f"[{STAGE}] no snapshots: the trustees never put an item down")
     jinit, jchunk, per_epoch = _compiled(icfg, n, int(data.x.shape[-1]))
     jdata = jax.tree.map(jnp.asarray, data)
-    return (lambda: jinit(_stage_key(cfg))), (lambda c: jchunk(c, jdata)), \
-        icfg.epochs // icfg.epochs_per_chunk, icfg.epochs_per_chunk * per_epoch
+    return Program(lambda: jinit(_stage_key(cfg)), lambda c: jchunk(c, jdata),
+                   icfg.epochs // icfg.epochs_per_chunk, icfg.epochs_per_chunk * per_epoch)
 
 
-def _describe(metrics):
+def describe(metrics):
+    """Metrics row and progress text of the inference stage."""
     row = {k: [round(float(x), 4) for x in np.atleast_1d(np.asarray(v).mean(0))]
            for k, v in metrics.items() if k != "finite"}
     extra = (f"loss beta {row['loss_beta'][0]:.3f} sigmoid {row['loss_sigmoid'][0]:.3f}  "
@@ -128,22 +135,17 @@ def _describe(metrics):
 
 def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
     """Collect snapshots, train both variants, save them, score them on held-out data."""
-    import time
-
     t0 = time.perf_counter()
     _, data, record = collect(cfg, run_dir, "train")
     log(f"[{STAGE}] {record['snapshots']} training snapshots from {record['env_steps']:,} "
         f"env steps ({time.perf_counter() - t0:.1f}s)")
-    init, chunk, num_chunks, steps = build(cfg, data)
-    carry, summary = run_stage(run_dir, STAGE, init, chunk, num_chunks, steps, resume,
-                               _describe, log)
+    carry, summary = run_stage(run_dir, STAGE, build(cfg, data), resume,
+                               describe, log)
     model_dir = run_dir / "models" / STAGE
     if model_dir.exists():  # a resumed run that had finished: the carry is the same
         shutil.rmtree(model_dir)
     checkpoint.save(str(model_dir), 0, carry.params)
-    from jaxtrust.trust.inference_report import eval_model
-
-    result = eval_model(cfg, run_dir, carry.params)
+    result = inference_report.eval_model(cfg, run_dir, carry.params)
     summary.update(wall_s=round(time.perf_counter() - t0, 3), snapshots=record,
                    eval_snapshots=result["data"], heldout=result["metrics"],
                    final_losses={k: v for k, v in summary["last_metrics"].items()
@@ -152,17 +154,7 @@ def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
     return summary
 
 
-def load(cfg, run_dir: Path, variant: str = "beta", features: int = PARTNER_FEATURES):
-    """Trained parameters of one variant ('beta', what the trustor uses, or 'sigmoid')."""
-    like = jax.eval_shape(lambda: {v: init_params(jax.random.key(0), cfg.inference, v,
-                                                  features) for v in VARIANTS})
-    like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
-    return checkpoint.restore(str(run_dir / "models" / STAGE), 0, like)[variant]
-
-
 def report(cfg, run_dir: Path) -> tuple[dict, str]:
     """(held-out report dict, markdown) for eval.py --inference (inference_report)."""
-    from jaxtrust.trust import inference_report
-
     res = inference_report.eval_model(cfg, run_dir)
     return res, inference_report.markdown(res)

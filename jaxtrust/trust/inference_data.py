@@ -20,8 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtrust.kitchen import env as kitchen
-from jaxtrust.trust import population, trustees
 from jaxtrust.rl.ppo import network_of
+from jaxtrust.trust import population, trustees
 
 SPLITS = {"train": 0, "eval": 1}  # folded into the rollout key: disjoint episode keys
 

@@ -15,10 +15,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxtrust.trust import inference_data
+from jaxtrust.trust import inference_data, trustees
 from jaxtrust.trust.belief import belief_step, init_belief
-from jaxtrust.trust.inference import load
-from jaxtrust.trust.model import DIMS, VARIANTS, predict
+from jaxtrust.trust.model import DIMS, VARIANTS, load, predict
 
 
 def auc(p, y):
@@ -92,8 +91,6 @@ def eval_model(cfg, run_dir: Path, params: dict | None = None) -> dict:
     disjoint from the training data's). The smoothed belief is belief_step's along the
     same episodes, read at every put-down.
     """
-    from jaxtrust.trust import trustees
-
     icfg = cfg.inference
     params = params or {v: load(cfg, run_dir, v) for v in VARIANTS}
     ro = inference_data.rollouts(cfg, trustees.load_pairs(cfg, run_dir), icfg.eval_episodes,

@@ -16,6 +16,7 @@ logit per dimension.
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 
 import flax.linen as nn
 import jax
@@ -25,6 +26,7 @@ import optax
 from jax.scipy.special import betaln, digamma
 
 from jaxtrust.kitchen.observations import PARTNER_FEATURES
+from jaxtrust.rl import checkpoint
 from jaxtrust.trust.config import InferenceConfig
 
 VARIANTS = ("beta", "sigmoid")
@@ -145,3 +147,14 @@ def predict(params, x, valid, icfg: InferenceConfig, variant: str = "beta"):
         a, b = beta_of(raw, icfg.eps)
         return a / (a + b), a + b
     return jax.nn.sigmoid(raw[..., 0]), jnp.full(raw.shape[:-1], jnp.nan)
+
+
+MODEL_DIR = "inference"  # the inference stage's models/ entry in a run directory
+
+
+def load(cfg, run_dir: Path, variant: str = "beta", features: int = PARTNER_FEATURES):
+    """Trained parameters of one variant ('beta', what the trustor uses, or 'sigmoid')."""
+    like = jax.eval_shape(lambda: {v: init_params(jax.random.key(0), cfg.inference, v,
+                                                  features) for v in VARIANTS})
+    like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
+    return checkpoint.restore(str(run_dir / "models" / MODEL_DIR), 0, like)[variant]

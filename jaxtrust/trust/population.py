@@ -14,7 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrust.kitchen.constants import NUM_EVENTS, Event as E
+from jaxtrust.kitchen.constants import NUM_EVENTS
+from jaxtrust.kitchen.constants import Event as E
 from jaxtrust.trust.rewards import RewardParams
 
 PROFILES = ("highB_highI_1", "highB_highI_2", "highB_lowI", "lowB_highI", "lowB_lowI")
@@ -104,8 +105,8 @@ def shaping_arrays(layout: str, profile: str) -> tuple[np.ndarray, np.ndarray]:
 
 # first-time-only bonuses for the steps of a salad made alone, given to both agents of
 # the lowB_highI pair when TrusteeConfig.solo_bonus > 0: without them a self-centred
-# agent (alpha = 1) earns nothing until its first delivered salad and, in the fast
-# preset's budget, never finds one (docs/RESULTS.md). The partners of the helpful
+# agent (alpha = 1) earns nothing until its first delivered salad, which a random
+# policy almost never reaches within the fast preset's budget. The partners of the helpful
 # profiles do not get them, so that they keep relying on the help they are given.
 SOLO_EVENTS = (E.GET_LETTUCE, E.PUT_BOARD_LETTUCE, E.CHOP_DONE, E.PLATE, E.DELIVER_OK)
 
@@ -113,7 +114,7 @@ SOLO_EVENTS = (E.GET_LETTUCE, E.PUT_BOARD_LETTUCE, E.CHOP_DONE, E.PLATE, E.DELIV
 # first-time-only bonuses for the trustee of highB_highI_1 when
 # TrusteeConfig.helper_chain_bonus > 0: the steps of its chopping chain that Table 1
 # leaves unrewarded (it rewards the board put-down and the chopped hand-over), so that
-# the chain is found where the lettuce is far from the board (docs/RESULTS.md)
+# the chain is found where the lettuce is far from the board
 HELPER_CHAIN_EVENTS = (E.GET_LETTUCE, E.CHOP_DONE, E.PICK_BOARD)
 
 

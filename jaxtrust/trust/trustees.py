@@ -9,13 +9,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrust.rl import checkpoint
 from jaxtrust.kitchen import env as kitchen
-from jaxtrust.trust import population
-from jaxtrust.kitchen.constants import Event, PUT_COUNTER_EVENT
+from jaxtrust.kitchen.constants import PUT_COUNTER_EVENT, Event
+from jaxtrust.rl import checkpoint
 from jaxtrust.rl.ppo import agent_params_like, make_train, network_of
+from jaxtrust.rl.runner import Program, digest, run_stage
+from jaxtrust.trust import population
 from jaxtrust.trust.rewards import ShapedKitchen, ShapedParams
-from jaxtrust.rl.runner import digest, run_stage
 
 STAGE = "trustees"
 
@@ -31,7 +31,7 @@ def stacked_params(cfg) -> ShapedParams:
 
 
 def build(cfg):
-    """(init, jitted chunk, num_chunks, env steps per chunk) of the trustee stage."""
+    """The trustee stage's Program."""
     ppo = cfg.trustee.ppo
     params = stacked_params(cfg)
     first = jax.tree.map(lambda x: x[0], params)
@@ -41,7 +41,8 @@ def build(cfg):
     v_init = jax.jit(jax.vmap(init))
     num_chunks = max(1, ppo.num_updates // ppo.updates_per_chunk)
     steps = ppo.updates_per_chunk * ppo.batch_size * n
-    return (lambda: v_init(keys, params)), jax.jit(jax.vmap(chunk)), num_chunks, steps
+    return Program(lambda: v_init(keys, params), jax.jit(jax.vmap(chunk)), num_chunks,
+                   steps)
 
 
 def _describe(metrics, horizon: int):
@@ -59,9 +60,8 @@ def _describe(metrics, horizon: int):
 
 def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
     """Train the population, save the trained pairs, measure traits; return the summary."""
-    init, chunk, num_chunks, steps = build(cfg)
     horizon = int(kitchen.make_params(cfg.layout).max_steps)
-    carry, summary = run_stage(run_dir, STAGE, init, chunk, num_chunks, steps, resume,
+    carry, summary = run_stage(run_dir, STAGE, build(cfg), resume,
                                lambda m: _describe(m, horizon), log)
     pairs = carry.agents.params  # [profiles, 2 agents, ...]
     checkpoint.save_model(str(run_dir / "models" / STAGE), pairs)

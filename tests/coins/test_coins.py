@@ -16,10 +16,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtrust.rl import checkpoint
 from jaxtrust.coins import game, population, presets, stage
 from jaxtrust.coins.game import CoinAction as Act
 from jaxtrust.kitchen.layout import LayoutError
+from jaxtrust.rl import checkpoint
 from jaxtrust.rl.ppo import network_of
 
 PARAMS = game.make_params("tiny")

@@ -16,14 +16,15 @@ import pytest
 
 import eval as evaluate
 import train
-from jaxtrust.trust import belief as online_belief
-from jaxtrust.trust import model as trust_model
+from jaxtrust.coins import config as coin_config
+from jaxtrust.coins import coplay, game, population, stage
 from jaxtrust.eval import results as results_io
-from jaxtrust.coins import coplay, game, pipeline, population, stage
 from jaxtrust.pipeline.config import from_dict, to_dict
 from jaxtrust.rl.ppo import network_of
+from jaxtrust.trust import belief as online_belief
+from jaxtrust.trust import model as trust_model
 
-CFG = pipeline.run_preset("tiny")
+CFG = coin_config.run_preset("tiny")
 K = CFG.coins.partner_switch_episodes  # 5
 
 
@@ -110,10 +111,10 @@ def tiny_run(tmp_path_factory):
 @pytest.mark.slow
 def test_trustpomdp_trains_through_the_engine(tiny_run):
     summary = json.loads((tiny_run / "summary.json").read_text())["stages"]
-    assert set(summary) == set(pipeline.STAGES)
+    assert set(summary) == set(coin_config.STAGES)
     rows = [json.loads(x) for x in (tiny_run / "metrics.jsonl").read_text().splitlines()]
     ppo = CFG.trustor.ppo
-    for method in pipeline.METHODS:
+    for method in coin_config.METHODS:
         chunks = [r for r in rows if r["stage"] == method]
         assert [r["chunk"] for r in chunks] == [1, 2]
         assert summary[method]["env_steps"] == 2 * ppo.total_steps  # two seeds
@@ -123,7 +124,7 @@ def test_trustpomdp_trains_through_the_engine(tiny_run):
             m.name for m in population.members()}
     from jaxtrust.coins import infer, trustor
 
-    cfg = pipeline.load_run(tiny_run)
+    cfg = coin_config.load_run(tiny_run)
     _, tp = trustor.load_agents(cfg, tiny_run, "trustpomdp")
     _, pm = trustor.load_agents(cfg, tiny_run, "pomdp")
     # the gated network reads the six signals: 6 streams of 16 backbone features + 6
@@ -141,7 +142,7 @@ def test_trustpomdp_trains_through_the_engine(tiny_run):
 @pytest.mark.slow
 def test_eval_writes_a_valid_coin_report(tiny_run):
     assert evaluate.main(["--run", str(tiny_run)]) == 0
-    results = results_io.load_results(tiny_run / "results.json", methods=pipeline.METHODS)
+    results = results_io.load_results(tiny_run / "results.json", methods=coin_config.METHODS)
     names = [m.name for m in population.members()]
     assert list(results["layouts"]) == ["tiny"]
     table = results["layouts"]["tiny"]["methods"]
@@ -165,8 +166,8 @@ def test_eval_writes_a_valid_coin_report(tiny_run):
 
 def test_config_round_trip_and_bad_requests(tmp_path, capsys):
     cfg = replace(CFG, seeds=3, ego_beta=0.5)
-    assert from_dict(json.loads(json.dumps(to_dict(cfg))), pipeline.CoinRunConfig) == cfg
-    assert pipeline.run_preset("fast").inference.window == 10  # D.3's 10 steps
+    assert from_dict(json.loads(json.dumps(to_dict(cfg))), coin_config.CoinRunConfig) == cfg
+    assert coin_config.run_preset("fast").inference.window == 10  # D.3's 10 steps
     out = str(tmp_path / "r")
     assert train.main(["--env", "coins", "--preset", "tiny", "--out", out,
                        "--stages", "pomdp"]) == 2

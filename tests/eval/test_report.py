@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from jaxtrust.kitchen import env, render
-from jaxtrust.eval import results as results_io
 from jaxtrust.eval import figures, report, stats
+from jaxtrust.eval import results as results_io
+from jaxtrust.kitchen import env, render
 from jaxtrust.kitchen.layout import load
 from jaxtrust.kitchen.partners import EVAL_PARTNERS
 

@@ -4,10 +4,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from conftest import STEP, Runner
+
 from jaxtrust.kitchen import env, layout
-from jaxtrust.kitchen.constants import NUM_HL_ACTIONS, Action as A, Event as E, Item, Tile
+from jaxtrust.kitchen.constants import NUM_HL_ACTIONS, Item, Tile
+from jaxtrust.kitchen.constants import Action as A
+from jaxtrust.kitchen.constants import Event as E
 from jaxtrust.kitchen.observations import OBS_DIM
 from jaxtrust.kitchen.partners import REGISTRY
 

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from jaxtrust.kitchen import env, layout, partners
-from jaxtrust.kitchen.constants import PICK_COUNTER_EVENT, PUT_COUNTER_EVENT, Action as A
-from jaxtrust.kitchen.constants import Event as E, Item, Tile
+from jaxtrust.kitchen.constants import PICK_COUNTER_EVENT, PUT_COUNTER_EVENT, Item, Tile
+from jaxtrust.kitchen.constants import Action as A
+from jaxtrust.kitchen.constants import Event as E
 
 NAMES = partners.C2_PARTNERS
 STEPS = 140

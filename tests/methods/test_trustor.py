@@ -5,13 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtrust.kitchen import env as kitchen, partners
-from jaxtrust.trust import belief as online_belief
-from jaxtrust.trust import model as trust_model
-from jaxtrust.pipeline.config import preset
+from jaxtrust.kitchen import env as kitchen
+from jaxtrust.kitchen import partners
 from jaxtrust.methods.coplay import PoolKitchen
+from jaxtrust.pipeline.config import preset
 from jaxtrust.rl.coplay import Belief, NetPartners, PoolParams, RulePartners
 from jaxtrust.rl.networks import ABIGatedExtractor, make_network
+from jaxtrust.trust import belief as online_belief
+from jaxtrust.trust import model as trust_model
 
 OBS = kitchen.OBS_DIM
 
@@ -139,9 +140,9 @@ def test_belief_changes_at_the_partners_put_downs_and_only_then():
 
 
 def test_learner_bonus_pays_each_solo_event_once_per_episode_and_anneals():
-    from jaxtrust.trust import population
     from jaxtrust.methods.coplay import make_shaping
     from jaxtrust.rl.coplay import shaping_schedule
+    from jaxtrust.trust import population
 
     solo = partners.REGISTRY["make_clean_salad_alone"].policy
     params = PoolParams(env=kitchen.make_params("resource_asymmetry", max_steps=150),

@@ -22,8 +22,8 @@ def tiny_run(tmp_path_factory):
 
 
 def _leaves(run, method):
-    from jaxtrust.pipeline.cli import load_run
     from jaxtrust.eval.evaluation import load_agents
+    from jaxtrust.pipeline.cli import load_run
 
     return [np.asarray(x) for x in jax.tree.leaves(load_agents(load_run(run), run, method)[1])]
 

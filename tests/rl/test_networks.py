@@ -8,13 +8,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.coplay import NetPartners
 from jaxtrust.rl.grouped import grouped_apply, grouped_matmul, tile_layout
 from jaxtrust.rl.networks import make_network
-from jaxtrust.rl.ppo import agent_params_like, PPOConfig
+from jaxtrust.rl.ppo import PPOConfig, agent_params_like
 
 D = 85  # the kitchen's 79 numbers and the six signals
 DATA = Path(__file__).parents[1] / "data" / "gated_checkpoints"
@@ -214,13 +215,13 @@ def test_partner_draws_follow_the_pools_probabilities(probs):
 def _tiny_coplay(method, reference: bool):
     """A tiny co-play run (the tiny preset's learner of `method`, random trustee
     networks and belief model): its metrics and final learners."""
-    from jaxtrust.pipeline import config
+    from jaxtrust.bench.ppo import REFERENCE
     from jaxtrust.kitchen import env as kitchen
+    from jaxtrust.methods import trustor
+    from jaxtrust.pipeline import config
+    from jaxtrust.rl.ppo import network_of
     from jaxtrust.trust import model as trust_model
     from jaxtrust.trust import population
-    from jaxtrust.methods import trustor
-    from jaxtrust.bench.ppo import REFERENCE
-    from jaxtrust.rl.ppo import network_of
 
     cfg = config.preset("tiny")
     if reference:
@@ -234,7 +235,7 @@ def _tiny_coplay(method, reference: bool):
         return trustor.pool_env(cfg, pool, trust_model.init_params(jax.random.key(1),
                                                                 cfg.inference), with_belief)
 
-    init, chunk, chunks, *_ = trustor.build(cfg, method, Path("."), make_env)
+    init, chunk, chunks, _ = trustor.build(cfg, method, Path("."), make_env).program
     rs, rows = init(), []
     for _ in range(chunks):
         rs, metrics = chunk(rs)

@@ -124,3 +124,36 @@ def test_agent_params_like_matches_what_init_builds(two_agent):
     want = jax.tree.map(lambda x: ((3,) + x.shape, x.dtype), rs.agents.params)
     assert jax.tree.structure(got) == jax.tree.structure(want)
     assert jax.tree.leaves(got) == jax.tree.leaves(want)
+
+
+def test_every_game_and_wrapper_is_an_engine_env():
+    from jaxtrust.coins import game as coin_game
+    from jaxtrust.coins import population as coin_population
+    from jaxtrust.coins.config import run_preset
+    from jaxtrust.coins.coplay import env_of
+    from jaxtrust.kitchen import env as kitchen
+    from jaxtrust.kitchen import partners
+    from jaxtrust.methods.coplay import LabelledKitchen, NoisyGateKitchen, PoolKitchen
+    from jaxtrust.rl.coplay import RulePartners
+    from jaxtrust.rl.ppo import EngineEnv
+    from jaxtrust.trust.rewards import ShapedKitchen
+
+    rules = RulePartners(partners.policy_table(("pass_lettuce",)))
+    coin_params = coin_game.make_params(coin_game.load("tiny"))
+    envs = [kitchen.KitchenEnv(), ShapedKitchen(), PoolKitchen(rules),
+            LabelledKitchen(rules, None, [[1.0, 1.0, 1.0]]),
+            NoisyGateKitchen(rules, None, 0.5), env_of(run_preset("tiny"), True),
+            coin_population.PartnerTrainingEnv(obs_dim=coin_game.obs_dim(coin_params)),
+            ToyEnv()]
+    for env in envs:
+        assert isinstance(env, EngineEnv), type(env)
+    assert envs[4].without_noise().num_actions == envs[4].num_actions
+    assert type(envs[4].without_noise()) is PoolKitchen
+
+    class NoStep:
+        num_agents, obs_dim, num_actions = 1, 2, 3
+
+        def reset(self, key, params):
+            return None
+
+    assert not isinstance(NoStep(), EngineEnv)

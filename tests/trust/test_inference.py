@@ -11,11 +11,12 @@ import pytest
 from scipy import stats
 
 import eval as eval_cli
-from jaxtrust.rl import checkpoint
 from jaxtrust.pipeline import config
+from jaxtrust.rl import checkpoint
 from jaxtrust.trust import belief as online_belief
+from jaxtrust.trust import inference as inf
+from jaxtrust.trust import inference_data, trustees
 from jaxtrust.trust import model as trust_model
-from jaxtrust.trust import inference as inf, inference_data, trustees
 
 # small windows, all three different from each other and from T, to exercise the masks
 ICFG = config.InferenceConfig(window=8, k_a=3, k_b=8, k_i=5, epochs=1, epochs_per_chunk=1)
@@ -170,7 +171,7 @@ def stage_run(tmp_path_factory):
     run = tmp_path_factory.mktemp("runs") / "tiny"
     run.mkdir()
     checkpoint.write_json(str(run / "config.json"), config.to_dict(cfg))
-    shapes = jax.eval_shape(lambda: trustees.build(cfg)[0]().agents.params)  # traced only
+    shapes = jax.eval_shape(lambda: trustees.build(cfg).init().agents.params)  # traced only
     rng = np.random.default_rng(0)
     pairs = jax.tree.map(lambda s: rng.normal(0, 0.5, s.shape).astype(s.dtype), shapes)
     checkpoint.save(str(run / "models" / "trustees"), 0, pairs)
@@ -184,9 +185,9 @@ def test_stage_writes_models_and_resumes_bit_identical(stage_run, tmp_path):
     assert checkpoint.all_steps(str(run / "checkpoints" / "inference")) == [1, 2]
     assert summary["snapshots"]["snapshots"] > 0 and len(summary["digest"]) == 64
     assert set(summary["heldout"]) == {"beta", "sigmoid"}
-    beta = inf.load(cfg, run)
+    beta = trust_model.load(cfg, run)
     assert beta["params"]["outputs"]["kernel"].shape == (3, 64, 2)
-    assert inf.load(cfg, run, "sigmoid")["params"]["outputs"]["kernel"].shape == (3, 64, 1)
+    assert trust_model.load(cfg, run, "sigmoid")["params"]["outputs"]["kernel"].shape == (3, 64, 1)
     copy = tmp_path / "copy"
     shutil.copytree(run, copy)
     shutil.rmtree(copy / "checkpoints" / "inference" / "2")  # killed after chunk 1

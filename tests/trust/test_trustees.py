@@ -11,10 +11,11 @@ from scipy import stats
 
 import eval as eval_cli
 import train as train_cli
-from jaxtrust.rl import checkpoint, runner
+from jaxtrust.kitchen.constants import NUM_EVENTS
+from jaxtrust.kitchen.constants import Event as E
 from jaxtrust.pipeline import config
+from jaxtrust.rl import checkpoint, runner
 from jaxtrust.trust import population
-from jaxtrust.kitchen.constants import NUM_EVENTS, Event as E
 from jaxtrust.trust.rewards import RewardParams, shaped_reward
 
 
@@ -112,7 +113,8 @@ def test_nan_stops_stage_and_keeps_last_good_checkpoint(tmp_path):
         return {"w": carry["w"] + 1}, m
 
     with pytest.raises(runner.StageError, match="update 4 \\(chunk 2\\)"):
-        runner.run_stage(tmp_path, "s", init, chunk, 3, 10, False, lambda m: ({}, ""))
+        runner.run_stage(tmp_path, "s", runner.Program(init, chunk, 3, 10), False,
+                         lambda m: ({}, ""))
     ckpt = str(tmp_path / "checkpoints" / "s")
     assert checkpoint.latest_step(ckpt) == 1
     assert float(checkpoint.restore(ckpt, 1, init())["w"][0]) == 1.0
