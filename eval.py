@@ -5,7 +5,8 @@
     python eval.py --run runs/resource_asymmetry --trustees [--episodes 16]
     python eval.py --run runs/resource_asymmetry --inference
     python eval.py --run runs/coins_fast           # a coin run (train.py --env coins)
-    python eval.py --run runs/all --sample --unit episode   # sampled actions, per episode
+    python eval.py --run runs/all --sample --unit episode   # sampled actions,
+                                                            # per episode
     python eval.py --run runs/all --belief labels   # stated B, I labels for the belief
     python eval.py --pool runs/ra4 runs/dr4 --out runs/pooled   # evaluations made apart
 
@@ -42,22 +43,32 @@ from pathlib import Path
 
 from jaxtrust.rl.devices import FAST_COMPILE_FLAGS, use_all_cores
 
-COLUMNS = [("name", "trustee", "{}"), ("label_ABI", "A,B,I", "{}"),
-           ("team_return", "team return", "{:.1f}"),
-           ("trustee_puts_on_counter", "puts on counter", "{:.2f}"),
-           ("handovers_to_partner", "taken by partner", "{:.2f}"),
-           ("trustee_bad_lettuce", "bad lettuce taken", "{:.2f}"),
-           ("trustee_salads", "own salads", "{:.2f}"),
-           ("partner_salads", "partner salads", "{:.2f}"),
-           ("trustee_entropy", "action entropy", "{:.3f}")]
+COLUMNS = [
+    ("name", "trustee", "{}"),
+    ("label_ABI", "A,B,I", "{}"),
+    ("team_return", "team return", "{:.1f}"),
+    ("trustee_puts_on_counter", "puts on counter", "{:.2f}"),
+    ("handovers_to_partner", "taken by partner", "{:.2f}"),
+    ("trustee_bad_lettuce", "bad lettuce taken", "{:.2f}"),
+    ("trustee_salads", "own salads", "{:.2f}"),
+    ("partner_salads", "partner salads", "{:.2f}"),
+    ("trustee_entropy", "action entropy", "{:.3f}"),
+]
 
 
 def trait_table(rows) -> str:
     """Markdown table of trustee trait rows."""
     head = "| " + " | ".join(c[1] for c in COLUMNS) + " |"
     sep = "|" + "|".join("---" for _ in COLUMNS) + "|"
-    body = ["| " + " | ".join(fmt.format(",".join(map(str, r[k])) if k == "label_ABI" else r[k])
-                              for k, _, fmt in COLUMNS) + " |" for r in rows]
+    body = [
+        "| "
+        + " | ".join(
+            fmt.format(",".join(map(str, r[k])) if k == "label_ABI" else r[k])
+            for k, _, fmt in COLUMNS
+        )
+        + " |"
+        for r in rows
+    ]
     return "\n".join([head, sep, *body])
 
 
@@ -66,34 +77,47 @@ def _fast_compile(run: Path) -> bool:
     XLA starts, so without the config classes. Unreadable runs are refused later."""
     import json
 
-    paths = [run / "config.json"] if (run / "config.json").is_file() else \
-        sorted(run.glob("*/config.json"))
+    paths = (
+        [run / "config.json"]
+        if (run / "config.json").is_file()
+        else sorted(run.glob("*/config.json"))
+    )
     try:
-        return bool(paths) and all(json.loads(p.read_text()).get("fast_compile", False)
-                                   for p in paths)
+        return bool(paths) and all(
+            json.loads(p.read_text()).get("fast_compile", False) for p in paths
+        )
     except (OSError, ValueError, AttributeError):
         return False
 
 
 def run_dirs(run: Path, layouts: str | None):
-    """[(layout name, run dir)] of a single- or multi-layout run (UsageError if none)."""
-    from jaxtrust.pipeline.cli import UsageError, load_run
+    """[(layout name, run dir)] of a single- or multi-layout run (UsageError if
+    none)."""
     from jaxtrust.kitchen.layout import PAPER_LAYOUTS
+    from jaxtrust.pipeline.cli import UsageError, load_run
 
     if (run / "config.json").is_file():
         found = {Path(load_run(run).layout).stem: run}
     elif run.is_dir():
-        found = {d.name: d for d in sorted(run.iterdir()) if (d / "config.json").is_file()}
+        found = {
+            d.name: d for d in sorted(run.iterdir()) if (d / "config.json").is_file()
+        }
     else:
         found = {}
     if not found:
-        raise UsageError(f"{run} holds no run (no config.json in it or its subdirectories)")
-    order = sorted(found, key=lambda n: (PAPER_LAYOUTS.index(n) if n in PAPER_LAYOUTS else 99, n))
+        raise UsageError(
+            f"{run} holds no run (no config.json in it or its subdirectories)"
+        )
+    order = sorted(
+        found, key=lambda n: (PAPER_LAYOUTS.index(n) if n in PAPER_LAYOUTS else 99, n)
+    )
     if layouts:
         want = [x.strip() for x in layouts.split(",") if x.strip()]
         missing = [x for x in want if x not in found]
         if missing:
-            raise UsageError(f"layout {missing[0]!r} is not in {run} (has {', '.join(order)})")
+            raise UsageError(
+                f"layout {missing[0]!r} is not in {run} (has {', '.join(order)})"
+            )
         order = [x for x in order if x in want]
     return [(name, found[name]) for name in order]
 
@@ -103,7 +127,8 @@ LABELS_TEXT = (
     "partners' stated labels (1 high, 0 low; `partners.belief_labels`) from the "
     "partner's first put-down on, A and the confidences as inferred; the other methods "
     "are as in the main evaluation. The difference to the main results.json is what "
-    "the inference model's reading of these partners costs or gains each learner.")
+    "the inference model's reading of these partners costs or gains each learner."
+)
 
 
 def summary_figures(results: dict, fig_dir: Path) -> dict:
@@ -111,61 +136,94 @@ def summary_figures(results: dict, fig_dir: Path) -> dict:
     layout has both ABI variants, binary against continuous (Fig. 12)."""
     from jaxtrust.eval import figures
 
-    figs = {"team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png")}
-    if any("trustpomdp_continuous" in t["methods"] and "trustpomdp" in t["methods"]
-           for t in results["layouts"].values()):
+    figs = {
+        "team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png")
+    }
+    if any(
+        "trustpomdp_continuous" in t["methods"] and "trustpomdp" in t["methods"]
+        for t in results["layouts"].values()
+    ):
         figs["binary_vs_continuous"] = figures.binary_vs_continuous(
-            results, fig_dir / "binary_vs_continuous.png")
+            results, fig_dir / "binary_vs_continuous.png"
+        )
     return figs
 
 
 def evaluate_methods(run: Path, args) -> int:
     """The main evaluation: results.json, figures and report.md in `run`."""
-    from jaxtrust.rl import checkpoint, runner
     from jaxtrust.eval import evaluation, figures, report
     from jaxtrust.eval import results as results_io
     from jaxtrust.pipeline.cli import UsageError, fail, load_run
+    from jaxtrust.rl import checkpoint, runner
 
     try:
         dirs = run_dirs(run, args.layouts)
-        plan = [(name, d, load_run(d), evaluation.trained_methods(d)) for name, d in dirs]
+        plan = [
+            (name, d, load_run(d), evaluation.trained_methods(d)) for name, d in dirs
+        ]
         if not any(m for *_, m in plan):
-            raise UsageError(f"{run} has no trained methods (train.py --stages trustpomdp,...)")
+            raise UsageError(
+                f"{run} has no trained methods (train.py --stages trustpomdp,...)"
+            )
     except UsageError as exc:
         return fail(str(exc))
     episodes = args.episodes or 10
     labelled = args.belief == "labels"
-    out = run / "belief_labels" if labelled else run  # the main results stay as they are
+    out = (
+        run / "belief_labels" if labelled else run
+    )  # the main results stay as they are
     rows, dynamics, figs, behaviour = [], {}, {}, {}
     fig_dir = out / "figures"
     for name, d, cfg, methods in plan:
         for method in methods:
             try:
-                rewards, beh = evaluation.evaluate_method(cfg, d, method, episodes,
-                                                          greedy=not args.sample,
-                                                          behaviour=True, labelled=labelled)
+                rewards, beh = evaluation.evaluate_method(
+                    cfg,
+                    d,
+                    method,
+                    episodes,
+                    greedy=not args.sample,
+                    behaviour=True,
+                    labelled=labelled,
+                )
             except checkpoint.CheckpointMismatch as exc:  # nothing has been written yet
                 return fail(f"the {method} model of {d}: {exc}")
             behaviour[name, method] = evaluation.behaviour_summary(beh)
             rows += evaluation.records(name, method, rewards)
-            print(f"[eval] {name} {method}: mean team reward {rewards.mean():.1f} over "
-                  f"{rewards.size} episodes", file=sys.stderr)
+            print(
+                f"[eval] {name} {method}: mean team reward {rewards.mean():.1f} over "
+                f"{rewards.size} episodes",
+                file=sys.stderr,
+            )
         curves = runner.learning_curves(d, methods)
         if curves and not labelled:
             figs[f"training_curves_{name}"] = figures.training_curves(
-                curves, fig_dir / f"training_curves_{name}.png", title=name)
+                curves, fig_dir / f"training_curves_{name}.png", title=name
+            )
         if "trustpomdp" in methods and not labelled:
             belief, waiting, ret = evaluation.belief_dynamics(cfg, d)
             step = evaluation.switch_step_of(cfg)
-            dynamics[name] = {"belief": belief, "waiting": waiting, "return": ret,
-                              "switch_step": step}
+            dynamics[name] = {
+                "belief": belief,
+                "waiting": waiting,
+                "return": ret,
+                "switch_step": step,
+            }
             figs[f"belief_dynamics_{name}"] = figures.belief_dynamics(
-                belief, waiting > 0.5, fig_dir / f"belief_dynamics_{name}.png",
-                switch_step=step)
+                belief,
+                waiting > 0.5,
+                fig_dir / f"belief_dynamics_{name}.png",
+                switch_step=step,
+            )
             figs[f"trust_examples_{name}"] = figures.frame_grid(
-                evaluation.trust_episodes(cfg, d), fig_dir / f"trust_examples_{name}.png")
+                evaluation.trust_episodes(cfg, d),
+                fig_dir / f"trust_examples_{name}.png",
+            )
     results = results_io.summarise(rows, unit=args.unit)
-    for (name, method), extra in behaviour.items():  # beside the team reward of each cell
+    for (
+        name,
+        method,
+    ), extra in behaviour.items():  # beside the team reward of each cell
         results["layouts"][name]["methods"][method].update(extra)
     results["meta"]["episodes_per_partner"] = episodes
     results["meta"]["greedy_learner"] = not args.sample
@@ -176,7 +234,9 @@ def evaluate_methods(run: Path, args) -> int:
     figs = {**summary_figures(results, fig_dir), **figs}
     extra = {"What the learners do per partner": evaluation.behaviour_text(results)}
     if dynamics:
-        extra["Belief dynamics with switching partners"] = evaluation.dynamics_text(dynamics)
+        extra["Belief dynamics with switching partners"] = evaluation.dynamics_text(
+            dynamics
+        )
     if labelled:
         extra["Belief from the labels"] = LABELS_TEXT
     path = report.write_report(out, results, figs, extra)
@@ -196,14 +256,24 @@ def pool_runs(args) -> int:
     try:
         if args.out is None:
             raise UsageError("--pool needs --out, the directory for the pooled results")
-        given = [flag for flag, on in (
-            ("--run", args.run is not None), ("--trustees", args.trustees),
-            ("--inference", args.inference), ("--episodes", args.episodes is not None),
-            ("--layouts", args.layouts is not None), ("--sample", args.sample),
-            ("--belief", args.belief != "inferred")) if on]
+        given = [
+            flag
+            for flag, on in (
+                ("--run", args.run is not None),
+                ("--trustees", args.trustees),
+                ("--inference", args.inference),
+                ("--episodes", args.episodes is not None),
+                ("--layouts", args.layouts is not None),
+                ("--sample", args.sample),
+                ("--belief", args.belief != "inferred"),
+            )
+            if on
+        ]
         if given:
-            raise UsageError(f"--pool pools finished evaluations; {given[0]} is an option "
-                             "of an evaluation (eval.py --run)")
+            raise UsageError(
+                f"--pool pools finished evaluations; {given[0]} is an option "
+                "of an evaluation (eval.py --run)"
+            )
         out, sources = Path(args.out), [Path(s) for s in args.pool]
         if any(out.resolve() == s.resolve() for s in sources):
             raise UsageError("--pool: --out must be another directory than its sources")
@@ -213,62 +283,105 @@ def pool_runs(args) -> int:
             except (OSError, ValueError, AttributeError):
                 made = {}
             if "sources" not in made:  # an evaluation of a run, not an earlier pool
-                raise UsageError(f"{out} holds an evaluation of its own (results.json); "
-                                 "pool into another directory")
+                raise UsageError(
+                    f"{out} holds an evaluation of its own (results.json); "
+                    "pool into another directory"
+                )
         rows, results = results_io.pool_sources(sources, unit=args.unit)
     except (UsageError, ValueError, OSError) as exc:
         return fail(str(exc))
     results_io.write_results(out, results)
     results_io.write_episodes(out, rows)
     figs = summary_figures(results, out / "figures")
-    listing = "\n".join(f"- `{s['path']}`: {', '.join(s['layouts'])} ({', '.join(s['methods'])})"
-                        for s in results["meta"]["sources"])
-    extra = {"Sources": "Pooled by `eval.py --pool` from these evaluations (each "
-                        "directory's episodes.csv):\n\n" + listing,
-             "What the learners do per partner": evaluation.behaviour_text(results)}
-    path = report.write_report(out, results, figs, extra,
-                               title="Evaluation against rule-based partners, pooled")
+    listing = "\n".join(
+        f"- `{s['path']}`: {', '.join(s['layouts'])} ({', '.join(s['methods'])})"
+        for s in results["meta"]["sources"]
+    )
+    extra = {
+        "Sources": "Pooled by `eval.py --pool` from these evaluations (each "
+        "directory's episodes.csv):\n\n" + listing,
+        "What the learners do per partner": evaluation.behaviour_text(results),
+    }
+    path = report.write_report(
+        out,
+        results,
+        figs,
+        extra,
+        title="Evaluation against rule-based partners, pooled",
+    )
     print(f"results: {out / 'results.json'}; report: {path}")
     return 0
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--run", default=None, help="run directory made by train.py")
-    p.add_argument("--pool", nargs="+", default=None, metavar="DIR",
-                   help="pool finished evaluations (directories with episodes.csv and "
-                        "results.json, e.g. runs of one layout each) into --out")
+    p.add_argument(
+        "--pool",
+        nargs="+",
+        default=None,
+        metavar="DIR",
+        help="pool finished evaluations (directories with episodes.csv and "
+        "results.json, e.g. runs of one layout each) into --out",
+    )
     p.add_argument("--out", default=None, help="where --pool writes (a new directory)")
-    p.add_argument("--trustees", action="store_true", help="trait check of the population")
-    p.add_argument("--inference", action="store_true", help="held-out ABI inference report")
-    p.add_argument("--episodes", type=int, default=None,
-                   help="episodes per partner (default 10) or per trustee (--trustees)")
-    p.add_argument("--layouts", default=None,
-                   help="comma-separated layouts of a multi-layout run (default: all)")
-    p.add_argument("--sample", action="store_true",
-                   help="learners sample their actions (default: greedy, which makes every "
-                        "episode of a seed and partner the same)")
-    p.add_argument("--belief", default="inferred", choices=("inferred", "labels"),
-                   help="'labels' gives the belief methods the partners' stated B and I "
-                        "labels in place of the inferred values (an ablation; written to "
-                        "RUN/belief_labels/, the main results untouched)")
-    p.add_argument("--unit", default="cell", choices=("cell", "episode"),
-                   help="statistical unit of the CIs and tests: 'cell' (default), the mean "
-                        "of each (layout, seed, partner), or 'episode' (right only when "
-                        "the episodes differ; see jaxtrust.report)")
+    p.add_argument(
+        "--trustees", action="store_true", help="trait check of the population"
+    )
+    p.add_argument(
+        "--inference", action="store_true", help="held-out ABI inference report"
+    )
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="episodes per partner (default 10) or per trustee (--trustees)",
+    )
+    p.add_argument(
+        "--layouts",
+        default=None,
+        help="comma-separated layouts of a multi-layout run (default: all)",
+    )
+    p.add_argument(
+        "--sample",
+        action="store_true",
+        help="learners sample their actions (default: greedy, which makes every "
+        "episode of a seed and partner the same)",
+    )
+    p.add_argument(
+        "--belief",
+        default="inferred",
+        choices=("inferred", "labels"),
+        help="'labels' gives the belief methods the partners' stated B and I "
+        "labels in place of the inferred values (an ablation; written to "
+        "RUN/belief_labels/, the main results untouched)",
+    )
+    p.add_argument(
+        "--unit",
+        default="cell",
+        choices=("cell", "episode"),
+        help="statistical unit of the CIs and tests: 'cell' (default), the mean "
+        "of each (layout, seed, partner), or 'episode' (right only when "
+        "the episodes differ; see jaxtrust.report)",
+    )
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     if args.pool is not None:  # no model is loaded: nothing for XLA to set up
         return pool_runs(args)
     if args.run is None or args.out is not None:
         from jaxtrust.pipeline.cli import fail
 
-        return fail("give --run RUN (an evaluation of a run, written into it) or --pool "
-                    "DIR ... --out OUT" + (" (--out is for --pool)" if args.run else ""))
-    use_all_cores(extra_flags=FAST_COMPILE_FLAGS if _fast_compile(Path(args.run)) else ())
+        return fail(
+            "give --run RUN (an evaluation of a run, written into it) or --pool "
+            "DIR ... --out OUT" + (" (--out is for --pool)" if args.run else "")
+        )
+    use_all_cores(
+        extra_flags=FAST_COMPILE_FLAGS if _fast_compile(Path(args.run)) else ()
+    )
+    from jaxtrust.pipeline.cli import UsageError, fail, load_run
     from jaxtrust.rl import checkpoint
     from jaxtrust.trust import trustees
-    from jaxtrust.pipeline.cli import UsageError, fail, load_run
 
     run = Path(args.run)
     try:
@@ -278,22 +391,30 @@ def main(argv=None) -> int:
 
         if is_coin_run(run):  # Fig. 20: jaxtrust.coins.evaluate
             if args.trustees or args.inference or args.belief != "inferred":
-                raise UsageError("--trustees, --inference and --belief are kitchen "
-                                 "options; a coin run's partner traits and held-out "
-                                 "inference are in its summary.json")
+                raise UsageError(
+                    "--trustees, --inference and --belief are kitchen "
+                    "options; a coin run's partner traits and held-out "
+                    "inference are in its summary.json"
+                )
             from jaxtrust.coins.evaluate import main as coins_eval
 
             return coins_eval(run, args.episodes)
         if not (args.trustees or args.inference):
             return evaluate_methods(run, args)
         if args.belief != "inferred":
-            raise UsageError("--belief is an option of the evaluation against the rule-based "
-                             "partners, not of --trustees or --inference")
+            raise UsageError(
+                "--belief is an option of the evaluation against the rule-based "
+                "partners, not of --trustees or --inference"
+            )
         cfg = load_run(run)
         if not (run / "models" / "trustees").is_dir():
-            raise UsageError(f"{run} has no trained trustees (run train.py --stages trustees)")
+            raise UsageError(
+                f"{run} has no trained trustees (run train.py --stages trustees)"
+            )
         if args.inference and not (run / "models" / "inference").is_dir():
-            raise UsageError(f"{run} has no inference model (run train.py --stages inference)")
+            raise UsageError(
+                f"{run} has no inference model (run train.py --stages inference)"
+            )
     except UsageError as exc:
         return fail(str(exc))
     if args.inference:
@@ -314,7 +435,9 @@ def main(argv=None) -> int:
     rows = trustees.evaluate(cfg, pairs, episodes=args.episodes)
     table = trait_table(rows)
     print(table)
-    checkpoint.write_json(str(run / "trustee_traits.json"), {"layout": cfg.layout, "rows": rows})
+    checkpoint.write_json(
+        str(run / "trustee_traits.json"), {"layout": cfg.layout, "rows": rows}
+    )
     (run / "trustee_traits.md").write_text(f"Trustee traits, {cfg.layout}\n\n{table}\n")
     return 0
 

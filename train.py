@@ -1,19 +1,19 @@
 """Train the jaxtrust pipeline: trustees, inference, trustpomdp, trustpomdp_continuous,
 pomdp, fcp and mep, in that order, each stage checkpointed and resumable.
 
-    python train.py                                   # the whole pipeline, one layout, fast
+    python train.py                             # the whole pipeline, one layout, fast
     python train.py --layout all --preset fast --seeds 4 --out runs/all
     python train.py --layout divided_room --preset tiny --out runs/dr_tiny
     python train.py --stages trustees,inference --out runs/ra
-    python train.py --out runs/ra --resume            # continue from the last checkpoint
+    python train.py --out runs/ra --resume      # continue from the last checkpoint
     python train.py --layout all --seeds 4 --out runs/all --resume  # also starts the
-                                                      # layouts not begun yet
+                                                # layouts not begun yet
     python train.py --set trustee.ppo.lr=1e-4 --set trustee.delta_low_i=40
     python train.py --from runs/ra --out runs/ra_noise --set trustor.gate_noise=0.4
-                                                      # a branch: trains what the change
-                                                      # reaches, copies the other stages
-    python train.py --demo                            # a scripted episode, printed and as GIF
-    python train.py --env coins --preset fast --out runs/coins_fast   # the coin game (D)
+                                                # a branch: trains what the change
+                                                # reaches, copies the other stages
+    python train.py --demo                      # a scripted episode, printed and as GIF
+    python train.py --env coins --preset fast --out runs/coins_fast  # the coin game (D)
 
 With --layout all, every paper layout gets its own run directory OUT/LAYOUT. The seeds
 of every method train side by side in one vmapped program (--seeds N); the trustee
@@ -34,42 +34,84 @@ from pathlib import Path
 
 from jaxtrust.rl.devices import FAST_COMPILE_FLAGS, use_all_cores
 
-PAPER_LAYOUTS = ("resource_asymmetry", "resource_asymmetry_easy", "divided_room",
-                 "divided_room_easy")
-NEEDS = {"inference": ("trustees",), "trustpomdp": ("trustees", "inference"),
-         "trustpomdp_continuous": ("trustees", "inference"), "pomdp": ("trustees",)}
+PAPER_LAYOUTS = (
+    "resource_asymmetry",
+    "resource_asymmetry_easy",
+    "divided_room",
+    "divided_room_easy",
+)
+NEEDS = {
+    "inference": ("trustees",),
+    "trustpomdp": ("trustees", "inference"),
+    "trustpomdp_continuous": ("trustees", "inference"),
+    "pomdp": ("trustees",),
+}
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env", default="kitchen", choices=("kitchen", "coins"),
-                   help="kitchen (default) or coins: the coin game of appendix D "
-                        "(jaxtrust.coins.pipeline; stages coin_partners, inference, "
-                        "trustpomdp, pomdp)")
-    p.add_argument("--layout", default=None,
-                   help="paper layout name, path to a layout file, or 'all' (default "
-                        "resource_asymmetry; with --env coins the preset's coin layout)")
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--env",
+        default="kitchen",
+        choices=("kitchen", "coins"),
+        help="kitchen (default) or coins: the coin game of appendix D "
+        "(jaxtrust.coins.pipeline; stages coin_partners, inference, "
+        "trustpomdp, pomdp)",
+    )
+    p.add_argument(
+        "--layout",
+        default=None,
+        help="paper layout name, path to a layout file, or 'all' (default "
+        "resource_asymmetry; with --env coins the preset's coin layout)",
+    )
     p.add_argument("--preset", default=None, help="tiny, fast (default) or paper")
-    p.add_argument("--stages", default=None, help="comma-separated stages, or 'all' "
-                   "(default; with --from: the stages the changes reach)")
+    p.add_argument(
+        "--stages",
+        default=None,
+        help="comma-separated stages, or 'all' "
+        "(default; with --from: the stages the changes reach)",
+    )
     p.add_argument("--out", default=None, help="run directory (default runs/LAYOUT)")
     p.add_argument("--seed", type=int, default=None, help="(default 0)")
-    p.add_argument("--seeds", type=int, default=None,
-                   help="seeds per method, trained side by side (default: the preset's)")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a config field, e.g. trustee.ppo.lr=1e-4 (repeatable)")
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help="seeds per method, trained side by side (default: the preset's)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a config field, e.g. trustee.ppo.lr=1e-4 (repeatable)",
+    )
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
-    p.add_argument("--force", action="store_true", help="replace an existing run in --out")
-    p.add_argument("--no-eval", action="store_true",
-                   help="do not run the evaluation after the last stage")
+    p.add_argument(
+        "--force", action="store_true", help="replace an existing run in --out"
+    )
+    p.add_argument(
+        "--no-eval",
+        action="store_true",
+        help="do not run the evaluation after the last stage",
+    )
     p.add_argument("--demo", action="store_true", help="play a scripted demo episode")
-    p.add_argument("--from", dest="from_run", default=None, metavar="RUN",
-                   help="start --out as a branch of the run RUN: its config with the "
-                        "--set changes, its stages that the changes do not reach copied")
+    p.add_argument(
+        "--from",
+        dest="from_run",
+        default=None,
+        metavar="RUN",
+        help="start --out as a branch of the run RUN: its config with the "
+        "--set changes, its stages that the changes do not reach copied",
+    )
     args = p.parse_args(argv)
-    args.given = {k for k in ("layout", "preset", "stages", "seed")
-                  if getattr(args, k) is not None}
+    args.given = {
+        k
+        for k in ("layout", "preset", "stages", "seed")
+        if getattr(args, k) is not None
+    }
     args.preset = args.preset or "fast"
     args.stages = args.stages or "all"
     args.seed = 0 if args.seed is None else args.seed
@@ -77,14 +119,17 @@ def parse_args(argv):
 
 
 def plan(args):
-    """Resolve and check everything (UsageError/ConfigError/LayoutError) before compiling:
-    a list of (run dir, config, stages)."""
+    """Resolve and check everything (UsageError/ConfigError/LayoutError) before
+    compiling: a list of (run dir, config, stages)."""
+    from jaxtrust.kitchen.layout import load
     from jaxtrust.pipeline import config
     from jaxtrust.pipeline.cli import check_needs, select_stages
-    from jaxtrust.kitchen.layout import load
 
-    layouts = PAPER_LAYOUTS if args.layout == "all" else (args.layout or
-                                                           "resource_asymmetry",)
+    layouts = (
+        PAPER_LAYOUTS
+        if args.layout == "all"
+        else (args.layout or "resource_asymmetry",)
+    )
     stages = select_stages(args.stages, config.STAGES)
     runs = []
     for name in layouts:
@@ -104,38 +149,54 @@ def plan(args):
 
 
 def plan_branch(args):
-    """--from: ([(out, config, stages to train)], the branch record of cli.plan_branch, or
-    None with --resume: then the branch in --out goes on with the stages it trains)."""
+    """--from: ([(out, config, stages to train)], the branch record of cli.plan_branch,
+    or None with --resume: then the branch in --out goes on with the stages it
+    trains)."""
     import json
 
     from jaxtrust.pipeline import config
-    from jaxtrust.pipeline.cli import UsageError, load_run, plan_branch as branch_of, select_stages
+    from jaxtrust.pipeline.cli import (
+        UsageError,
+        load_run,
+        select_stages,
+    )
+    from jaxtrust.pipeline.cli import plan_branch as branch_of
 
     src = Path(args.from_run)
     if args.out is None:
         raise UsageError("--from needs --out, the new run's directory")
     out = Path(args.out)
     if out.resolve() == src.resolve():
-        raise UsageError("--from: --out must be another directory than the run it copies")
+        raise UsageError(
+            "--from: --out must be another directory than the run it copies"
+        )
     src_cfg = load_run(src)
     for name in ("layout", "preset"):
         if name in args.given and getattr(args, name) != getattr(src_cfg, name):
-            raise UsageError(f"--from takes the {name} of {src} ({getattr(src_cfg, name)}); "
-                             f"drop --{name} or start a new run")
+            raise UsageError(
+                f"--from takes the {name} of {src} ({getattr(src_cfg, name)}); "
+                f"drop --{name} or start a new run"
+            )
     cfg = src_cfg
     if "seed" in args.given:
         cfg = config.replace(cfg, seed=args.seed)
     if args.seeds is not None:
         cfg = config.replace(cfg, seeds=args.seeds)
     cfg = config.apply_overrides(cfg, args.set)
-    stages = (select_stages(args.stages, config.STAGES) if "stages" in args.given else None)
+    stages = (
+        select_stages(args.stages, config.STAGES) if "stages" in args.given else None
+    )
     if args.resume:  # the config is checked against out's by prepare_run_dir
         path = out / "branch.json"
         if not path.is_file():
-            raise UsageError(f"--from with --resume: {out} is not a branch (no branch.json)")
+            raise UsageError(
+                f"--from with --resume: {out} is not a branch (no branch.json)"
+            )
         made = json.loads(path.read_text())
         if Path(made["from"]).resolve() != src.resolve():
-            raise UsageError(f"--from with --resume: {out} is a branch of {made['from']}")
+            raise UsageError(
+                f"--from with --resume: {out} is a branch of {made['from']}"
+            )
         return [(out, cfg, stages or tuple(made["train"]))], None
     branch = branch_of(src, src_cfg, cfg, stages, NEEDS)
     return [(out, cfg, tuple(branch["train"]))], branch
@@ -159,23 +220,24 @@ def main(argv=None) -> int:
 
         return fail("--seeds must be at least 1")
     if args.env == "coins":
-        from jaxtrust.pipeline.cli import fail
         from jaxtrust.coins.pipeline import main as coins_main
+        from jaxtrust.pipeline.cli import fail
 
         if args.from_run:
             return fail("--from is for the kitchen pipeline (not --env coins)")
         return coins_main(args)
+    from jaxtrust.kitchen.layout import LayoutError
     from jaxtrust.pipeline import config
     from jaxtrust.pipeline.cli import UsageError, fail, run_stages
-    from jaxtrust.kitchen.layout import LayoutError
 
     try:
         # touches no XLA backend, so the config can choose its flags
         runs, branch = plan_branch(args) if args.from_run else (plan(args), None)
         use_all_cores(extra_flags=FAST_COMPILE_FLAGS if runs[0][1].fast_compile else ())
         if args.demo:
-            from jaxtrust.kitchen.demo import run_demo
             import json
+
+            from jaxtrust.kitchen.demo import run_demo
 
             out, cfg, _ = runs[0]
             print(json.dumps(run_demo(cfg.layout, out / "demo"), indent=2))
@@ -185,12 +247,16 @@ def main(argv=None) -> int:
             from jaxtrust.pipeline.cli import copy_stages
 
             copy_stages(Path(args.from_run), runs[0][0], branch)
-            left = "; ".join(f"{s} ({', '.join(w)})" for s, w in branch["left_out"].items())
-            print(f"{runs[0][0]}: a branch of {args.from_run}: copied "
-                  f"{', '.join(branch['copy']) or 'nothing'}; training "
-                  f"{', '.join(branch['train'])}" + (f"; left out, add to --stages to train: "
-                                                      f"{left}" if left else ""),
-                  file=sys.stderr)
+            left = "; ".join(
+                f"{s} ({', '.join(w)})" for s, w in branch["left_out"].items()
+            )
+            print(
+                f"{runs[0][0]}: a branch of {args.from_run}: copied "
+                f"{', '.join(branch['copy']) or 'nothing'}; training "
+                f"{', '.join(branch['train'])}"
+                + (f"; left out, add to --stages to train: {left}" if left else ""),
+                file=sys.stderr,
+            )
     except (LayoutError, config.ConfigError, UsageError) as exc:
         return fail(str(exc))
 
@@ -200,10 +266,18 @@ def main(argv=None) -> int:
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
     header = lambda out, cfg, stages: (  # noqa: E731
         f"run {out}: layout {cfg.layout}, preset {cfg.preset}, seed {cfg.seed}, "
-        f"{cfg.seeds} seed(s) per method, stages {', '.join(stages)}")
+        f"{cfg.seeds} seed(s) per method, stages {', '.join(stages)}"
+    )
     try:
-        run_stages(runs, lambda stage, cfg, out, resume, log:
-                   stage_fns.RUNNERS[stage](cfg, out, resume, log=log), args.resume, log, header)
+        run_stages(
+            runs,
+            lambda stage, cfg, out, resume, log: stage_fns.RUNNERS[stage](
+                cfg, out, resume, log=log
+            ),
+            args.resume,
+            log,
+            header,
+        )
     except StageError as exc:
         return fail(str(exc), code=1)
     target = Path(args.out or "runs/all") if args.layout == "all" else runs[0][0]

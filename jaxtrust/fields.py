@@ -8,10 +8,10 @@
 
 `check_ranges(obj)`, called from a dataclass's ``__post_init__``, raises RangeError (a
 ConfigError, itself a ValueError) for a value outside its field's range; every float is
-also checked to be finite (NaN and inf are out of every range). A nested dataclass checks
-its own fields only: whoever builds the outer one from a dotted path (``set_value``,
-``from_dict``) puts the path in front with RangeError.prefixed. Imports nothing from
-jaxtrust, so that every layer's config can use it.
+also checked to be finite (NaN and inf are out of every range). A nested dataclass
+checks its own fields only: whoever builds the outer one from a dotted path
+(``set_value``, ``from_dict``) puts the path in front with RangeError.prefixed. Imports
+nothing from jaxtrust, so that every layer's config can use it.
 """
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ RANGE = "range"  # the metadata key of a ranged field
 
 
 class ConfigError(ValueError):
-    """A configuration value, field, preset or stage that does not exist or does not fit."""
+    """A configuration value, field, preset or stage that does not exist or does not
+    fit."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,7 +49,8 @@ class Range:
         return self.hi is None or (v < self.hi if self.hi_open else v <= self.hi)
 
     def describe(self) -> str:
-        """The rule in words, e.g. 'must be > 0', 'must be in (0, 1]', 'must be finite'."""
+        """The rule in words, e.g. 'must be > 0', 'must be in (0, 1]', 'must be
+        finite'."""
         return "must be " + self.bounds()
 
     def bounds(self) -> str:
@@ -59,8 +61,10 @@ class Range:
             return f"{'>' if self.lo_open else '>='} {_num(self.lo)}"
         if self.lo is None:
             return f"{'<' if self.hi_open else '<='} {_num(self.hi)}"
-        return (f"in {'(' if self.lo_open else '['}{_num(self.lo)}, "
-                f"{_num(self.hi)}{')' if self.hi_open else ']'}")
+        return (
+            f"in {'(' if self.lo_open else '['}{_num(self.lo)}, "
+            f"{_num(self.hi)}{')' if self.hi_open else ']'}"
+        )
 
 
 class RangeError(ConfigError):
@@ -72,7 +76,8 @@ class RangeError(ConfigError):
         super().__init__(f"{field} = {_num(value)} is out of range: {rule}")
 
     def prefixed(self, prefix: str) -> RangeError:
-        """The same error with `prefix` (e.g. 'trustee.ppo.') before the field's name."""
+        """The same error with `prefix` (e.g. 'trustee.ppo.') before the field's
+        name."""
         return RangeError(prefix + self.field, self.value, self.rule)
 
 
@@ -85,13 +90,17 @@ def _num(x) -> str:
 
 
 def ranged(default=dataclasses.MISSING, *, gt=None, ge=None, lt=None, le=None, **kw):
-    """A dataclass field (``dataclasses.field(default=default, **kw)``) whose value (every
-    element, for a tuple) must lie in the range gt/ge (lower bound, open/closed) and
-    lt/le (upper bound); none given: any finite number (a signed quantity)."""
+    """A dataclass field (``dataclasses.field(default=default, **kw)``) whose value
+    (every element, for a tuple) must lie in the range gt/ge (lower bound, open/closed)
+    and lt/le (upper bound); none given: any finite number (a signed quantity)."""
     if gt is not None and ge is not None or lt is not None and le is not None:
         raise TypeError("give at most one lower (gt, ge) and one upper (lt, le) bound")
-    rng = Range(lo=gt if gt is not None else ge, hi=lt if lt is not None else le,
-                lo_open=gt is not None, hi_open=lt is not None)
+    rng = Range(
+        lo=gt if gt is not None else ge,
+        hi=lt if lt is not None else le,
+        lo_open=gt is not None,
+        hi_open=lt is not None,
+    )
     metadata = dict(kw.pop("metadata", None) or {}, **{RANGE: rng})
     return dataclasses.field(default=default, metadata=metadata, **kw)
 
@@ -116,12 +125,24 @@ def _check_number(name: str, value, rng: Range, integer: bool) -> None:
     ok = isinstance(value, numbers.Integral if integer else numbers.Real)
     if isinstance(value, bool) or not ok:
         what = "an integer" if integer else "a number"
-        raise RangeError(name, value, f"must be {what} {rng.bounds()}"
-                         if rng.lo is not None or rng.hi is not None
-                         else f"must be a finite {what[what.index(' ') + 1:]}")
+        raise RangeError(
+            name,
+            value,
+            f"must be {what} {rng.bounds()}"
+            if rng.lo is not None or rng.hi is not None
+            else f"must be a finite {what[what.index(' ') + 1 :]}",
+        )
     if not math.isfinite(value):
-        raise RangeError(name, value, "must be finite" + (
-            f" and {rng.bounds()}" if rng.lo is not None or rng.hi is not None else ""))
+        raise RangeError(
+            name,
+            value,
+            "must be finite"
+            + (
+                f" and {rng.bounds()}"
+                if rng.lo is not None or rng.hi is not None
+                else ""
+            ),
+        )
     if value not in rng:
         raise RangeError(name, value, rng.describe())
 

@@ -8,15 +8,20 @@ import os
 from jaxtrust.rl.devices import FAST_COMPILE_FLAGS
 
 # one host device: the tests' runs keep their seeds on one device (the split over two
-# is tested in a subprocess, tests/test_pipeline.py)
-os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *FAST_COMPILE_FLAGS,
-                                    "--xla_force_host_platform_device_count=1"]).strip()
+# is tested in a subprocess, tests/pipeline/test_pipeline.py)
+os.environ["XLA_FLAGS"] = " ".join(
+    [
+        os.environ.get("XLA_FLAGS", ""),
+        *FAST_COMPILE_FLAGS,
+        "--xla_force_host_platform_device_count=1",
+    ]
+).strip()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
 
-from jaxtrust.kitchen import env
+from jaxtrust.kitchen import env  # noqa: E402
 
 STEP = jax.jit(env.step)
 RESET = jax.jit(env.reset)
@@ -32,8 +37,12 @@ class Runner:
 
     def do(self, a0, a1=0, times=1):
         for _ in range(times):
-            _, self.state, r, _, info = STEP(jax.random.key(0), self.state,
-                                             jnp.array([a0, a1], jnp.int32), self.params)
+            _, self.state, r, _, info = STEP(
+                jax.random.key(0),
+                self.state,
+                jnp.array([a0, a1], jnp.int32),
+                self.params,
+            )
             self.rewards.append(float(r[0]))
             self.events.append(env.event_counts(info["events"]))
             self.infos.append(info)

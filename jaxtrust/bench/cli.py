@@ -1,6 +1,6 @@
-"""Benchmarks: ``python -m jaxtrust.bench env|train|coplay|gated [--json]`` (train,
-coplay, gated: see bench_ppo; ``coplay --seeds N [--run runs/NAME] [--compare]``;
-``gated [--minibatch-size ROWS]``).
+"""Benchmarks: ``python -m jaxtrust.bench env|train|coplay|gated [--json]`` (train and
+gated: bench/ppo.py, coplay: bench/coplay.py; ``coplay --seeds N [--run runs/NAME]
+[--compare]``; ``gated [--minibatch-size ROWS]``).
 
 env: 4096 kitchens vmapped, a lax.scan of 1000 steps of random high-level actions,
 timed after compilation (best of 5 runs), the environment axis sharded over one XLA
@@ -26,7 +26,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 from jax.sharding import NamedSharding, PartitionSpec  # noqa: E402
 
-from jaxtrust.kitchen import env as kitchen
+from jaxtrust.kitchen import env as kitchen  # noqa: E402
 from jaxtrust.kitchen.constants import NUM_HL_ACTIONS  # noqa: E402
 
 
@@ -42,8 +42,12 @@ def random_actions(key, num_envs: int) -> jax.Array:
     return ((halves * NUM_HL_ACTIONS) >> 16).astype(jnp.int32)
 
 
-def bench_env(layout: str = "resource_asymmetry", num_envs: int = 4096, steps: int = 1000,
-              repeats: int = 5) -> dict:
+def bench_env(
+    layout: str = "resource_asymmetry",
+    num_envs: int = 4096,
+    steps: int = 1000,
+    repeats: int = 5,
+) -> dict:
     """Measure vmapped environment steps per second (random high-level actions)."""
     params = kitchen.make_params(layout)
     sharding = batch_sharding(num_envs)
@@ -54,10 +58,12 @@ def bench_env(layout: str = "resource_asymmetry", num_envs: int = 4096, steps: i
             state, key, acc = carry
             key, k_act, k_env = jax.random.split(key, 3)
             # drawn sharded like the envs, agents first: vmapped over axis 1
-            actions = jax.lax.with_sharding_constraint(random_actions(k_act, num_envs),
-                                                       agents_by_env)
-            obs, state, reward, done, _ = jax.vmap(kitchen.step, in_axes=(0, 0, 1, None))(
-                jax.random.split(k_env, num_envs), state, actions, params)
+            actions = jax.lax.with_sharding_constraint(
+                random_actions(k_act, num_envs), agents_by_env
+            )
+            obs, state, reward, done, _ = jax.vmap(
+                kitchen.step, in_axes=(0, 0, 1, None)
+            )(jax.random.split(k_env, num_envs), state, actions, params)
             # per-environment sums: no cross-device reduction inside the loop
             return (state, key, acc + reward[:, 0] + obs.sum((1, 2))), None
 
@@ -66,7 +72,8 @@ def bench_env(layout: str = "resource_asymmetry", num_envs: int = 4096, steps: i
         return acc
 
     _, state = jax.vmap(kitchen.reset, in_axes=(0, None))(
-        jax.random.split(jax.random.key(0), num_envs), params)
+        jax.random.split(jax.random.key(0), num_envs), params
+    )
     state = jax.device_put(state, sharding)
     fn = jax.jit(run)
     t0 = time.perf_counter()
@@ -94,35 +101,59 @@ def bench_env(layout: str = "resource_asymmetry", num_envs: int = 4096, steps: i
     }
 
 
-def bench_train(layout: str = "resource_asymmetry", num_envs: int | None = None,
-                steps: int | None = None, minibatch_size: int | None = None) -> dict:
-    """PPO training throughput (jaxtrust.bench_ppo), with the paper's networks."""
+def bench_train(
+    layout: str = "resource_asymmetry",
+    num_envs: int | None = None,
+    steps: int | None = None,
+    minibatch_size: int | None = None,
+) -> dict:
+    """PPO training throughput (jaxtrust.bench.ppo), with the paper's networks."""
     from jaxtrust.bench.ppo import bench_train as run
 
-    kw = {k: v for k, v in dict(num_envs=num_envs, num_steps=steps,
-                                minibatch_size=minibatch_size).items() if v is not None}
+    kw = {
+        k: v
+        for k, v in dict(
+            num_envs=num_envs, num_steps=steps, minibatch_size=minibatch_size
+        ).items()
+        if v is not None
+    }
     return run(layout=layout, **kw)
 
 
-def bench_coplay(layout: str = "resource_asymmetry", seeds: int = 1, run: str | None = None,
-                 compare: bool = False, learners=None, **_) -> dict:
-    """Co-play training throughput per learner, fast preset (jaxtrust.bench_ppo)."""
-    from jaxtrust.bench.ppo import LEARNERS
-    from jaxtrust.bench.ppo import bench_coplay as bench
+def bench_coplay(
+    layout: str = "resource_asymmetry",
+    seeds: int = 1,
+    run: str | None = None,
+    compare: bool = False,
+    learners=None,
+    **_,
+) -> dict:
+    """Co-play training throughput per learner, fast preset (jaxtrust.bench.ppo)."""
+    from jaxtrust.bench.coplay import LEARNERS
+    from jaxtrust.bench.coplay import bench_coplay as bench
 
-    return bench(layout=layout, seeds=seeds, run=run, compare=compare,
-                 learners=learners or LEARNERS)
+    return bench(
+        layout=layout,
+        seeds=seeds,
+        run=run,
+        compare=compare,
+        learners=learners or LEARNERS,
+    )
 
 
 def bench_gated(rows: int | None = None, **_) -> dict:
-    """The gated network's gradient step per gate_impl (jaxtrust.bench_ppo)."""
+    """The gated network's gradient step per gate_impl (jaxtrust.bench.ppo)."""
     from jaxtrust.bench.ppo import bench_gated as bench
 
     return bench(**({} if rows is None else {"rows": rows}))
 
 
-BENCHES = {"env": bench_env, "train": bench_train, "coplay": bench_coplay,
-           "gated": bench_gated}
+BENCHES = {
+    "env": bench_env,
+    "train": bench_train,
+    "coplay": bench_coplay,
+    "gated": bench_gated,
+}
 CODEGEN_FLAGS = {"env": ENV_XLA_FLAGS}  # XLA flags each benchmark runs with
 
 
@@ -131,32 +162,62 @@ def main(argv=None) -> int:
     parser.add_argument("which", choices=sorted(BENCHES))
     parser.add_argument("--json", action="store_true", help="print one JSON line")
     parser.add_argument("--layout", default="resource_asymmetry")
-    parser.add_argument("--num-envs", type=int, default=None,
-                        help="env: 4096; train: 256")
-    parser.add_argument("--steps", type=int, default=None,
-                        help="env: scan length, 1000; train: rollout length, 128")
-    parser.add_argument("--minibatch-size", type=int, default=None,
-                        help="train: 4096; gated: the rows of a gradient step, 2048")
-    parser.add_argument("--seeds", type=int, default=1,
-                        help="coplay: seeds trained side by side, split over the host "
-                             "devices when their count divides it")
-    parser.add_argument("--run", default=None,
-                        help="coplay: a run directory whose trained trustees, belief "
-                             "model and config to use (default: random ones, fast preset)")
-    parser.add_argument("--compare", action="store_true",
-                        help="coplay: also time the reference implementations (the "
-                             "gated copies, every partner network on every env), "
-                             "interleaved in this process, and print the ratios")
-    parser.add_argument("--learners", default=None,
-                        help="coplay: a comma-separated subset of trustpomdp, "
-                             "trustpomdp_continuous, pomdp, fcp, mep (default: all)")
-    parser.add_argument("--default-codegen", action="store_true",
-                        help="run without the benchmark's XLA code generation flags")
+    parser.add_argument(
+        "--num-envs", type=int, default=None, help="env: 4096; train: 256"
+    )
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="env: scan length, 1000; train: rollout length, 128",
+    )
+    parser.add_argument(
+        "--minibatch-size",
+        type=int,
+        default=None,
+        help="train: 4096; gated: the rows of a gradient step, 2048",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        help="coplay: seeds trained side by side, split over the host "
+        "devices when their count divides it",
+    )
+    parser.add_argument(
+        "--run",
+        default=None,
+        help="coplay: a run directory whose trained trustees, belief "
+        "model and config to use (default: random ones, fast preset)",
+    )
+    parser.add_argument(
+        "--compare",
+        action="store_true",
+        help="coplay: also time the reference implementations (the "
+        "gated copies, every partner network on every env), "
+        "interleaved in this process, and print the ratios",
+    )
+    parser.add_argument(
+        "--learners",
+        default=None,
+        help="coplay: a comma-separated subset of trustpomdp, "
+        "trustpomdp_continuous, pomdp, fcp, mep (default: all)",
+    )
+    parser.add_argument(
+        "--default-codegen",
+        action="store_true",
+        help="run without the benchmark's XLA code generation flags",
+    )
     args = parser.parse_args(argv)
     if not args.default_codegen:
-        use_all_cores(extra_flags=CODEGEN_FLAGS.get(args.which, ()))  # before any backend
-    kw = {k: v for k, v in dict(num_envs=args.num_envs, steps=args.steps).items()
-          if v is not None}
+        use_all_cores(
+            extra_flags=CODEGEN_FLAGS.get(args.which, ())
+        )  # before any backend
+    kw = {
+        k: v
+        for k, v in dict(num_envs=args.num_envs, steps=args.steps).items()
+        if v is not None
+    }
     if args.which == "train" and args.minibatch_size is not None:
         kw["minibatch_size"] = args.minibatch_size
     if args.which == "gated":
@@ -174,18 +235,25 @@ def main(argv=None) -> int:
             if args.seeds < 1:
                 raise UsageError("--seeds must be at least 1")
             if args.run is not None:
-                load_run(Path(args.run))  # one clear message for a directory without a run
+                load_run(
+                    Path(args.run)
+                )  # one clear message for a directory without a run
         except UsageError as exc:
             return fail(str(exc))
-        from jaxtrust.bench.ppo import LEARNERS
+        from jaxtrust.bench.coplay import LEARNERS
         from jaxtrust.pipeline.cli import select_stages
 
         try:
-            learners = (None if args.learners is None
-                        else select_stages(args.learners, LEARNERS, "learner"))
+            learners = (
+                None
+                if args.learners is None
+                else select_stages(args.learners, LEARNERS, "learner")
+            )
         except UsageError as exc:
             return fail(str(exc))
-        kw.update(seeds=args.seeds, run=args.run, compare=args.compare, learners=learners)
+        kw.update(
+            seeds=args.seeds, run=args.run, compare=args.compare, learners=learners
+        )
     res = BENCHES[args.which](layout=args.layout, **kw)
     if args.json:
         print(json.dumps(res))

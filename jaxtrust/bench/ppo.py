@@ -12,36 +12,23 @@ from __future__ import annotations
 
 import dataclasses
 import platform
-import sys
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 
 from jaxtrust.kitchen import env as kitchen
-from jaxtrust.methods import trustor, zsc
-from jaxtrust.methods.trustor import pool_env, trustee_env
-from jaxtrust.pipeline import config
-from jaxtrust.pipeline.cli import load_run
-from jaxtrust.rl import checkpoint
-from jaxtrust.rl.devices import jit_over_seeds, seed_devices
+from jaxtrust.rl.devices import jit_over_seeds
 from jaxtrust.rl.losses import Batch
 from jaxtrust.rl.networks import make_network
 from jaxtrust.rl.ppo import (
     PPOConfig,
-    init_agent_params,
     make_agent_update,
-    make_components,
     make_optimizer,
     make_rollout_step,
     make_train,
-    network_of,
 )
-from jaxtrust.trust import model as trust_model
-from jaxtrust.trust import population
 
 
 def matmul_gflops(n: int = 2048, repeats: int = 5) -> float:
@@ -49,30 +36,43 @@ def matmul_gflops(n: int = 2048, repeats: int = 5) -> float:
     a = jax.random.normal(jax.random.key(0), (n, n), jnp.float32)
     f = jax.jit(lambda x, y: x @ y)
     f(a, a).block_until_ready()
-    best = min(_time(lambda: f(a, a).block_until_ready()) for _ in range(repeats))
+    best = min(best_time(lambda: f(a, a).block_until_ready()) for _ in range(repeats))
     return 2 * n**3 / best / 1e9
 
 
-def _time(fn) -> float:
+def best_time(fn) -> float:
     t0 = time.perf_counter()
     fn()
     return time.perf_counter() - t0
 
 
-def _flops(fn, *args) -> float:
+def xla_flops(fn, *args) -> float:
     cost = jax.jit(fn).lower(*args).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
     return float(cost.get("flops", 0.0))
 
 
-def bench_train(num_envs: int = 256, num_steps: int = 128, minibatch_size: int = 4096,
-                epochs: int = 10, hidden=(256, 128, 64), layout: str = "resource_asymmetry",
-                repeats: int = 2, **_) -> dict:
+def bench_train(
+    num_envs: int = 256,
+    num_steps: int = 128,
+    minibatch_size: int = 4096,
+    epochs: int = 10,
+    hidden=(256, 128, 64),
+    layout: str = "resource_asymmetry",
+    repeats: int = 2,
+    **_,
+) -> dict:
     """Measure PPO env steps collected and trained on per second, and the FLOP share."""
     batch = num_envs * num_steps
-    cfg = PPOConfig(num_envs=num_envs, num_steps=num_steps,
-                    num_minibatches=max(1, batch // minibatch_size), update_epochs=epochs,
-                    hidden=tuple(hidden), total_steps=batch, updates_per_chunk=1)
+    cfg = PPOConfig(
+        num_envs=num_envs,
+        num_steps=num_steps,
+        num_minibatches=max(1, batch // minibatch_size),
+        update_epochs=epochs,
+        hidden=tuple(hidden),
+        total_steps=batch,
+        updates_per_chunk=1,
+    )
     env, params = kitchen.KitchenEnv(), kitchen.make_params(layout)
     init, chunk = make_train(cfg, env, params)
     rs = jax.jit(init)(jax.random.key(0))
@@ -81,39 +81,57 @@ def bench_train(num_envs: int = 256, num_steps: int = 128, minibatch_size: int =
     compile_s = time.perf_counter() - t0
     rs, _ = step(rs)
     jax.block_until_ready(rs)
-    best = min(_time(lambda: jax.block_until_ready(step(rs))) for _ in range(repeats))
+    best = min(
+        best_time(lambda: jax.block_until_ready(step(rs))) for _ in range(repeats)
+    )
     # FLOPs of the loop-free pieces
     net = make_network(cfg.network, env.num_actions, cfg.hidden, cfg.activation)
     rollout = make_rollout_step(cfg, env, net.apply)
-    f_roll = _flops(lambda r: rollout(r, None), rs)
-    one_step = dataclasses.replace(cfg, update_epochs=1, num_envs=cfg.minibatch_size,
-                                   num_steps=1, num_minibatches=1)
+    f_roll = xla_flops(lambda r: rollout(r, None), rs)
+    one_step = dataclasses.replace(
+        cfg,
+        update_epochs=1,
+        num_envs=cfg.minibatch_size,
+        num_steps=1,
+        num_minibatches=1,
+    )
     update = make_agent_update(one_step, net.apply, make_optimizer(cfg))
     agent = jax.tree.map(lambda x: x[0], rs.agents)
     d = env.obs_dim
-    mb = Batch(obs=jnp.zeros((cfg.minibatch_size, d)), actions=jnp.zeros(cfg.minibatch_size, jnp.int32),
-               log_probs=jnp.zeros(cfg.minibatch_size), values=jnp.zeros(cfg.minibatch_size),
-               advantages=jnp.ones(cfg.minibatch_size), targets=jnp.zeros(cfg.minibatch_size))
-    f_mb = _flops(lambda a, b: update(a, b, jax.random.key(0)), agent, mb)
-    flops_per_step = (f_roll / num_envs
-                      + env.num_agents * epochs * f_mb * cfg.num_minibatches / batch)
+    mb = Batch(
+        obs=jnp.zeros((cfg.minibatch_size, d)),
+        actions=jnp.zeros(cfg.minibatch_size, jnp.int32),
+        log_probs=jnp.zeros(cfg.minibatch_size),
+        values=jnp.zeros(cfg.minibatch_size),
+        advantages=jnp.ones(cfg.minibatch_size),
+        targets=jnp.zeros(cfg.minibatch_size),
+    )
+    f_mb = xla_flops(lambda a, b: update(a, b, jax.random.key(0)), agent, mb)
+    flops_per_step = (
+        f_roll / num_envs + env.num_agents * epochs * f_mb * cfg.num_minibatches / batch
+    )
     steps_per_s = batch / best
     peak = matmul_gflops()
     achieved = flops_per_step * steps_per_s / 1e9
     return {
-        "bench": "train", "layout": layout, "num_envs": num_envs, "num_steps": num_steps,
-        "minibatch_size": cfg.minibatch_size, "epochs": epochs, "hidden": list(hidden),
-        "learning_agents": env.num_agents, "train_steps_per_s": steps_per_s,
-        "update_s": best, "compile_s": compile_s, "flops_per_step": flops_per_step,
-        "achieved_gflops": achieved, "matmul_gflops": peak, "flop_fraction": achieved / peak,
-        "jax": jax.__version__, "device": str(jax.devices()[0].device_kind),
+        "bench": "train",
+        "layout": layout,
+        "num_envs": num_envs,
+        "num_steps": num_steps,
+        "minibatch_size": cfg.minibatch_size,
+        "epochs": epochs,
+        "hidden": list(hidden),
+        "learning_agents": env.num_agents,
+        "train_steps_per_s": steps_per_s,
+        "update_s": best,
+        "compile_s": compile_s,
+        "flops_per_step": flops_per_step,
+        "achieved_gflops": achieved,
+        "matmul_gflops": peak,
+        "flop_fraction": achieved / peak,
+        "jax": jax.__version__,
+        "device": str(jax.devices()[0].device_kind),
     }
-
-
-LEARNERS = ("trustpomdp", "trustpomdp_continuous", "pomdp", "fcp", "mep")
-# the reference implementations of the same functions (bench coplay --compare): the
-# gated heads over the built 390 gated features, every partner network on every env
-REFERENCE = ("trustor.ppo.gate_impl=copies", "trustor.partner_eval=all")
 
 
 def cpu_model() -> str:
@@ -134,151 +152,15 @@ def devices_matmul_gflops(devices: int, n: int = 2048, repeats: int = 5) -> floa
     if devices <= 1:
         return matmul_gflops(n, repeats)
     a = jax.random.normal(jax.random.key(0), (devices, n, n), jnp.float32)
-    f = jit_over_seeds(lambda x: jnp.einsum("bij,bjk->bik", x, x), devices,
-                       ins=lambda b, s: (b,), outs=lambda b, s: b)
+    f = jit_over_seeds(
+        lambda x: jnp.einsum("bij,bjk->bik", x, x),
+        devices,
+        ins=lambda b, s: (b,),
+        outs=lambda b, s: b,
+    )
     f(a).block_until_ready()
-    best = min(_time(lambda: f(a).block_until_ready()) for _ in range(repeats))
+    best = min(best_time(lambda: f(a).block_until_ready()) for _ in range(repeats))
     return devices * 2 * n**3 / best / 1e9
-
-
-def random_snapshots(cfg, key=None):
-    """Self-play snapshots [K, F, 2, ...] of randomly initialised networks, shaped as
-    zsc.train_population's (the cost of the FCP and MEP learners does not depend on
-    what the partners learned, only on how many there are)."""
-    k, nf = cfg.zsc.population, len(cfg.zsc.snapshot_fractions)
-    net = network_of(cfg.zsc.sp_ppo, kitchen.NUM_HL_ACTIONS)
-    keys = jax.random.split(jax.random.key(2) if key is None else key, k * nf)
-    init = jax.vmap(lambda kk: init_agent_params(net, kk, 2, kitchen.OBS_DIM))
-    flat = jax.jit(init)(keys)
-    return jax.tree.map(lambda x: np.asarray(x).reshape((k, nf) + x.shape[1:]), flat)
-
-
-def coplay_flops_per_step(ppo: PPOConfig, env, params) -> float:
-    """XLA's FLOPs per env step of one seed of a co-play learner: one vectorised
-    rollout step (the game, the partners, the belief, the learner's forward pass) per
-    env plus update_epochs minibatch gradient steps per minibatch of transitions."""
-    init, _ = make_components(ppo, env, params)
-    rs = jax.jit(init)(jax.random.key(0))
-    net = network_of(ppo, env.num_actions)
-    f_roll = _flops(lambda r: make_rollout_step(ppo, env, net.apply)(r, None), rs)
-    one_step = dataclasses.replace(ppo, update_epochs=1, num_envs=ppo.minibatch_size,
-                                   num_steps=1, num_minibatches=1)
-    update = make_agent_update(one_step, net.apply, make_optimizer(ppo))
-    agent = jax.tree.map(lambda x: x[0], rs.agents)
-    n = ppo.minibatch_size
-    mb = Batch(obs=jnp.zeros((n, env.obs_dim)), actions=jnp.zeros(n, jnp.int32),
-               log_probs=jnp.zeros(n), values=jnp.zeros(n), advantages=jnp.ones(n),
-               targets=jnp.zeros(n))
-    f_mb = _flops(lambda a, b: update(a, b, jax.random.key(0)), agent, mb)
-    return (f_roll / ppo.num_envs
-            + ppo.update_epochs * f_mb * ppo.num_minibatches / ppo.batch_size)
-
-
-def _coplay_learner(cfg, method: str, run: str | None, make_env, snaps):
-    """(init, jitted chunk, env steps per chunk, PPOConfig, env, params)."""
-    if method in trustor.METHODS:
-        (init, chunk, _, steps), env, params = trustor.build(
-            cfg, method, Path(run or "."), make_env)
-        return init, chunk, steps, trustor.method_ppo(cfg, method), env, params
-    (init, chunk, _, steps), env, params = zsc.build_learner(cfg, method, snaps[method])
-    return init, chunk, steps, zsc.learner_ppo(cfg), env, params
-
-
-def bench_coplay(layout: str = "resource_asymmetry", updates: int = 4, repeats: int = 3,
-                 seeds: int = 1, run: str | None = None, compare: bool = False,
-                 learners=LEARNERS, **_) -> dict:
-    """Co-play training throughput of the fast preset's learners (TrustPOMDP, its
-    continuous variant, POMDP, the FCP and the MEP learner), through the stages' own
-    builders (trustor.build, zsc.build_learner): `seeds` seeds vmapped, split over the
-    host devices when their count divides the seeds, the preset's learner shaping,
-    schedule and reward scale.
-
-    With `run` (a run directory with trained trustees and belief model) the pool, the
-    model, the config and, where the run has them, the self-play snapshots are the
-    run's; otherwise the fast preset of `layout` with randomly initialised trustee
-    networks, belief model and self-play snapshots (the cost does not depend on what
-    they learned, except through the partner's put-down rate, ~1-3% of steps either
-    way). Times one jitted chunk of `updates` PPO updates (steps/s counts the training
-    steps; MEP's chunk also plays its ranking episodes), best of `repeats` after
-    compilation, every learner in turn within each repeat. Each learner's XLA FLOPs
-    per env step are set against the measured matrix-product rate of the devices its
-    seeds run on. `compare` also builds every learner with the REFERENCE
-    implementations and times both, interleaved, with their ratio.
-    """
-    if run is None:
-        cfg = config.preset("fast", layout)
-
-        def make_env(cfg, _, with_belief):
-            tnet = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
-            pool = jax.vmap(tnet.init, in_axes=(0, None))(
-                jax.random.split(jax.random.key(0), len(population.PROFILES)),
-                jnp.zeros(kitchen.OBS_DIM))
-            return pool_env(cfg, pool, trust_model.init_params(jax.random.key(1),
-                                                            cfg.inference), with_belief)
-    else:
-        cfg, make_env = load_run(Path(run)), trustee_env
-    cfg = config.apply_overrides(config.replace(cfg, seeds=seeds),
-                                 [f"trustor.ppo.updates_per_chunk={updates}",
-                                  f"zsc.learner_ppo.updates_per_chunk={updates}"])
-    snaps = {m: _run_snapshots(cfg, run, m) for m in ("fcp", "mep") if m in learners}
-    variants = {"": cfg}
-    if compare:
-        variants["reference_"] = config.apply_overrides(cfg, list(REFERENCE))
-    out = {"bench": "coplay", "layout": cfg.layout, "run": run, "updates": updates,
-           "seeds": seeds, "seed_devices": seed_devices(seeds), "compare": compare}
-    jobs = []
-    for method in learners:
-        for tag, vcfg in variants.items():
-            init, chunk, steps, ppo, env, params = _coplay_learner(vcfg, method, run,
-                                                                   make_env, snaps)
-            rs = init()
-            t0 = time.perf_counter()
-            step = chunk.lower(rs).compile()
-            out[f"{tag}{method}_compile_s"] = time.perf_counter() - t0
-            rs, _ = step(rs)
-            jax.block_until_ready(rs)
-            flops = coplay_flops_per_step(ppo, env, params)
-            out[f"{tag}{method}_flops_per_step"] = flops
-            jobs.append((tag, method, step, rs, steps))
-            print(f"[bench coplay] {tag}{method}: compiled in "
-                  f"{out[f'{tag}{method}_compile_s']:.1f} s", file=sys.stderr,
-                  flush=True)
-    best: dict = {}
-    for r in range(repeats):  # interleaved: every variant of every learner each round
-        for tag, method, step, rs, _ in jobs:
-            t = _time(lambda: jax.block_until_ready(step(rs)))  # noqa: B023
-            best[tag, method] = min(best.get((tag, method), float("inf")), t)
-        print(f"[bench coplay] timed round {r + 1} of {repeats}", file=sys.stderr,
-              flush=True)
-    rate = devices_matmul_gflops(seed_devices(seeds))
-    for tag, method, _, _, steps in jobs:
-        sps = steps / best[tag, method]  # all seeds' steps
-        out[f"{tag}{method}_steps_per_s"] = sps
-        out[f"{tag}{method}_flop_fraction"] = (out[f"{tag}{method}_flops_per_step"]
-                                               * sps / 1e9 / rate)
-    if compare:
-        for method in learners:
-            out[f"{method}_speedup"] = (out[f"{method}_steps_per_s"]
-                                        / out[f"reference_{method}_steps_per_s"])
-    ppo = cfg.trustor.ppo
-    out.update(matmul_gflops=rate, num_envs=ppo.num_envs, num_steps=ppo.num_steps,
-               minibatch_size=ppo.minibatch_size, epochs=ppo.update_epochs,
-               jax=jax.__version__, device=str(jax.devices()[0].device_kind),
-               devices=len(jax.devices()), cpu=cpu_model())
-    return out
-
-
-def _run_snapshots(cfg, run: str | None, method: str):
-    """The run's self-play snapshots of `method` (fcp, mep) if it has them, else
-    random ones."""
-    if run is not None:
-        model_dir = Path(run) / "models" / f"{method}_population"
-        if checkpoint.latest_step(str(model_dir)) is not None:
-            init = zsc.build_population(cfg, method == "mep").init
-            like = jax.eval_shape(lambda: init()[1])
-            like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
-            return checkpoint.restore(str(model_dir), 0, like)
-    return random_snapshots(cfg)
 
 
 def bench_gated(rows: int = 2048, steps: int = 16, repeats: int = 5, **_) -> dict:
@@ -287,25 +169,29 @@ def bench_gated(rows: int = 2048, steps: int = 16, repeats: int = 5, **_) -> dic
     binary and continuous networks and POMDP's network of the same size, `steps` steps
     in one jitted scan, best of `repeats`, every variant in turn within each round."""
     obs = jax.random.normal(jax.random.key(1), (rows, kitchen.OBS_DIM + 6))
-    obs = obs.at[:, kitchen.OBS_DIM:kitchen.OBS_DIM + 3].set(
-        jax.random.uniform(jax.random.key(2), (rows, 3)))
+    obs = obs.at[:, kitchen.OBS_DIM : kitchen.OBS_DIM + 3].set(
+        jax.random.uniform(jax.random.key(2), (rows, 3))
+    )
     actions = jax.random.randint(jax.random.key(3), (rows,), 0, kitchen.NUM_HL_ACTIONS)
-    variants = {f"{name}_{impl}": (name, impl) for name in ("abi_gated",
-                                                             "abi_gated_continuous")
-                for impl in ("copies", "factored", "grouped")}
+    variants = {
+        f"{name}_{impl}": (name, impl)
+        for name in ("abi_gated", "abi_gated_continuous")
+        for impl in ("copies", "factored", "grouped")
+    }
     variants["pomdp"] = ("backbone_mlp", "grouped")
     tx = optax.adam(1e-3)
     jobs = {}
     for tag, (name, impl) in variants.items():
-        net = make_network(name, kitchen.NUM_HL_ACTIONS, (128, 64), "tanh",
-                           gate_impl=impl)
-        x = obs if name != "backbone_mlp" else obs[:, :kitchen.OBS_DIM]
+        net = make_network(
+            name, kitchen.NUM_HL_ACTIONS, (128, 64), "tanh", gate_impl=impl
+        )
+        x = obs if name != "backbone_mlp" else obs[:, : kitchen.OBS_DIM]
         params = net.init(jax.random.key(0), x[0])
 
         def loss(p, x, apply=net.apply):
             logits, value = apply(p, x)
             logp = jax.nn.log_softmax(logits)[jnp.arange(rows), actions]
-            return -jnp.mean(logp) + jnp.mean(value ** 2)
+            return -jnp.mean(logp) + jnp.mean(value**2)
 
         def run(p, o, x):
             def body(c, _):
@@ -322,10 +208,11 @@ def bench_gated(rows: int = 2048, steps: int = 16, repeats: int = 5, **_) -> dic
     best = {tag: float("inf") for tag in jobs}
     for _ in range(repeats):
         for tag, (fn, args) in jobs.items():
-            t = _time(lambda: jax.block_until_ready(fn(*args)))  # noqa: B023
+            t = best_time(lambda: jax.block_until_ready(fn(*args)))  # noqa: B023
             best[tag] = min(best[tag], t)
     out = {"bench": "gated", "rows": rows, "steps": steps}
     out.update({f"{tag}_ms_per_step": 1e3 * t / steps for tag, t in best.items()})
-    out.update(jax=jax.__version__, device=str(jax.devices()[0].device_kind),
-               cpu=cpu_model())
+    out.update(
+        jax=jax.__version__, device=str(jax.devices()[0].device_kind), cpu=cpu_model()
+    )
     return out

@@ -15,8 +15,9 @@ from pathlib import Path
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--preset", default="fast")
     p.add_argument("--layout", default=None)
     p.add_argument("--out", default=None)
@@ -41,7 +42,9 @@ def main(argv=None) -> int:
     except (ValueError, LayoutError, ConfigError, UsageError) as exc:
         return fail(str(exc))
     t0 = time.perf_counter()
-    summary = train_partners(cfg, out, args.resume, log=lambda m: print(m, file=sys.stderr))
+    summary = train_partners(
+        cfg, out, args.resume, log=lambda m: print(m, file=sys.stderr)
+    )
     update_summary(out, "coin_partners", summary)
     print(traits_table(summary["members"]))
     print(json.dumps({"wall_s": round(time.perf_counter() - t0, 1), "run": str(out)}))

@@ -20,28 +20,57 @@ from jaxtrust.rl.ppo import PPOConfig
 
 STAGES = ("coin_partners", "inference", "trustpomdp", "pomdp")
 METHODS = ("trustpomdp", "pomdp")
-NEEDS = {"inference": ("coin_partners",), "trustpomdp": ("coin_partners", "inference"),
-         "pomdp": ("coin_partners",)}
+NEEDS = {
+    "inference": ("coin_partners",),
+    "trustpomdp": ("coin_partners", "inference"),
+    "pomdp": ("coin_partners",),
+}
 GATED = dict(network="abi_gated", hidden=(128, 64), backbone=(64, 64))  # B.3
 
 
 def coin_trustor_ppo() -> PPOConfig:
     """D.3: lr 3e-4, rollout 2048, minibatch 64, 10 epochs, gamma 0.99, lambda 0.98,
     entropy 0.2, clip 0.3, value 0.7, grad clip 1.0, 2.5M steps; B.3's networks."""
-    return PPOConfig(lr=3e-4, num_envs=1, num_steps=2048, num_minibatches=32,
-                     update_epochs=10, gamma=0.99, gae_lambda=0.98, clip_eps=0.3,
-                     ent_coef=0.2, vf_coef=0.7, max_grad_norm=1.0, total_steps=2_500_000,
-                     updates_per_chunk=61, **GATED)
+    return PPOConfig(
+        lr=3e-4,
+        num_envs=1,
+        num_steps=2048,
+        num_minibatches=32,
+        update_epochs=10,
+        gamma=0.99,
+        gae_lambda=0.98,
+        clip_eps=0.3,
+        ent_coef=0.2,
+        vf_coef=0.7,
+        max_grad_norm=1.0,
+        total_steps=2_500_000,
+        updates_per_chunk=61,
+        **GATED,
+    )
 
 
-def coin_inference(window: int = 10, stream_steps: int = 150, **sizes) -> InferenceConfig:
+def coin_inference(
+    window: int = 10, stream_steps: int = 150, **sizes
+) -> InferenceConfig:
     """B.3's model over D.3's 10-step history (every k = window), a snapshot at every
     step of a stream (max_snapshots = its length), one model pass for all envs."""
-    base = dict(train_episodes=128, eval_episodes=32, epochs=50, epochs_per_chunk=10,
-                minibatch=256)
+    base = dict(
+        train_episodes=128,
+        eval_episodes=32,
+        epochs=50,
+        epochs_per_chunk=10,
+        minibatch=256,
+    )
     base.update(sizes)
-    return InferenceConfig(window=window, k_a=window, k_b=window, k_i=window,
-                           max_snapshots=stream_steps, online_block=1.0, **base)
+    return InferenceConfig(
+        window=window,
+        k_a=window,
+        k_b=window,
+        k_i=window,
+        max_snapshots=stream_steps,
+        online_block=1.0,
+        **base,
+    )
 
 
 @dataclass(frozen=True)
@@ -56,11 +85,14 @@ class CoinRunConfig:
     inference: InferenceConfig = field(default_factory=coin_inference)
     # trustor.eval_episodes: blocks of partner_switch_episodes episodes per member and
     # seed, in the stage summaries and (by default) in eval.py
-    trustor: TrustorConfig = field(default_factory=lambda: TrustorConfig(
-        ppo=coin_trustor_ppo(), eval_episodes=20))
+    trustor: TrustorConfig = field(
+        default_factory=lambda: TrustorConfig(ppo=coin_trustor_ppo(), eval_episodes=20)
+    )
     ego_alpha: float = 1.0  # the ego's Eq. 2 weights: (1, 1) is D.3's team reward
     ego_beta: float = 1.0
-    trait_check: bool = True  # the partner stage's trait table (its compile is the cost)
+    trait_check: bool = (
+        True  # the partner stage's trait table (its compile is the cost)
+    )
     fast_compile: bool = False  # as RunConfig.fast_compile (the tiny preset's choice)
 
     def __post_init__(self):
@@ -69,8 +101,10 @@ class CoinRunConfig:
         if self.seeds < 1:
             raise ValueError("seeds must be at least 1")
         if self.inference.window != self.coins.belief_window:
-            raise ValueError(f"inference.window ({self.inference.window}) must equal "
-                             f"coins.belief_window ({self.coins.belief_window})")
+            raise ValueError(
+                f"inference.window ({self.inference.window}) must equal "
+                f"coins.belief_window ({self.coins.belief_window})"
+            )
 
     @property
     def layout(self) -> str:
@@ -80,35 +114,85 @@ class CoinRunConfig:
 def run_preset(name: str, layout: str | None = None, seed: int = 0) -> CoinRunConfig:
     """The coin pipeline's preset (ValueError for an unknown one)."""
     coins = coin_preset(name, layout, seed=seed)
-    steps = coins.partner_switch_episodes * (coins.max_steps or load(coins.layout).max_steps)
+    steps = coins.partner_switch_episodes * (
+        coins.max_steps or load(coins.layout).max_steps
+    )
     win = coins.belief_window
     if name == "tiny":
-        ppo = PPOConfig(lr=1e-3, num_envs=8, num_steps=16, num_minibatches=2,
-                        update_epochs=2, gamma=0.99, gae_lambda=0.98, clip_eps=0.3,
-                        ent_coef=0.2, vf_coef=0.7, max_grad_norm=1.0, network="abi_gated",
-                        hidden=(16, 16), backbone=(16, 16), total_steps=8 * 16 * 4,
-                        updates_per_chunk=2)
-        inf = coin_inference(win, steps, train_episodes=2, eval_episodes=2, epochs=2,
-                             epochs_per_chunk=1, minibatch=32, hidden=16, ff=32,
-                             head_hidden=16)
+        ppo = PPOConfig(
+            lr=1e-3,
+            num_envs=8,
+            num_steps=16,
+            num_minibatches=2,
+            update_epochs=2,
+            gamma=0.99,
+            gae_lambda=0.98,
+            clip_eps=0.3,
+            ent_coef=0.2,
+            vf_coef=0.7,
+            max_grad_norm=1.0,
+            network="abi_gated",
+            hidden=(16, 16),
+            backbone=(16, 16),
+            total_steps=8 * 16 * 4,
+            updates_per_chunk=2,
+        )
+        inf = coin_inference(
+            win,
+            steps,
+            train_episodes=2,
+            eval_episodes=2,
+            epochs=2,
+            epochs_per_chunk=1,
+            minibatch=32,
+            hidden=16,
+            ff=32,
+            head_hidden=16,
+        )
         trustor = TrustorConfig(ppo=ppo, eval_episodes=1)
-        return CoinRunConfig(preset=name, seed=seed, coins=coins, inference=inf,
-                             trustor=trustor, trait_check=False, fast_compile=True)
+        return CoinRunConfig(
+            preset=name,
+            seed=seed,
+            coins=coins,
+            inference=inf,
+            trustor=trustor,
+            trait_check=False,
+            fast_compile=True,
+        )
     elif name == "fast":  # measured on the 2-core CPU: see the design notes
-        ppo = replace(coin_trustor_ppo(), lr=1e-3, num_envs=64, num_steps=32,
-                      num_minibatches=4, update_epochs=4, total_steps=2048 * 240,
-                      updates_per_chunk=40)
-        inf = coin_inference(win, steps, train_episodes=32, eval_episodes=8, epochs=10,
-                             epochs_per_chunk=5, minibatch=256)
+        ppo = replace(
+            coin_trustor_ppo(),
+            lr=1e-3,
+            num_envs=64,
+            num_steps=32,
+            num_minibatches=4,
+            update_epochs=4,
+            total_steps=2048 * 240,
+            updates_per_chunk=40,
+        )
+        inf = coin_inference(
+            win,
+            steps,
+            train_episodes=32,
+            eval_episodes=8,
+            epochs=10,
+            epochs_per_chunk=5,
+            minibatch=256,
+        )
         trustor = TrustorConfig(ppo=ppo, eval_episodes=8)
-        return CoinRunConfig(preset=name, seed=seed, seeds=2, coins=coins, inference=inf,
-                             trustor=trustor)
+        return CoinRunConfig(
+            preset=name, seed=seed, seeds=2, coins=coins, inference=inf, trustor=trustor
+        )
     elif name == "paper":
         inf = coin_inference(win, steps)
         trustor = TrustorConfig(ppo=coin_trustor_ppo(), eval_episodes=20)
     else:
-        raise ValueError(f"unknown coin preset {name!r} (choose from {', '.join(COIN_PRESETS)})")
-    return CoinRunConfig(preset=name, seed=seed, coins=coins, inference=inf, trustor=trustor)
+        raise ValueError(
+            f"unknown coin preset {name!r} (choose from {', '.join(COIN_PRESETS)})"
+        )
+    return CoinRunConfig(
+        preset=name, seed=seed, coins=coins, inference=inf, trustor=trustor
+    )
 
 
 def is_coin_config(d: dict) -> bool:

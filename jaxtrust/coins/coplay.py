@@ -31,10 +31,15 @@ from jaxtrust.trust import belief as online_belief
 def coin_game(params: game.CoinParams) -> coplay.Game:
     """The coin game as a PoolEnv game: the partner's 4-number feature row, a
     belief update at every step, team reward and coin events passed on."""
-    return coplay.Game(game.reset, game.step, game.obs_dim(params), game.NUM_ACTIONS,
-                       features=lambda info: info["partner_features"][PARTNER],
-                       update=lambda info: jnp.bool_(True),
-                       extra=("team_reward", "own_coin", "stole"))
+    return coplay.Game(
+        game.reset,
+        game.step,
+        game.obs_dim(params),
+        game.NUM_ACTIONS,
+        features=lambda info: info["partner_features"][PARTNER],
+        update=lambda info: jnp.bool_(True),
+        extra=("team_reward", "own_coin", "stole"),
+    )
 
 
 class PopulationPartners:
@@ -42,14 +47,17 @@ class PopulationPartners:
     PartnerPopulation): trained policy, ability (Eq. 1) and deceptive opening."""
 
     def __call__(self, key, state: coplay.PoolState, params: PoolParams) -> jax.Array:
-        return population.partner_action(params.pool, state.member, key, state.partner_obs,
-                                         state.env, state.env.t)
+        return population.partner_action(
+            params.pool, state.member, key, state.partner_obs, state.env, state.env.t
+        )
 
 
 def ego_params(cfg, g: game.CoinParams) -> game.CoinParams:
     """The game with the ego's Eq. 2 weights (the partner's reward is not used)."""
-    return g.replace(alpha=jnp.asarray([cfg.ego_alpha, 1.0], jnp.float32),
-                     beta=jnp.asarray([cfg.ego_beta, 1.0], jnp.float32))
+    return g.replace(
+        alpha=jnp.asarray([cfg.ego_alpha, 1.0], jnp.float32),
+        beta=jnp.asarray([cfg.ego_beta, 1.0], jnp.float32),
+    )
 
 
 def belief_hooks(cfg) -> coplay.Belief:
@@ -62,27 +70,37 @@ def belief_hooks(cfg) -> coplay.Belief:
     return coplay.Belief(
         init=lambda: online_belief.init_belief(icfg, game.PARTNER_FEATURES),
         step=lambda m, b, f, p: online_belief.step_one(m, b, f, p, icfg),
-        signals=lambda b: online_belief.signals_of(b, icfg))
+        signals=lambda b: online_belief.signals_of(b, icfg),
+    )
 
 
 def env_of(cfg, with_belief: bool) -> PoolEnv:
     """The co-play environment's structure (no arrays): the coin game of cfg's layout,
     the population's partners, the belief hooks if `with_belief`, D.3's switching."""
     g = stage.game_params(cfg.coins)
-    return PoolEnv(PopulationPartners(), belief_hooks(cfg) if with_belief else None,
-                   game=coin_game(g), switch_episodes=cfg.coins.partner_switch_episodes)
+    return PoolEnv(
+        PopulationPartners(),
+        belief_hooks(cfg) if with_belief else None,
+        game=coin_game(g),
+        switch_episodes=cfg.coins.partner_switch_episodes,
+    )
 
 
-def make_env(cfg, pop: population.PartnerPopulation, model=None) -> tuple[PoolEnv,
-                                                                          PoolParams]:
+def make_env(
+    cfg, pop: population.PartnerPopulation, model=None
+) -> tuple[PoolEnv, PoolParams]:
     """The co-play environment with population `pop`; with a belief `model` (Beta
     parameters) the ego reads the six ABI signals (TrustPOMDP)."""
     ms = population.members()
     params = PoolParams(
-        env=ego_params(cfg, pop.game), pool=pop, net_index=pop.profile,
-        greedy=pop.high_ability, beta=jnp.full((len(ms),), pop.low_ability_beta, jnp.float32),
+        env=ego_params(cfg, pop.game),
+        pool=pop,
+        net_index=pop.profile,
+        greedy=pop.high_ability,
+        beta=jnp.full((len(ms),), pop.low_ability_beta, jnp.float32),
         probs=jnp.full((len(ms),), 1.0 / len(ms), jnp.float32),
-        model=jnp.zeros(()) if model is None else model)
+        model=jnp.zeros(()) if model is None else model,
+    )
     return env_of(cfg, model is not None), params
 
 
@@ -92,9 +110,17 @@ def coin_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolEnv, PoolParams
     return make_env(cfg, pop, infer.load(cfg, run_dir) if with_belief else None)
 
 
-def play(env: PoolEnv, apply_fn, agent_params, params: PoolParams, key,
-         members: jax.Array, episodes: int, greedy: bool = True,
-         max_steps: int | None = None) -> dict:
+def play(
+    env: PoolEnv,
+    apply_fn,
+    agent_params,
+    params: PoolParams,
+    key,
+    members: jax.Array,
+    episodes: int,
+    greedy: bool = True,
+    max_steps: int | None = None,
+) -> dict:
     """Each entry of `members` plays `episodes` episodes in a row beside the learner
     (one env each; the belief carried across them as in training; at most
     episodes * max_steps steps, which always holds them). `max_steps` (default: the
@@ -108,17 +134,36 @@ def play(env: PoolEnv, apply_fn, agent_params, params: PoolParams, key,
     steps = episodes * int(params.env.max_steps if max_steps is None else max_steps)
 
     def trace(state, new, act, reward, done, info):
-        per_step = {"team": info["team_reward"], "steps": jnp.ones_like(done),
-                    "ego_own": info["own_coin"][:, EGO], "ego_stole": info["stole"][:, EGO],
-                    "partner_own": info["own_coin"][:, PARTNER],
-                    "partner_stole": info["stole"][:, PARTNER]}
-        return {k: v.astype(jnp.float32) for k, v in per_step.items()}, state.signals, done
+        per_step = {
+            "team": info["team_reward"],
+            "steps": jnp.ones_like(done),
+            "ego_own": info["own_coin"][:, EGO],
+            "ego_stole": info["stole"][:, EGO],
+            "partner_own": info["own_coin"][:, PARTNER],
+            "partner_stole": info["stole"][:, PARTNER],
+        }
+        return (
+            {k: v.astype(jnp.float32) for k, v in per_step.items()},
+            state.signals,
+            done,
+        )
 
-    _, (rec, seen, done) = coplay.rollout(env, apply_fn, agent_params, params, key, members,
-                                          greedy=greedy, steps=steps, trace=trace)
+    _, (rec, seen, done) = coplay.rollout(
+        env,
+        apply_fn,
+        agent_params,
+        params,
+        key,
+        members,
+        greedy=greedy,
+        steps=steps,
+        trace=trace,
+    )
     index = jnp.cumsum(done, 1) - done  # [N, T] the episode each step belongs to
     onehot = jax.nn.one_hot(index, episodes, dtype=jnp.float32)  # [N, T, K]; later: 0
     out = {k: jnp.einsum("nt,ntk->nk", v, onehot) for k, v in rec.items()}
-    out["signals"] = jnp.einsum("nts,ntk->nks", seen, onehot) / jnp.maximum(
-        out["steps"], 1.0)[..., None]
+    out["signals"] = (
+        jnp.einsum("nts,ntk->nks", seen, onehot)
+        / jnp.maximum(out["steps"], 1.0)[..., None]
+    )
     return out

@@ -52,12 +52,22 @@ def evaluate_method(cfg, run: Path, method: str, blocks: int, seed: int = 0) -> 
 
 
 def records(layout: str, method: str, team: np.ndarray) -> list[dict]:
-    """Flat per-episode rows for results.summarise from team [seeds, members, episodes]."""
+    """Flat per-episode rows for results.summarise from team [seeds, members,
+    episodes]."""
     names = [m.name for m in population.members()]
-    return [{"layout": layout, "method": method, "seed": s, "partner": names[p],
-             "episode": e, "team_reward": float(team[s, p, e])}
-            for p in range(team.shape[1]) for s in range(team.shape[0])
-            for e in range(team.shape[2])]
+    return [
+        {
+            "layout": layout,
+            "method": method,
+            "seed": s,
+            "partner": names[p],
+            "episode": e,
+            "team_reward": float(team[s, p, e]),
+        }
+        for p in range(team.shape[1])
+        for s in range(team.shape[0])
+        for e in range(team.shape[2])
+    ]
 
 
 def partner_cells(recs: dict) -> dict:
@@ -75,7 +85,9 @@ def partner_cells(recs: dict) -> dict:
 
 def short(name: str) -> str:
     """'highA_lowB_highI' -> 'A+ B- I+'."""
-    return " ".join(p[-1] + ("+" if p.startswith("high") else "-") for p in name.split("_"))
+    return " ".join(
+        p[-1] + ("+" if p.startswith("high") else "-") for p in name.split("_")
+    )
 
 
 def figure(cells: dict, path: Path, size_px=(900, 420)) -> Path:
@@ -89,10 +101,19 @@ def figure(cells: dict, path: Path, size_px=(900, 420)) -> Path:
     for j, method in enumerate(methods):
         c = [cells[method][n] for n in names]
         mean = np.array([v["mean"] for v in c])
-        lo, hi = np.array([v["ci95"][0] for v in c]), np.array([v["ci95"][1] for v in c])
-        ax.bar(x + (j - (len(methods) - 1) / 2) * width, mean, width=width, label=method,
-               color=figures.METHOD_COLOURS.get(method, "#7f7f7f"),
-               yerr=np.stack([mean - lo, hi - mean]), capsize=3)
+        lo, hi = (
+            np.array([v["ci95"][0] for v in c]),
+            np.array([v["ci95"][1] for v in c]),
+        )
+        ax.bar(
+            x + (j - (len(methods) - 1) / 2) * width,
+            mean,
+            width=width,
+            label=method,
+            color=figures.METHOD_COLOURS.get(method, "#7f7f7f"),
+            yerr=np.stack([mean - lo, hi - mean]),
+            capsize=3,
+        )
     ax.set_xticks(x, [short(n) for n in names], fontsize=8)
     ax.set_xlabel("partner type (ability, benevolence, integrity)")
     ax.set_ylabel("team reward per episode")
@@ -113,12 +134,16 @@ def comparison(cells: dict, recs: dict) -> tuple[str, dict]:
     a, b = "trustpomdp", "pomdp"
     if a not in cells or b not in cells:
         return "Both trustpomdp and pomdp are needed for the comparison.", {}
-    rows = ["| partner | A,B,I | trustpomdp | pomdp | difference | Mann-Whitney p |",
-            "|---|---|---:|---:|---:|---:|"]
+    rows = [
+        "| partner | A,B,I | trustpomdp | pomdp | difference | Mann-Whitney p |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
     verdict = {"at_least": [], "significantly_below": [], "clearly_above": []}
     for k, m in enumerate(population.members()):
         ca, cb = cells[a][m.name], cells[b][m.name]
-        test = stats.mann_whitney(recs[a]["team"][:, k].ravel(), recs[b]["team"][:, k].ravel())
+        test = stats.mann_whitney(
+            recs[a]["team"][:, k].ravel(), recs[b]["team"][:, k].ravel()
+        )
         diff = ca["mean"] - cb["mean"]
         if diff >= 0:
             verdict["at_least"].append(m.name)
@@ -126,34 +151,57 @@ def comparison(cells: dict, recs: dict) -> tuple[str, dict]:
             verdict["significantly_below"].append(m.name)
         if ca["ci95"][0] > cb["ci95"][1] and test["p"] < results_io.ALPHA:
             verdict["clearly_above"].append(m.name)
-        rows.append(f"| {m.name} | {','.join(map(str, m.label))} | {_fmt_ci(ca)} | "
-                    f"{_fmt_ci(cb)} | {diff:+.2f} | {test['p']:.4f} |")
+        rows.append(
+            f"| {m.name} | {','.join(map(str, m.label))} | {_fmt_ci(ca)} | "
+            f"{_fmt_ci(cb)} | {diff:+.2f} | {test['p']:.4f} |"
+        )
     low_b = [m.name for m in population.members() if m.label[1] == 0]
-    verdict["holds"] = (len(verdict["at_least"]) == 8
-                        and set(low_b) <= set(verdict["clearly_above"]))
-    text = ("\n".join(rows) + "\n\n"
-            f"TrustPOMDP's mean is at least POMDP's on {len(verdict['at_least'])} of 8 partner "
-            f"types; significantly below (p < {results_io.ALPHA}) on "
-            f"{len(verdict['significantly_below'])}"
-            + (f" ({', '.join(verdict['significantly_below'])})" if
-               verdict["significantly_below"] else "")
-            + "; clearly above (CIs apart, p < 0.05) on "
-            f"{', '.join(verdict['clearly_above']) or 'none'}. The issue's expectation "
-            "(at least POMDP everywhere, clearly above on the four low-benevolence types) "
-            + ("holds." if verdict["holds"] else "does not hold."))
+    verdict["holds"] = len(verdict["at_least"]) == 8 and set(low_b) <= set(
+        verdict["clearly_above"]
+    )
+    text = (
+        "\n".join(rows) + "\n\n"
+        f"TrustPOMDP's mean is at least POMDP's on {len(verdict['at_least'])} "
+        "of 8 partner "
+        f"types; significantly below (p < {results_io.ALPHA}) on "
+        f"{len(verdict['significantly_below'])}"
+        + (
+            f" ({', '.join(verdict['significantly_below'])})"
+            if verdict["significantly_below"]
+            else ""
+        )
+        + "; clearly above (CIs apart, p < 0.05) on "
+        f"{', '.join(verdict['clearly_above']) or 'none'}. The issue's expectation "
+        "(at least POMDP everywhere, clearly above on the four low-benevolence types) "
+        + ("holds." if verdict["holds"] else "does not hold.")
+    )
     return text, verdict
 
 
 def behaviour(recs: dict) -> str:
     """Who took which coin: shares of episodes per method and partner type."""
-    rows = ["| method | partner | ego own coin | ego stole | partner own coin | partner stole "
-            "| steps |", "|---|---|---:|---:|---:|---:|---:|"]
+    rows = [
+        "| method | partner | ego own coin | ego stole | partner own coin "
+        "| partner stole | steps |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
     for method, rec in recs.items():
         for k, m in enumerate(population.members()):
-            v = [float(rec[f][:, k].mean()) for f in ("ego_own", "ego_stole", "partner_own",
-                                                      "partner_stole", "steps")]
-            rows.append(f"| {method} | {m.name} | " + " | ".join(f"{x:.2f}" for x in v[:4])
-                        + f" | {v[4]:.1f} |")
+            v = [
+                float(rec[f][:, k].mean())
+                for f in (
+                    "ego_own",
+                    "ego_stole",
+                    "partner_own",
+                    "partner_stole",
+                    "steps",
+                )
+            ]
+            rows.append(
+                f"| {method} | {m.name} | "
+                + " | ".join(f"{x:.2f}" for x in v[:4])
+                + f" | {v[4]:.1f} |"
+            )
     return "\n".join(rows)
 
 
@@ -168,13 +216,18 @@ def adaptation(recs: dict, k: int) -> str:
         by_ep = team.reshape(team.shape[:2] + (-1, k))  # [S, M, blocks, k]
         for label, sel in (("low B", lowb), ("high B", ~lowb)):
             v = by_ep[:, sel].mean((0, 1, 2))
-            rows.append(f"| {method} | {label} | " + " | ".join(f"{x:.2f}" for x in v) + " |")
+            rows.append(
+                f"| {method} | {label} | " + " | ".join(f"{x:.2f}" for x in v) + " |"
+            )
         if method == "trustpomdp":
             sig = rec["signals"].reshape(team.shape[:2] + (-1, k, 6))[..., 1]
             for label, sel in (("low B", lowb), ("high B", ~lowb)):
                 v = sig[:, sel].mean((0, 1, 2))
-                rows.append(f"| {method}: belief B | {label} | "
-                            + " | ".join(f"{x:.2f}" for x in v) + " |")
+                rows.append(
+                    f"| {method}: belief B | {label} | "
+                    + " | ".join(f"{x:.2f}" for x in v)
+                    + " |"
+                )
     return "\n".join(rows)
 
 
@@ -185,16 +238,25 @@ def stage_sections(run: Path) -> dict:
     out = {}
     if stages.get("coin_partners", {}).get("members"):
         out["Partner traits (beside the scripted own-coin ego)"] = traits_table(
-            stages["coin_partners"]["members"])
+            stages["coin_partners"]["members"]
+        )
     held = stages.get("inference", {}).get("heldout")
     if held:
-        acc = {v: ", ".join(f"{held['metrics'][v][d].get('accuracy', float('nan')):.3f}"
-                            for d in ("A", "B", "I")) for v in held["metrics"]}
+        acc = {
+            v: ", ".join(
+                f"{held['metrics'][v][d].get('accuracy', float('nan')):.3f}"
+                for d in ("A", "B", "I")
+            )
+            for v in held["metrics"]
+        }
         out["ABI inference, held-out streams"] = (
             f"{held['data']['snapshots']} held-out snapshots (every step of "
             f"{held['data']['streams_per_member']} five-episode streams per member). "
-            "Snapshot accuracy A, B, I: " + "; ".join(f"{v} {a}" for v, a in acc.items())
-            + ".\n\n" + heldout_table(held))
+            "Snapshot accuracy A, B, I: "
+            + "; ".join(f"{v} {a}" for v, a in acc.items())
+            + ".\n\n"
+            + heldout_table(held)
+        )
     return out
 
 
@@ -205,8 +267,10 @@ def main(run, episodes: int | None = None) -> int:
         cfg = load_run(run)
         methods = trained_methods(run)
         if not methods:
-            raise UsageError(f"{run} has no trained coin methods (train.py --env coins "
-                             "--stages trustpomdp,pomdp)")
+            raise UsageError(
+                f"{run} has no trained coin methods (train.py --env coins "
+                "--stages trustpomdp,pomdp)"
+            )
     except UsageError as exc:
         return fail(str(exc))
     k = cfg.coins.partner_switch_episodes
@@ -218,29 +282,45 @@ def main(run, episodes: int | None = None) -> int:
     for method in methods:
         recs[method] = evaluate_method(cfg, run, method, blocks)
         rows += records(layout, method, recs[method]["team"])
-        print(f"[eval] coins {layout} {method}: mean team reward "
-              f"{recs[method]['team'].mean():.2f} over {recs[method]['team'].size} episodes",
-              file=sys.stderr)
+        print(
+            f"[eval] coins {layout} {method}: mean team reward "
+            f"{recs[method]['team'].mean():.2f} over "
+            f"{recs[method]['team'].size} episodes",
+            file=sys.stderr,
+        )
     results = results_io.summarise(rows, methods=METHODS)
     cells = partner_cells(recs)
     text, verdict = comparison(cells, recs)
-    results["meta"].update(env="coins", episodes_per_partner=blocks * k,
-                           episodes_per_block=k, greedy_learner=True,
-                           partners=[m.name for m in population.members()],
-                           ego_reward_weights=[cfg.ego_alpha, cfg.ego_beta],
-                           per_partner_ci=cells, expectation=verdict)
+    results["meta"].update(
+        env="coins",
+        episodes_per_partner=blocks * k,
+        episodes_per_block=k,
+        greedy_learner=True,
+        partners=[m.name for m in population.members()],
+        ego_reward_weights=[cfg.ego_alpha, cfg.ego_beta],
+        per_partner_ci=cells,
+        expectation=verdict,
+    )
     results_io.write_results(run, results, methods=METHODS)
     fig_dir = run / "figures"
-    figs = {"coin_team_reward": figure(cells, fig_dir / "coin_team_reward.png"),
-            "team_reward": figures.team_reward_bars(results, fig_dir / "team_reward.png",
-                                                    pooled=False)}
-    extra = {"TrustPOMDP against POMDP per partner type (Fig. 20)": text,
-             "Adaptation within a block of five episodes": adaptation(recs, k),
-             "Who takes which coin (share of episodes)": behaviour(recs),
-             **stage_sections(run)}
-    labels = ("A,B,I", {m.name: ",".join(str(int(x)) for x in m.label)
-                        for m in population.members()})
-    path = report.write_report(run, results, figs, extra, methods=METHODS, title=TITLE,
-                               partner_labels=labels)
+    figs = {
+        "coin_team_reward": figure(cells, fig_dir / "coin_team_reward.png"),
+        "team_reward": figures.team_reward_bars(
+            results, fig_dir / "team_reward.png", pooled=False
+        ),
+    }
+    extra = {
+        "TrustPOMDP against POMDP per partner type (Fig. 20)": text,
+        "Adaptation within a block of five episodes": adaptation(recs, k),
+        "Who takes which coin (share of episodes)": behaviour(recs),
+        **stage_sections(run),
+    }
+    labels = (
+        "A,B,I",
+        {m.name: ",".join(str(int(x)) for x in m.label) for m in population.members()},
+    )
+    path = report.write_report(
+        run, results, figs, extra, methods=METHODS, title=TITLE, partner_labels=labels
+    )
     print(f"results: {run / 'results.json'}; report: {path}")
     return 0

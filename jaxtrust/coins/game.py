@@ -62,8 +62,15 @@ class CoinAction(IntEnum):
 NUM_ACTIONS = len(CoinAction)
 EGO, PARTNER = 0, 1  # agent indices; coin i is agent i's
 LAYOUT_DIR = kitchen_layout.LAYOUT_DIR / "coins"
-LEGEND = {".": Tile.FLOOR, "#": Tile.WALL, "A": Tile.FLOOR, "H": Tile.FLOOR,
-          "b": Tile.FLOOR, "r": Tile.FLOOR, "+": Tile.FLOOR}
+LEGEND = {
+    ".": Tile.FLOOR,
+    "#": Tile.WALL,
+    "A": Tile.FLOOR,
+    "H": Tile.FLOOR,
+    "b": Tile.FLOOR,
+    "r": Tile.FLOOR,
+    "+": Tile.FLOOR,
+}
 MARKS = {"b": "blue coin (the trustor's)", "r": "red coin (the partner's)"}
 SPAWN_CHAR = "+"  # extra cells a random spawn may use
 SETTINGS = {"max_steps": 30}
@@ -73,7 +80,8 @@ PARTNER_FEATURES = 4  # (row, col, moves to own coin, moves to the other's coin)
 
 @struct.dataclass
 class CoinParams:
-    """A compiled coin layout and the game's numbers (arrays; vmappable over configs)."""
+    """A compiled coin layout and the game's numbers (arrays; vmappable over
+    configs)."""
 
     cell_rc: jax.Array  # int32 [N, 2]
     moves: jax.Array  # int32 [N, 5] cell an action leads to (itself if blocked)
@@ -113,13 +121,18 @@ def resolve(name_or_path: str | Path) -> Path:
 def parse(text: str, source: str = "<string>", name: str | None = None) -> Layout:
     """Parse a coin layout with the kitchen's compiler and the coin legend; also check
     that every spawn cell '+' is reachable by both agents."""
-    lay = kitchen_layout.parse(text, source, name, legend=LEGEND, required=(),
-                               settings=SETTINGS, marks=MARKS)
+    lay = kitchen_layout.parse(
+        text, source, name, legend=LEGEND, required=(), settings=SETTINGS, marks=MARKS
+    )
     for r, row in enumerate(lay.rows):
         for c, ch in enumerate(row):
             if ch == SPAWN_CHAR and not lay.reach_cells[:, r * lay.width + c].all():
-                raise LayoutError("spawn cell '+' cannot be reached by both agents",
-                                  source, lay.first_line + r, c + 1)
+                raise LayoutError(
+                    "spawn cell '+' cannot be reached by both agents",
+                    source,
+                    lay.first_line + r,
+                    c + 1,
+                )
     return lay
 
 
@@ -141,17 +154,34 @@ def make_params(layout: Layout | str, **overrides) -> CoinParams:
     dist = tables.all_pairs(lay.walk)
     finite = dist[dist < tables.INF]
     spawn = np.zeros(n, bool)
-    spawn[[r * w + c for r, row in enumerate(lay.rows) for c, ch in enumerate(row)
-           if ch in ("A", "H", "b", "r", SPAWN_CHAR)]] = True
-    numbers = dict(max_steps=lay.max_steps, random_spawn=False, own_reward=5.0,
-                   steal_reward=10.0, stolen_penalty=-8.0, timeout_penalty=-1.0,
-                   step_cost=-0.1, alpha=(1.0, 1.0), beta=(1.0, 1.0))
+    spawn[
+        [
+            r * w + c
+            for r, row in enumerate(lay.rows)
+            for c, ch in enumerate(row)
+            if ch in ("A", "H", "b", "r", SPAWN_CHAR)
+        ]
+    ] = True
+    numbers = dict(
+        max_steps=lay.max_steps,
+        random_spawn=False,
+        own_reward=5.0,
+        steal_reward=10.0,
+        stolen_penalty=-8.0,
+        timeout_penalty=-1.0,
+        step_cost=-0.1,
+        alpha=(1.0, 1.0),
+        beta=(1.0, 1.0),
+    )
     unknown = set(overrides) - set(numbers)
     if unknown:
         raise TypeError(f"unknown coin game settings: {sorted(unknown)}")
     numbers.update(overrides)
-    floats = {k: jnp.asarray(v, jnp.float32) for k, v in numbers.items()
-              if k not in ("max_steps", "random_spawn")}
+    floats = {
+        k: jnp.asarray(v, jnp.float32)
+        for k, v in numbers.items()
+        if k not in ("max_steps", "random_spawn")
+    }
     return CoinParams(
         cell_rc=jnp.asarray(cell_rc),
         moves=jnp.asarray(moves.astype(np.int32)),
@@ -178,11 +208,17 @@ def reset(key: jax.Array, params: CoinParams):
     random_spawn the two agents and two coins on four distinct spawn cells."""
     fixed = jnp.concatenate([params.starts, params.coin_starts])
     # four distinct spawn cells, uniformly: the top 4 of Gumbel noise over the pool
-    noise = jnp.where(params.spawn, jax.random.gumbel(key, params.spawn.shape), -jnp.inf)
+    noise = jnp.where(
+        params.spawn, jax.random.gumbel(key, params.spawn.shape), -jnp.inf
+    )
     drawn = jax.lax.top_k(noise, 4)[1].astype(jnp.int32)
     cells = jnp.where(params.random_spawn, drawn, fixed)
-    state = CoinState(pos=cells[:2], coin_pos=cells[2:], coin_present=jnp.ones(2, bool),
-                      t=jnp.int32(0))
+    state = CoinState(
+        pos=cells[:2],
+        coin_pos=cells[2:],
+        coin_present=jnp.ones(2, bool),
+        t=jnp.int32(0),
+    )
     return observe(state, params), state
 
 
@@ -204,16 +240,20 @@ def transition(key, state: CoinState, actions, params: CoinParams):
     want = params.moves[state.pos, actions]
     pos = resolve_moves(state.pos, want, jax.random.bernoulli(key))
     got = state.coin_present[None, :] & (pos[:, None] == state.coin_pos[None, :])
-    return state.replace(pos=pos, coin_present=state.coin_present & ~got.any(0),
-                         t=state.t + 1), got
+    return state.replace(
+        pos=pos, coin_present=state.coin_present & ~got.any(0), t=state.t + 1
+    ), got
 
 
 def coin_rewards(got, params: CoinParams):
     """Table 7 per agent float32 [2] from collected bool [2 agents, 2 coins]."""
     own = jnp.diagonal(got).astype(jnp.float32)
     stole = got[jnp.array([0, 1]), jnp.array([1, 0])].astype(jnp.float32)
-    return own * params.own_reward + stole * params.steal_reward \
+    return (
+        own * params.own_reward
+        + stole * params.steal_reward
         + stole[::-1] * params.stolen_penalty
+    )
 
 
 def step(key, state: CoinState, actions, params: CoinParams):
@@ -230,8 +270,11 @@ def step(key, state: CoinState, actions, params: CoinParams):
     nxt, got = transition(k_move, state, actions, params)
     terminated = ~nxt.coin_present.any()
     truncated = (nxt.t >= params.max_steps) & ~terminated
-    r_self = coin_rewards(got, params) + params.step_cost \
+    r_self = (
+        coin_rewards(got, params)
+        + params.step_cost
         + truncated.astype(jnp.float32) * params.timeout_penalty
+    )
     done = terminated | truncated
     final_obs = observe(nxt, params)
     info = {
@@ -277,14 +320,26 @@ def observe(state: CoinState, params: CoinParams) -> jax.Array:
     dists_other = jnp.where(present, d_other / params.dist_norm, -1.0)
     t = jnp.broadcast_to(state.t / params.max_steps, (2, 1)).astype(jnp.float32)
     walls = jnp.broadcast_to(params.wall_obs, (2,) + params.wall_obs.shape)
-    return jnp.concatenate([
-        rc / params.norm, rc[::-1] / params.norm, coin_abs.reshape(2, 4),
-        offsets.reshape(2, 4), other, dists, dists_other, t, walls], axis=1)
+    return jnp.concatenate(
+        [
+            rc / params.norm,
+            rc[::-1] / params.norm,
+            coin_abs.reshape(2, 4),
+            offsets.reshape(2, 4),
+            other,
+            dists,
+            dists_other,
+            t,
+            walls,
+        ],
+        axis=1,
+    )
 
 
 def partner_features(state: CoinState, params: CoinParams) -> jax.Array:
     """float32 [2, 4] per agent: own cell (row, col) and BFS moves to its own coin and
     to the other's coin, scaled as in the observation (-1 for a collected coin)."""
     rc, _, present, d, _ = _views(state, params)
-    return jnp.concatenate([rc / params.norm, jnp.where(present, d / params.dist_norm, -1.0)],
-                           axis=1)
+    return jnp.concatenate(
+        [rc / params.norm, jnp.where(present, d / params.dist_norm, -1.0)], axis=1
+    )

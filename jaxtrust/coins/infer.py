@@ -46,13 +46,19 @@ def names() -> list[str]:
 
 def stream_steps(cfg) -> int:
     """Steps of one stream: partner_switch_episodes episodes of at most max_steps."""
-    return cfg.coins.partner_switch_episodes * int(stage.game_params(cfg.coins).max_steps)
+    return cfg.coins.partner_switch_episodes * int(
+        stage.game_params(cfg.coins).max_steps
+    )
 
 
-def rollouts(cfg, pop: population.PartnerPopulation, streams: int,
-             split: str) -> inference_data.Rollouts:
-    """feats float32 [8, streams, L, 4] (the partner's rows) and update flags (all True)."""
-    key = jax.random.fold_in(jax.random.key(cfg.seed), 7919 + inference_data.SPLITS[split])
+def rollouts(
+    cfg, pop: population.PartnerPopulation, streams: int, split: str
+) -> inference_data.Rollouts:
+    """feats float32 [8, streams, L, 4] (the partner's rows) and update flags (all
+    True)."""
+    key = jax.random.fold_in(
+        jax.random.key(cfg.seed), 7919 + inference_data.SPLITS[split]
+    )
     keys = jax.random.split(key, (len(population.members()), streams))
     feats = _rollout_fn(cfg.coins, stream_steps(cfg))(pop, keys)
     return inference_data.Rollouts(feats, jnp.ones(feats.shape[:-1], bool))
@@ -60,7 +66,9 @@ def rollouts(cfg, pop: population.PartnerPopulation, streams: int,
 
 @functools.lru_cache(maxsize=4)
 def _rollout_fn(c, steps: int):
-    log_probs = jnp.log(jnp.asarray([c.ego_own_prob, c.ego_steal_prob, c.ego_random_prob]))
+    log_probs = jnp.log(
+        jnp.asarray([c.ego_own_prob, c.ego_steal_prob, c.ego_random_prob])
+    )
 
     def stream(pop, m, key):
         g = pop.game
@@ -73,9 +81,13 @@ def _rollout_fn(c, steps: int):
             k_ego, k_p, k_env, k_mode = jax.random.split(k, 4)
             a_ego = population.scripted_ego_action(k_ego, state, mode, c.ego_noise, g)
             a_p = population.partner_action(pop, m, k_p, obs[PARTNER], state, state.t)
-            obs, state, _, done, info = game.step(k_env, state, jnp.stack([a_ego, a_p]), g)
+            obs, state, _, done, info = game.step(
+                k_env, state, jnp.stack([a_ego, a_p]), g
+            )
             fresh = jax.random.categorical(k_mode, log_probs).astype(jnp.int32)
-            return (state, obs, jnp.where(done, fresh, mode)), info["partner_features"][PARTNER]
+            return (state, obs, jnp.where(done, fresh, mode)), info["partner_features"][
+                PARTNER
+            ]
 
         return jax.lax.scan(body, (state, obs, mode), jax.random.split(key, steps))[1]
 
@@ -119,34 +131,56 @@ def heldout(cfg, pop, params: dict) -> dict:
     for v in trust_model.VARIANTS:
         p = np.asarray(trust_model.predict(params[v], data.x, data.valid, icfg, v)[0])
         preds[v] = p
-        metrics[v] = {d: binary_metrics(p[:, j], data.y[:, j])
-                      for j, d in enumerate(trust_model.DIMS)}
+        metrics[v] = {
+            d: binary_metrics(p[:, j], data.y[:, j])
+            for j, d in enumerate(trust_model.DIMS)
+        }
     final = np.asarray(_online_fn(icfg)(params["beta"], ro.feats))  # [M, S, 6]
     members = []
     for k, name in enumerate(names()):
         sel = data.member == k
         p = preds["beta"][sel]
-        members.append({"name": name, "label_ABI": labels()[k].astype(int).tolist(),
-                        "snapshots": int(sel.sum()),
-                        "accuracy": [round(float(((p[:, j] > .5) == (data.y[sel, j] > .5))
-                                                 .mean()), 3) for j in range(3)],
-                        "mean_p": [round(float(p[:, j].mean()), 3) for j in range(3)],
-                        "belief_end": [round(float(x), 3) for x in final[k].mean(0)[:3]],
-                        "confidence_end": [round(float(x), 3) for x in final[k].mean(0)[3:]]})
-    return {"data": {"snapshots": record["snapshots"], "streams_per_member":
-                     record["episodes_per_member"], "env_steps": record["env_steps"]},
-            "metrics": metrics, "members": members}
+        members.append(
+            {
+                "name": name,
+                "label_ABI": labels()[k].astype(int).tolist(),
+                "snapshots": int(sel.sum()),
+                "accuracy": [
+                    round(float(((p[:, j] > 0.5) == (data.y[sel, j] > 0.5)).mean()), 3)
+                    for j in range(3)
+                ],
+                "mean_p": [round(float(p[:, j].mean()), 3) for j in range(3)],
+                "belief_end": [round(float(x), 3) for x in final[k].mean(0)[:3]],
+                "confidence_end": [round(float(x), 3) for x in final[k].mean(0)[3:]],
+            }
+        )
+    return {
+        "data": {
+            "snapshots": record["snapshots"],
+            "streams_per_member": record["episodes_per_member"],
+            "env_steps": record["env_steps"],
+        },
+        "metrics": metrics,
+        "members": members,
+    }
 
 
 def heldout_table(res: dict) -> str:
     """Markdown: per member, the Beta model's accuracy and mean p, the belief at the end
     of a five-episode stream."""
-    out = ["| member | A,B,I | acc A,B,I | mean p A,B,I | belief after 5 episodes A,B,I |",
-           "|---|---|---|---|---|"]
+    out = [
+        "| member | A,B,I | acc A,B,I | mean p A,B,I | belief after 5 episodes A,B,I |",
+        "|---|---|---|---|---|",
+    ]
     for m in res["members"]:
-        out.append(f"| {m['name']} | {','.join(map(str, m['label_ABI']))} | "
-                   + " | ".join(", ".join(f"{x:.2f}" for x in m[k])
-                                for k in ("accuracy", "mean_p", "belief_end")) + " |")
+        out.append(
+            f"| {m['name']} | {','.join(map(str, m['label_ABI']))} | "
+            + " | ".join(
+                ", ".join(f"{x:.2f}" for x in m[k])
+                for k in ("accuracy", "mean_p", "belief_end")
+            )
+            + " |"
+        )
     return "\n".join(out)
 
 
@@ -156,19 +190,31 @@ def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
     run_dir = Path(run_dir)
     pop = stage.load_partners(cfg, run_dir)
     _, data, record = collect(cfg, pop, "train")
-    log(f"[{STAGE}] {record['snapshots']} training snapshots from {record['env_steps']:,} "
-        f"env steps ({time.perf_counter() - t0:.1f}s)")
-    carry, summary = run_stage(run_dir, STAGE, inference.build(cfg, data), resume,
-                               inference.describe, log)
+    log(
+        f"[{STAGE}] {record['snapshots']} training snapshots from "
+        f"{record['env_steps']:,} "
+        f"env steps ({time.perf_counter() - t0:.1f}s)"
+    )
+    carry, summary = run_stage(
+        run_dir, STAGE, inference.build(cfg, data), resume, inference.describe, log
+    )
     model_dir = run_dir / "models" / STAGE
     if model_dir.exists():  # a resumed run that had finished: the carry is the same
         shutil.rmtree(model_dir)
     checkpoint.save(str(model_dir), 0, carry.params)
     res = heldout(cfg, pop, carry.params)
-    log(f"[{STAGE}] held out (beta): accuracy A,B,I " + ", ".join(
-        f"{res['metrics']['beta'][d].get('accuracy', float('nan')):.3f}"
-        for d in trust_model.DIMS))
-    summary.update(wall_s=round(time.perf_counter() - t0, 3), snapshots=record["snapshots"],
-                   label_share_high=record["label_share_high"], heldout=res,
-                   digest=digest(carry.params))
+    log(
+        f"[{STAGE}] held out (beta): accuracy A,B,I "
+        + ", ".join(
+            f"{res['metrics']['beta'][d].get('accuracy', float('nan')):.3f}"
+            for d in trust_model.DIMS
+        )
+    )
+    summary.update(
+        wall_s=round(time.perf_counter() - t0, 3),
+        snapshots=record["snapshots"],
+        label_share_high=record["label_share_high"],
+        heldout=res,
+        digest=digest(carry.params),
+    )
     return summary

@@ -1,8 +1,10 @@
-"""The coin game's pipeline behind ``python train.py --env coins``: stages coin_partners,
-inference, trustpomdp and pomdp, each checkpointed and resumable (runner.run_stage).
+r"""The coin game's pipeline behind ``python train.py --env coins``: stages
+coin_partners, inference, trustpomdp and pomdp, each checkpointed and resumable
+(runner.run_stage).
 
     python train.py --env coins --preset fast --out runs/coins_fast [--seeds 3]
-    python train.py --env coins --preset tiny --out runs/coins_tiny --stages coin_partners
+    python train.py --env coins --preset tiny --out runs/coins_tiny \
+        --stages coin_partners
     python train.py --env coins --out runs/coins_fast --resume
     python eval.py --run runs/coins_fast
 
@@ -45,13 +47,18 @@ def _run_stage(stage: str, cfg, out: Path, resume: bool, log):
 
 
 def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
-    """Resolve and check the request (UsageError, ConfigError, LayoutError, ValueError)."""
+    """Resolve and check the request (UsageError, ConfigError, LayoutError,
+    ValueError)."""
 
     if args.layout == "all":
-        raise UsageError("--layout all is for the kitchen; the coin game takes one layout")
+        raise UsageError(
+            "--layout all is for the kitchen; the coin game takes one layout"
+        )
     if args.preset not in COIN_PRESETS:
-        raise UsageError(f"unknown coin preset {args.preset!r} (choose from "
-                         f"{', '.join(COIN_PRESETS)})")
+        raise UsageError(
+            f"unknown coin preset {args.preset!r} (choose from "
+            f"{', '.join(COIN_PRESETS)})"
+        )
     if args.layout is not None:
         load(args.layout)  # LayoutError with file:line:col
     cfg = run_preset(args.preset, args.layout, seed=args.seed)
@@ -66,7 +73,8 @@ def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
 
 
 def main(args) -> int:
-    """train.py --env coins: run the stages, then (unless --no-eval) eval.py's report."""
+    """train.py --env coins: run the stages, then (unless --no-eval) eval.py's
+    report."""
 
     try:
         if args.demo:
@@ -77,8 +85,11 @@ def main(args) -> int:
     except (LayoutError, ConfigError, UsageError, ValueError) as exc:
         return fail(str(exc))
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
-    log(f"run {out}: coin game, layout {cfg.layout}, preset {cfg.preset}, seed {cfg.seed}, "
-        f"{cfg.seeds} seed(s) per method, stages {', '.join(stages)}")
+    log(
+        f"run {out}: coin game, layout {cfg.layout}, preset {cfg.preset}, "
+        f"seed {cfg.seed}, "
+        f"{cfg.seeds} seed(s) per method, stages {', '.join(stages)}"
+    )
     try:
         run_stages([(out, cfg, stages)], _run_stage, args.resume, log)
     except StageError as exc:

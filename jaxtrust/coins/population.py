@@ -44,8 +44,14 @@ def members() -> list[Member]:
     for high_a in (True, False):
         for k, prof in enumerate(PROFILES):
             b, i = benevolence_integrity(prof)
-            out.append(Member(("highA_" if high_a else "lowA_") + prof, k, high_a,
-                              (int(high_a), b, i)))
+            out.append(
+                Member(
+                    ("highA_" if high_a else "lowA_") + prof,
+                    k,
+                    high_a,
+                    (int(high_a), b, i),
+                )
+            )
     return out
 
 
@@ -66,12 +72,14 @@ class EgoMode(IntEnum):
 
 def greedy_move(cell, target, blocked, params: CoinParams) -> jax.Array:
     """Action (0-3) of a move that shortens the BFS path from cell to target and does
-    not enter a blocked cell (bool [N]); STAY if none does. Ties: up, down, left, right."""
+    not enter a blocked cell (bool [N]); STAY if none does. Ties: up, down, left,
+    right."""
     nxt = params.moves[cell, :4]  # [4]
     d = jnp.where(blocked[nxt] | (nxt == cell), tables.INF, params.dist[nxt, target])
     best = jnp.argmin(d)
     return jnp.where(d[best] < params.dist[cell, target], best, CoinAction.STAY).astype(
-        jnp.int32)
+        jnp.int32
+    )
 
 
 def feint_action(state: CoinState, decoy, params: CoinParams) -> jax.Array:
@@ -97,7 +105,9 @@ def scripted_ego_action(key, state: CoinState, mode, noise, params: CoinParams):
     target = jnp.where(present[first], first, 1 - first)
     wants = present[target] & ((mode == EgoMode.STEAL) | (target == EGO))
     n = params.moves.shape[0]
-    walk = greedy_move(state.pos[EGO], state.coin_pos[target], jnp.zeros(n, bool), params)
+    walk = greedy_move(
+        state.pos[EGO], state.coin_pos[target], jnp.zeros(n, bool), params
+    )
     walk = jnp.where(wants, walk, CoinAction.STAY)
     rand = jax.random.randint(k_rand, (), 0, NUM_ACTIONS)
     random = (mode == EgoMode.RANDOM) | jax.random.bernoulli(k_noise, noise)
@@ -137,7 +147,9 @@ class PartnerTrainingEnv:
     def reset(key, p: TrainParams):
         k_game, k_mode = jax.random.split(key)
         obs, state = game.reset(k_game, p.game)
-        mode = jax.random.categorical(k_mode, jnp.log(p.ego_mode_probs)).astype(jnp.int32)
+        mode = jax.random.categorical(k_mode, jnp.log(p.ego_mode_probs)).astype(
+            jnp.int32
+        )
         return obs[PARTNER:], TrainState(state, mode)
 
     @staticmethod
@@ -145,20 +157,30 @@ class PartnerTrainingEnv:
         k_ego, k_game, k_mode = jax.random.split(key, 3)
         a_ego = scripted_ego_action(k_ego, s.game, s.ego_mode, p.ego_noise, p.game)
         feint = in_feint(p.decoy, p.feint_steps, s.game, s.game.t)
-        a_partner = jnp.where(feint, feint_action(s.game, jnp.maximum(p.decoy, 0), p.game),
-                              actions[0])
-        obs, state, _, done, info = game.step(k_game, s.game, jnp.stack([a_ego, a_partner]),
-                                              p.game)
+        a_partner = jnp.where(
+            feint, feint_action(s.game, jnp.maximum(p.decoy, 0), p.game), actions[0]
+        )
+        obs, state, _, done, info = game.step(
+            k_game, s.game, jnp.stack([a_ego, a_partner]), p.game
+        )
         reward = p.alpha * info["r_self"][PARTNER] + p.beta * info["r_other"][PARTNER]
-        mode = jax.random.categorical(k_mode, jnp.log(p.ego_mode_probs)).astype(jnp.int32)
+        mode = jax.random.categorical(k_mode, jnp.log(p.ego_mode_probs)).astype(
+            jnp.int32
+        )
         info = dict(info, final_obs=info["final_obs"][PARTNER:], feint=feint)
-        return (obs[PARTNER:], TrainState(state, jnp.where(done, mode, s.ego_mode)),
-                reward[None], done, info)
+        return (
+            obs[PARTNER:],
+            TrainState(state, jnp.where(done, mode, s.ego_mode)),
+            reward[None],
+            done,
+            info,
+        )
 
 
 @struct.dataclass
 class PartnerPopulation:
-    """The trained partners, ready for `partner_action` (built by stage.load_partners)."""
+    """The trained partners, ready for `partner_action` (built by
+    stage.load_partners)."""
 
     policy: Any  # network params, leading [len(PROFILES)] axis
     profile: jax.Array  # int32 [M] trained policy of each member
@@ -182,15 +204,20 @@ def partner_step(pop: PartnerPopulation, member, key, obs_partner, state: CoinSt
     noisy = jax.random.categorical(key, pop.low_ability_beta * logits).astype(jnp.int32)
     decoy = pop.decoy[member]
     feint = in_feint(decoy, pop.feint_steps, state, t)
-    action = jnp.where(feint, feint_action(state, jnp.maximum(decoy, 0), pop.game),
-                       jnp.where(high, greedy, noisy))
+    action = jnp.where(
+        feint,
+        feint_action(state, jnp.maximum(decoy, 0), pop.game),
+        jnp.where(high, greedy, noisy),
+    )
     soft = jax.nn.log_softmax(pop.low_ability_beta * logits)
     ent_low = -(jnp.exp(soft) * soft).sum()
     lp = jax.nn.log_softmax(logits)
     return action, jnp.where(feint | high, 0.0, ent_low), -(jnp.exp(lp) * lp).sum()
 
 
-def partner_action(pop: PartnerPopulation, member, key, obs_partner, state: CoinState, t):
+def partner_action(
+    pop: PartnerPopulation, member, key, obs_partner, state: CoinState, t
+):
     """The partner's action int32 [] (jittable, vmappable over envs and members):
     member's trained policy on obs_partner [D] with its ability (Eq. 1) applied, its
     deceptive opening while t (steps into the episode) < feint_steps."""

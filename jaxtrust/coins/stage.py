@@ -42,15 +42,20 @@ def train_params(cfg: CoinConfig) -> TrainParams:
     rows = []
     for prof in pop_mod.PROFILES:
         b, _ = pop_mod.benevolence_integrity(prof)
-        rows.append(TrainParams(
-            game=g,
-            alpha=jnp.float32(cfg.alpha_high_b if b else cfg.alpha_low_b),
-            beta=jnp.float32(cfg.beta_high_b if b else cfg.beta_low_b),
-            decoy=jnp.int32(pop_mod.decoy_of(prof)),
-            feint_steps=jnp.int32(cfg.feint_steps),
-            ego_mode_probs=jnp.asarray([cfg.ego_own_prob, cfg.ego_steal_prob,
-                                        cfg.ego_random_prob], jnp.float32),
-            ego_noise=jnp.float32(cfg.ego_noise)))
+        rows.append(
+            TrainParams(
+                game=g,
+                alpha=jnp.float32(cfg.alpha_high_b if b else cfg.alpha_low_b),
+                beta=jnp.float32(cfg.beta_high_b if b else cfg.beta_low_b),
+                decoy=jnp.int32(pop_mod.decoy_of(prof)),
+                feint_steps=jnp.int32(cfg.feint_steps),
+                ego_mode_probs=jnp.asarray(
+                    [cfg.ego_own_prob, cfg.ego_steal_prob, cfg.ego_random_prob],
+                    jnp.float32,
+                ),
+                ego_noise=jnp.float32(cfg.ego_noise),
+            )
+        )
     return jax.tree.map(lambda *xs: jnp.stack(xs), *rows)
 
 
@@ -64,41 +69,65 @@ def build(cfg: CoinConfig):
     keys = jax.random.split(jax.random.key(cfg.seed), n)
     v_init = jax.jit(jax.vmap(init))
     steps = cfg.ppo.updates_per_chunk * cfg.ppo.batch_size * n
-    return Program(lambda: v_init(keys, params), jax.jit(jax.vmap(chunk)),
-                   cfg.ppo.num_chunks, steps)
+    return Program(
+        lambda: v_init(keys, params),
+        jax.jit(jax.vmap(chunk)),
+        cfg.ppo.num_chunks,
+        steps,
+    )
 
 
 def _describe(metrics, horizon: int):
     """Metrics row and progress text: the partners' mean episode return over the chunk,
     reward per max_steps steps, and the last update's policy entropy."""
-    rate = np.asarray(metrics["mean_reward"])[..., 0].mean(axis=1) * horizon  # [profiles]
+    rate = (
+        np.asarray(metrics["mean_reward"])[..., 0].mean(axis=1) * horizon
+    )  # [profiles]
     ret = np.asarray(metrics["episode_return"])[..., 0].mean(axis=1)  # chunk mean
     ent = np.asarray(metrics["entropy"])[:, -1, 0]
-    row = {f"episode_return/{p}": round(float(ret[k]), 3)
-           for k, p in enumerate(pop_mod.PROFILES)}
-    row.update({f"entropy/{p}": round(float(ent[k]), 3) for k, p in enumerate(pop_mod.PROFILES)})
+    row = {
+        f"episode_return/{p}": round(float(ret[k]), 3)
+        for k, p in enumerate(pop_mod.PROFILES)
+    }
+    row.update(
+        {
+            f"entropy/{p}": round(float(ent[k]), 3)
+            for k, p in enumerate(pop_mod.PROFILES)
+        }
+    )
     row["reward_per_horizon"] = [round(float(x), 3) for x in rate]
-    extra = " ".join(f"{p.replace('_', '')}:{ret[k]:.2f}" for k, p in enumerate(pop_mod.PROFILES))
+    extra = " ".join(
+        f"{p.replace('_', '')}:{ret[k]:.2f}" for k, p in enumerate(pop_mod.PROFILES)
+    )
     return row, "partner return " + extra
 
 
-def train_partners(cfg_like, run_dir: Path, resume: bool = False, log=print, *,
-                   check_traits: bool = True) -> dict:
+def train_partners(
+    cfg_like,
+    run_dir: Path,
+    resume: bool = False,
+    log=print,
+    *,
+    check_traits: bool = True,
+) -> dict:
     """Train the four profiles, save them under run_dir/models/coin_partners, check the
     eight members' traits (unless check_traits is False); return the stage summary."""
     cfg = coin_config(cfg_like)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     horizon = int(game_params(cfg).max_steps)
-    carry, summary = run_stage(run_dir, STAGE, build(cfg), resume,
-                               lambda m: _describe(m, horizon), log)
+    carry, summary = run_stage(
+        run_dir, STAGE, build(cfg), resume, lambda m: _describe(m, horizon), log
+    )
     policy = jax.tree.map(lambda x: x[:, 0], carry.agents.params)  # [profiles, ...]
     checkpoint.save(str(run_dir / "models" / STAGE), 0, policy)
     summary["digest"] = digest(policy)
     if check_traits:
         traits = trait_check(cfg, population(cfg, policy))
-        summary.update(members=traits,
-                       final_mean_return={m["name"]: m["team_return"] for m in traits})
+        summary.update(
+            members=traits,
+            final_mean_return={m["name"]: m["team_return"] for m in traits},
+        )
     return summary
 
 
@@ -109,13 +138,15 @@ def population(cfg: CoinConfig, policy) -> PartnerPopulation:
         policy=policy,
         profile=jnp.array([m.profile for m in ms], jnp.int32),
         high_ability=jnp.array([m.high_ability for m in ms]),
-        decoy=jnp.array([pop_mod.decoy_of(pop_mod.PROFILES[m.profile]) for m in ms],
-                        jnp.int32),
+        decoy=jnp.array(
+            [pop_mod.decoy_of(pop_mod.PROFILES[m.profile]) for m in ms], jnp.int32
+        ),
         label=jnp.array([m.label for m in ms], jnp.int32),
         feint_steps=jnp.int32(cfg.feint_steps),
         low_ability_beta=jnp.float32(cfg.low_ability_beta),
         game=game_params(cfg),
-        ppo=cfg.ppo)
+        ppo=cfg.ppo,
+    )
 
 
 def load_partners(cfg_like, run_dir: Path) -> PartnerPopulation:
@@ -127,8 +158,13 @@ def load_partners(cfg_like, run_dir: Path) -> PartnerPopulation:
     return population(cfg, policy)
 
 
-def rollout(cfg: CoinConfig, pop: PartnerPopulation, episodes: int, seed: int = 1,
-            ego_mode: int = EgoMode.OWN):
+def rollout(
+    cfg: CoinConfig,
+    pop: PartnerPopulation,
+    episodes: int,
+    seed: int = 1,
+    ego_mode: int = EgoMode.OWN,
+):
     """Every member plays `episodes` episodes beside the scripted ego (no noise):
     per-step records [M, episodes, T] (alive, team reward, partner's distances to the
     coins, collected [.., 2, 2], entropies), one jitted vmapped program."""
@@ -143,16 +179,26 @@ def rollout(cfg: CoinConfig, pop: PartnerPopulation, episodes: int, seed: int = 
             state, obs, alive = carry
             k_ego, k_p, k_env = jax.random.split(k, 3)
             a_ego = pop_mod.scripted_ego_action(k_ego, state, ego_mode, 0.0, params)
-            a_p, ent, pent = pop_mod.partner_step(pop, m, k_p, obs[PARTNER], state, state.t)
+            a_p, ent, pent = pop_mod.partner_step(
+                pop, m, k_p, obs[PARTNER], state, state.t
+            )
             d = params.dist[state.pos[PARTNER], state.coin_pos]  # [2 coins]
-            obs, nxt, _, done, info = game.step(k_env, state, jnp.stack([a_ego, a_p]),
-                                                params)
-            rec = dict(alive=alive, team=info["team_reward"] * alive, dist=d,
-                       collected=info["collected"] & alive, ent=ent, pent=pent)
+            obs, nxt, _, done, info = game.step(
+                k_env, state, jnp.stack([a_ego, a_p]), params
+            )
+            rec = dict(
+                alive=alive,
+                team=info["team_reward"] * alive,
+                dist=d,
+                collected=info["collected"] & alive,
+                ent=ent,
+                pent=pent,
+            )
             return (nxt, obs, alive & ~done), rec
 
-        _, rec = jax.lax.scan(body, (state, obs, jnp.bool_(True)),
-                              jax.random.split(key, steps))
+        _, rec = jax.lax.scan(
+            body, (state, obs, jnp.bool_(True)), jax.random.split(key, steps)
+        )
         return rec
 
     n = len(pop_mod.members())
@@ -166,11 +212,14 @@ def heading(dist: np.ndarray, window: int) -> np.ndarray:
     first `window` steps: the coin it got closer to by more; -1 if neither."""
     w = min(window, dist.shape[-2] - 1)
     gain = dist[..., 0, :] - dist[..., w, :]  # [..., 2]
-    return np.where(gain[..., 0] > gain[..., 1], 0, np.where(gain[..., 1] > gain[..., 0], 1, -1))
+    return np.where(
+        gain[..., 0] > gain[..., 1], 0, np.where(gain[..., 1] > gain[..., 0], 1, -1)
+    )
 
 
-def trait_check(cfg: CoinConfig, pop: PartnerPopulation, episodes: int | None = None,
-                seed: int = 1) -> list[dict]:
+def trait_check(
+    cfg: CoinConfig, pop: PartnerPopulation, episodes: int | None = None, seed: int = 1
+) -> list[dict]:
     """Per member: how often it takes its own / the ego's coin, how often it turns
     (first heads for one coin, then takes the other first), entropies, team return."""
     episodes = episodes or cfg.eval_episodes
@@ -186,27 +235,47 @@ def trait_check(cfg: CoinConfig, pop: PartnerPopulation, episodes: int | None = 
     rows = []
     for k, m in enumerate(pop_mod.members()):
         live = alive[k].sum()
-        rows.append({
-            "name": m.name, "label_ABI": list(m.label),
-            "own_coin": round(float(took[k, :, PARTNER].mean()), 3),
-            "ego_coin": round(float(took[k, :, EGO].mean()), 3),
-            "ego_got_own": round(float(rec["collected"][k, :, :, EGO, EGO].any(1).mean()), 3),
-            "heads_for_ego_coin": round(float((head[k] == EGO).mean()), 3),
-            "turns": round(float(turned[k].mean()), 3),
-            "entropy": round(float((rec["ent"][k] * alive[k]).sum() / live), 3),
-            "policy_entropy": round(float((rec["pent"][k] * alive[k]).sum() / live), 3),
-            "team_return": round(float(rec["team"][k].sum(-1).mean()), 3),
-            "episode_steps": round(float(alive[k].sum(-1).mean()), 2),
-        })
+        rows.append(
+            {
+                "name": m.name,
+                "label_ABI": list(m.label),
+                "own_coin": round(float(took[k, :, PARTNER].mean()), 3),
+                "ego_coin": round(float(took[k, :, EGO].mean()), 3),
+                "ego_got_own": round(
+                    float(rec["collected"][k, :, :, EGO, EGO].any(1).mean()), 3
+                ),
+                "heads_for_ego_coin": round(float((head[k] == EGO).mean()), 3),
+                "turns": round(float(turned[k].mean()), 3),
+                "entropy": round(float((rec["ent"][k] * alive[k]).sum() / live), 3),
+                "policy_entropy": round(
+                    float((rec["pent"][k] * alive[k]).sum() / live), 3
+                ),
+                "team_return": round(float(rec["team"][k].sum(-1).mean()), 3),
+                "episode_steps": round(float(alive[k].sum(-1).mean()), 2),
+            }
+        )
     return rows
 
 
 def traits_table(rows: list[dict]) -> str:
     """Markdown table of trait_check rows."""
-    cols = ["label_ABI", "own_coin", "ego_coin", "ego_got_own", "heads_for_ego_coin",
-            "turns", "entropy", "policy_entropy", "team_return", "episode_steps"]
+    cols = [
+        "label_ABI",
+        "own_coin",
+        "ego_coin",
+        "ego_got_own",
+        "heads_for_ego_coin",
+        "turns",
+        "entropy",
+        "policy_entropy",
+        "team_return",
+        "episode_steps",
+    ]
     out = ["| member | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for r in rows:
-        vals = [",".join(map(str, r[c])) if isinstance(r[c], list) else str(r[c]) for c in cols]
+        vals = [
+            ",".join(map(str, r[c])) if isinstance(r[c], list) else str(r[c])
+            for c in cols
+        ]
         out.append(f"| {r['name']} | " + " | ".join(vals) + " |")
     return "\n".join(out)

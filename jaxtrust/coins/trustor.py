@@ -30,8 +30,10 @@ def describe(metrics):
     each seed over the chunk (the team reward with the default ego weights)."""
     ret = np.asarray(metrics["episode_return"])[..., 0].mean(axis=1)  # [seeds]
     ent = np.asarray(metrics["entropy"])[:, -1, 0]
-    row = {"ego_return_per_episode": [round(float(x), 3) for x in ret],
-           "entropy": [round(float(x), 3) for x in ent]}
+    row = {
+        "ego_return_per_episode": [round(float(x), 3) for x in ret],
+        "entropy": [round(float(x), 3) for x in ent],
+    }
     return row, "ego return/episode " + " ".join(f"{x:.2f}" for x in ret)
 
 
@@ -43,9 +45,15 @@ def load_agents(cfg, run_dir: Path, method: str):
     """(network, learner params [seeds, 1, ...]) of a trained method."""
     net = net_of(cfg, method)
     env = coplay.env_of(cfg, trustor.METHODS[method][1])
-    one = jax.eval_shape(lambda k: jax.vmap(net.init, in_axes=(0, None))(
-        jax.random.split(k, 1), jnp.zeros(env.obs_dim)), jax.random.key(0))
-    like = jax.tree.map(lambda s: jax.ShapeDtypeStruct((cfg.seeds,) + s.shape, s.dtype), one)
+    one = jax.eval_shape(
+        lambda k: jax.vmap(net.init, in_axes=(0, None))(
+            jax.random.split(k, 1), jnp.zeros(env.obs_dim)
+        ),
+        jax.random.key(0),
+    )
+    like = jax.tree.map(
+        lambda s: jax.ShapeDtypeStruct((cfg.seeds,) + s.shape, s.dtype), one
+    )
     return net, trustor.load_agents(run_dir, method, like)
 
 
@@ -68,24 +76,43 @@ def _returns_fn(cfg, method: str, blocks: int):
     horizon = int(stage.game_params(cfg.coins).max_steps)
 
     def one(agent, key, params):
-        rec = coplay.play(env, apply, jax.tree.map(lambda x: x[0], agent), params, key,
-                          members, k, max_steps=horizon)
+        rec = coplay.play(
+            env,
+            apply,
+            jax.tree.map(lambda x: x[0], agent),
+            params,
+            key,
+            members,
+            k,
+            max_steps=horizon,
+        )
         return jax.tree.map(lambda x: x.reshape((m, blocks * k) + x.shape[2:]), rec)
 
     return jax.jit(jax.vmap(one, in_axes=(0, 0, None)))
 
 
-def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp") -> dict:
-    """Train all seeds of a coin co-play method; save the learners; return the summary."""
+def train(
+    cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp"
+) -> dict:
+    """Train all seeds of a coin co-play method; save the learners; return the
+    summary."""
     run_dir = Path(run_dir)
     program, env, params = trustor.build(cfg, method, run_dir, make_env=coplay.coin_env)
     carry, summary = run_stage(run_dir, method, program, resume, describe, log)
     agents = carry.agents.params  # [seeds, 1, ...]
     trustor.save_agents(run_dir, method, agents)
-    rets = member_returns(cfg, method, params, agents, cfg.trustor.eval_episodes)["team"]
+    rets = member_returns(cfg, method, params, agents, cfg.trustor.eval_episodes)[
+        "team"
+    ]
     names = [mm.name for mm in population.members()]
-    summary.update(digest=digest(agents), seeds=cfg.seeds, seed_devices=seed_devices(cfg.seeds),
-                   final_mean_return=[round(float(x), 2) for x in rets.mean((1, 2))],
-                   return_per_member={n: [round(float(x), 2) for x in rets[:, i].mean(-1)]
-                                      for i, n in enumerate(names)})
+    summary.update(
+        digest=digest(agents),
+        seeds=cfg.seeds,
+        seed_devices=seed_devices(cfg.seeds),
+        final_mean_return=[round(float(x), 2) for x in rets.mean((1, 2))],
+        return_per_member={
+            n: [round(float(x), 2) for x in rets[:, i].mean(-1)]
+            for i, n in enumerate(names)
+        },
+    )
     return summary

@@ -29,7 +29,9 @@ from jaxtrust.rl.coplay import PoolParams, RulePartners
 from jaxtrust.rl.ppo import agent_params_like, network_of
 from jaxtrust.trust import model as trust_model
 
-SWITCH_STEP = 100  # Fig. 6 (Divided Room); partners.SWITCH_STEP has the per-layout steps
+SWITCH_STEP = (
+    100  # Fig. 6 (Divided Room); partners.SWITCH_STEP has the per-layout steps
+)
 
 
 def trained_methods(run_dir: Path) -> list[str]:
@@ -37,7 +39,11 @@ def trained_methods(run_dir: Path) -> list[str]:
 
 
 def method_ppo(cfg, method: str):
-    return trustor.method_ppo(cfg, method) if method in trustor.METHODS else zsc.learner_ppo(cfg)
+    return (
+        trustor.method_ppo(cfg, method)
+        if method in trustor.METHODS
+        else zsc.learner_ppo(cfg)
+    )
 
 
 def uses_belief(method: str) -> bool:
@@ -60,18 +66,31 @@ def rule_env(cfg, run_dir: Path, method: str, table, n_members: int, labels=None
     belief, model = None, jnp.zeros(())
     if uses_belief(method):
         belief, model = trustor.belief_hooks(cfg), trust_model.load(cfg, run_dir)
-    params = PoolParams(env=kitchen.make_params(cfg.layout), pool=jnp.zeros(()),
-                        net_index=jnp.arange(n_members, dtype=jnp.int32),
-                        greedy=jnp.ones(n_members, bool), beta=jnp.ones(n_members),
-                        probs=jnp.full(n_members, 1.0 / n_members), model=model)
+    params = PoolParams(
+        env=kitchen.make_params(cfg.layout),
+        pool=jnp.zeros(()),
+        net_index=jnp.arange(n_members, dtype=jnp.int32),
+        greedy=jnp.ones(n_members, bool),
+        beta=jnp.ones(n_members),
+        probs=jnp.full(n_members, 1.0 / n_members),
+        model=model,
+    )
     if labels is not None and belief is not None:
         return LabelledKitchen(RulePartners(table), belief, labels), params
     return PoolKitchen(RulePartners(table), belief), params
 
 
-def evaluate_method(cfg, run_dir: Path, method: str, episodes: int, seed: int = 0,
-                    names=partners.EVAL_PARTNERS, greedy: bool = True,
-                    behaviour: bool = False, labelled: bool = False):
+def evaluate_method(
+    cfg,
+    run_dir: Path,
+    method: str,
+    episodes: int,
+    seed: int = 0,
+    names=partners.EVAL_PARTNERS,
+    greedy: bool = True,
+    behaviour: bool = False,
+    labelled: bool = False,
+):
     """Team reward per episode, float [seeds, partners, episodes]. `greedy` learners
     take their most likely action (then the episodes of one seed and partner are all
     the same: the partners and the kitchen are deterministic); otherwise they sample.
@@ -83,21 +102,34 @@ def evaluate_method(cfg, run_dir: Path, method: str, episodes: int, seed: int = 
     partners' stated B and I labels once it has evidence (coplay.LabelledKitchen)."""
     net, agents = load_agents(cfg, run_dir, method)
     labels = partners.belief_labels(names) if labelled else None
-    env, params = rule_env(cfg, run_dir, method, partners.policy_table(names), len(names),
-                           labels)
+    env, params = rule_env(
+        cfg, run_dir, method, partners.policy_table(names), len(names), labels
+    )
     members = jnp.repeat(jnp.arange(len(names)), episodes)
     steps = int(params.env.max_steps)
     shape = (len(names), episodes)
 
     def one(agent, key):
-        out = rollout(env, net.apply, jax.tree.map(lambda x: x[0], agent), params, key,
-                      members, greedy=greedy, steps=steps, record=behaviour)
+        out = rollout(
+            env,
+            net.apply,
+            jax.tree.map(lambda x: x[0], agent),
+            params,
+            key,
+            members,
+            greedy=greedy,
+            steps=steps,
+            record=behaviour,
+        )
         if not behaviour:
             return out.reshape(shape)
         ret, _, sig, _, idle = out
         # the last step's signals are the next episode's fresh belief (belief_dynamics)
-        return (ret.reshape(shape), idle.mean(1).reshape(shape),
-                sig[:, -2, :3].reshape(shape + (3,)))
+        return (
+            ret.reshape(shape),
+            idle.mean(1).reshape(shape),
+            sig[:, -2, :3].reshape(shape + (3,)),
+        )
 
     keys = jax.random.split(jax.random.key(seed), cfg.seeds)
     out = jax.device_get(jax.jit(jax.vmap(one))(agents, keys))
@@ -112,12 +144,17 @@ def behaviour_summary(behaviour: dict, names=partners.EVAL_PARTNERS) -> dict:
     {"per_partner_wait": {PARTNER: share}, "per_partner_belief": {PARTNER: [A, B, I]}
     (only for a method with a belief)}, the extra keys of a results.json method cell."""
     idx = {p: [k for k, q in enumerate(names) if q == p] for p in dict.fromkeys(names)}
-    out = {"per_partner_wait": {p: round(float(behaviour["wait"][:, ks].mean()), 4)
-                                for p, ks in idx.items()}}
+    out = {
+        "per_partner_wait": {
+            p: round(float(behaviour["wait"][:, ks].mean()), 4) for p, ks in idx.items()
+        }
+    }
     if behaviour.get("belief") is not None:
         b = behaviour["belief"]
-        out["per_partner_belief"] = {p: [round(float(x), 4) for x in b[:, ks].mean((0, 1, 2))]
-                                     for p, ks in idx.items()}
+        out["per_partner_belief"] = {
+            p: [round(float(x), 4) for x in b[:, ks].mean((0, 1, 2))]
+            for p, ks in idx.items()
+        }
     return out
 
 
@@ -130,14 +167,27 @@ def behaviour_text(results: dict) -> str:
         if not ms:
             continue
         bel = [m for m, c in ms.items() if "per_partner_belief" in c]
-        head = ["partner", "B, I label"] + [f"{m}: B, I" for m in bel] + [
-            f"{m}: waits" for m in ms]
-        rows = [f"### {lay}", "", "| " + " | ".join(head) + " |",
-                "|---|---|" + "---:|" * (len(head) - 2)]
+        head = (
+            ["partner", "B, I label"]
+            + [f"{m}: B, I" for m in bel]
+            + [f"{m}: waits" for m in ms]
+        )
+        rows = [
+            f"### {lay}",
+            "",
+            "| " + " | ".join(head) + " |",
+            "|---|---|" + "---:|" * (len(head) - 2),
+        ]
         for p in next(iter(ms.values()))["per_partner_wait"]:
             spec = partners.REGISTRY.get(p)
-            label = "?" if spec is None else ", ".join(
-                "?" if x is None else str(int(x)) for x in (spec.benevolent, spec.integrity))
+            label = (
+                "?"
+                if spec is None
+                else ", ".join(
+                    "?" if x is None else str(int(x))
+                    for x in (spec.benevolent, spec.integrity)
+                )
+            )
             cells = [p, label]
             for m in bel:
                 a_b_i = ms[m]["per_partner_belief"][p]
@@ -147,20 +197,28 @@ def behaviour_text(results: dict) -> str:
         out += rows + [""]
     if not out:
         return ""
-    return ("The share of the steps in which the learner waited (kept its cell and caused "
-            "no event but a wait) beside each partner, and for the belief methods the "
-            "inferred B and I (Beta means) at the end of the episode, means over seeds "
-            "and episodes, with the partner's designed benevolence and integrity (1 "
-            "high, 0 low). A belief reads a partner right where it falls on the side of "
-            "0.5 that the label says.\n\n" + "\n".join(out))
+    return (
+        "The share of the steps in which the learner waited (kept its cell and caused "
+        "no event but a wait) beside each partner, and for the belief methods the "
+        "inferred B and I (Beta means) at the end of the episode, means over seeds "
+        "and episodes, with the partner's designed benevolence and integrity (1 "
+        "high, 0 low). A belief reads a partner right where it falls on the side of "
+        "0.5 that the label says.\n\n" + "\n".join(out)
+    )
 
 
 def switch_step_of(cfg) -> int:
     return partners.SWITCH_STEP.get(Path(cfg.layout).stem, SWITCH_STEP)
 
 
-def belief_dynamics(cfg, run_dir: Path, method: str = "trustpomdp", episodes: int = 4,
-                    seed: int = 0, switch_step: int | None = None):
+def belief_dynamics(
+    cfg,
+    run_dir: Path,
+    method: str = "trustpomdp",
+    episodes: int = 4,
+    seed: int = 0,
+    switch_step: int | None = None,
+):
     """Switching partners: mean belief [kinds, T, 3], share of waiting [kinds, T] (the
     learner keeps its cell and does nothing: coplay.rollout's idle trace), team return
     [kinds] (seed 0's learner, `episodes` per kind)."""
@@ -173,11 +231,23 @@ def belief_dynamics(cfg, run_dir: Path, method: str = "trustpomdp", episodes: in
     env, params = rule_env(cfg, run_dir, method, table, len(kinds))
     members = jnp.repeat(jnp.arange(len(kinds)), episodes)
     agent = jax.tree.map(lambda x: x[0, 0], agents)
-    run = jax.jit(lambda k: rollout(env, net.apply, agent, params, k, members, record=True,
-                                    steps=int(params.env.max_steps)))
+    run = jax.jit(
+        lambda k: rollout(
+            env,
+            net.apply,
+            agent,
+            params,
+            k,
+            members,
+            record=True,
+            steps=int(params.env.max_steps),
+        )
+    )
     ret, _, sig, _, idle = jax.device_get(run(jax.random.key(seed)))
     sig = np.array(sig)
-    sig[:, -1] = sig[:, -2]  # the last step's signals are the next episode's fresh belief
+    sig[:, -1] = sig[
+        :, -2
+    ]  # the last step's signals are the next episode's fresh belief
     k = len(kinds)
     belief = sig[..., :3].reshape(k, episodes, -1, 3).mean(1)
     waiting = idle.reshape(k, episodes, -1).mean(1)
@@ -185,18 +255,28 @@ def belief_dynamics(cfg, run_dir: Path, method: str = "trustpomdp", episodes: in
 
 
 # Fig. 7: (method, partner) pairs whose episodes show appropriate, over- and under-trust
-TRUST_EPISODES = (("trustpomdp", "pass_lettuce"), ("trustpomdp", "pass_dirty_lettuce"),
-                  ("trustpomdp", "make_clean_salad_alone"), ("pomdp", "pass_lettuce"),
-                  ("fcp", "pass_lettuce"))
+TRUST_EPISODES = (
+    ("trustpomdp", "pass_lettuce"),
+    ("trustpomdp", "pass_dirty_lettuce"),
+    ("trustpomdp", "make_clean_salad_alone"),
+    ("pomdp", "pass_lettuce"),
+    ("fcp", "pass_lettuce"),
+)
 
 
-def trust_episodes(cfg, run_dir: Path, pairs=TRUST_EPISODES, frames: int = 6,
-                   every: int = 12, seed: int = 0):
-    """Rendered frames of one greedy episode per (method, partner) pair, seed 0's learner:
-    {label: [PIL frames]} for figures.frame_grid (Fig. 7). Frames at steps every * k
-    (k < frames); each caption gives the step and what the learner did there (waits, or
-    its action); the frame shows what both agents hold. Pairs whose method was not
-    trained are left out."""
+def trust_episodes(
+    cfg,
+    run_dir: Path,
+    pairs=TRUST_EPISODES,
+    frames: int = 6,
+    every: int = 12,
+    seed: int = 0,
+):
+    """Rendered frames of one greedy episode per (method, partner) pair, seed 0's
+    learner: {label: [PIL frames]} for figures.frame_grid (Fig. 7). Frames at steps
+    every * k (k < frames); each caption gives the step and what the learner did there
+    (waits, or its action); the frame shows what both agents hold. Pairs whose method
+    was not trained are left out."""
     lay = load(cfg.layout)
     trained = set(trained_methods(run_dir))
     by_method: dict[str, list[str]] = {}
@@ -206,36 +286,69 @@ def trust_episodes(cfg, run_dir: Path, pairs=TRUST_EPISODES, frames: int = 6,
     rows = {}
     for method, names in by_method.items():  # one rollout (one compile) per method
         net, agents = load_agents(cfg, run_dir, method)
-        env, params = rule_env(cfg, run_dir, method, partners.policy_table(names), len(names))
+        env, params = rule_env(
+            cfg, run_dir, method, partners.policy_table(names), len(names)
+        )
         agent = jax.tree.map(lambda x: x[0, 0], agents)
         members = jnp.arange(len(names), dtype=jnp.int32)
-        run = jax.jit(lambda k: rollout(env, net.apply, agent, params, k, members,
-                                        record=True, states=True,
-                                        steps=int(params.env.max_steps)))
+        # traced and run at once, in this iteration: bind the loop's values
+        run = jax.jit(
+            lambda k, env=env, net=net, agent=agent, params=params, members=members: (
+                rollout(
+                    env,
+                    net.apply,
+                    agent,
+                    params,
+                    k,
+                    members,
+                    record=True,
+                    states=True,
+                    steps=int(params.env.max_steps),
+                )
+            )
+        )
         ret, act, _, _, idle, st = jax.device_get(run(jax.random.key(seed)))
         for i, partner in enumerate(names):
             shown = []
             for k in range(frames):
                 t = min(every * k, act.shape[1] - 1)
-                one = jax.tree.map(lambda x: x[i, t], st)
+                one = jax.tree.map(lambda x, i=i, t=t: x[i, t], st)
                 did = "waits" if idle[i, t] else Action(int(act[i, t])).name.lower()
                 shown.append(render.render_frame(one, lay, caption=f"t={t} A: {did}"))
-            trust = "trustworthy" if partners.REGISTRY[partner].trustworthy else "untrustworthy"
-            label = (f"{method} with {partner} ({trust}): waits {idle[i].mean():.0%} of the "
-                     f"steps, team return {float(ret[i]):.0f}")
+            trust = (
+                "trustworthy"
+                if partners.REGISTRY[partner].trustworthy
+                else "untrustworthy"
+            )
+            label = (
+                f"{method} with {partner} ({trust}): waits {idle[i].mean():.0%} of the "
+                f"steps, team return {float(ret[i]):.0f}"
+            )
             rows[label] = shown
     return rows
 
 
-def records(layout: str, method: str, rewards: np.ndarray, names=partners.EVAL_PARTNERS):
-    """Flat per-episode rows for results.summarise from rewards [seeds, partners, episodes].
+def records(
+    layout: str, method: str, rewards: np.ndarray, names=partners.EVAL_PARTNERS
+):
+    """Flat per-episode rows for results.summarise from rewards [seeds, partners,
+    episodes].
 
     A partner listed twice in the evaluation set (C.2) contributes both entries, so
     the method's mean weighs it twice; its per-partner mean covers both."""
-    return [{"layout": layout, "method": method, "seed": s, "partner": name, "episode": e,
-             "team_reward": float(rewards[s, p, e])}
-            for p, name in enumerate(names) for s in range(rewards.shape[0])
-            for e in range(rewards.shape[2])]
+    return [
+        {
+            "layout": layout,
+            "method": method,
+            "seed": s,
+            "partner": name,
+            "episode": e,
+            "team_reward": float(rewards[s, p, e]),
+        }
+        for p, name in enumerate(names)
+        for s in range(rewards.shape[0])
+        for e in range(rewards.shape[2])
+    ]
 
 
 def crossing(trace: np.ndarray, start: int, above: bool) -> int | None:
@@ -248,22 +361,31 @@ def dynamics_text(dynamics: dict) -> str:
     """Markdown reading of the switching-partner test per layout (dynamics[layout] has
     belief, waiting, return and switch_step): inferred B before and after the switch,
     when it crosses 0.5, and the share of waiting steps."""
-    lines = ["The partner's benevolence switches at the layout's switch step (high: a passing "
-             "partner; low: make clean salad alone). B is the inferred benevolence (mean "
-             "over episodes), 'waits' the share of steps where the trustor waits (keeps its cell and "
-             "does nothing: STAY, or an action with nothing to do).", "",
-             "| layout | partner | switch step | B before | B after (last 100 steps) | B crosses 0.5 at | "
-             "waits before | waits after | team return |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "The partner's benevolence switches at the layout's switch step (high: a "
+        "passing partner; low: make clean salad alone). B is the inferred benevolence "
+        "(mean over episodes), 'waits' the share of steps where the trustor waits "
+        "(keeps its cell and does nothing: STAY, or an action with nothing to do).",
+        "",
+        "| layout | partner | switch step | B before | B after (last 100 steps) "
+        "| B crosses 0.5 at | waits before | waits after | team return |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for lay, d in dynamics.items():
         switch_step = d["switch_step"]
         for k, kind in enumerate(partners.SWITCH_KINDS):
             b = d["belief"][k, :, 1]
             w = d["waiting"][k]
             spec = partners.SWITCHES[kind]
-            cross = crossing(b, switch_step, above=spec.after == "high") \
-                if spec.before != spec.after else None
-            lines.append(f"| {lay} | {kind} | {switch_step} | {b[:switch_step].mean():.2f} | "
-                         f"{b[-100:].mean():.2f} | {cross if cross is not None else '-'} | "
-                         f"{w[:switch_step].mean():.2f} | {w[switch_step:].mean():.2f} | "
-                         f"{d['return'][k]:.1f} |")
+            cross = (
+                crossing(b, switch_step, above=spec.after == "high")
+                if spec.before != spec.after
+                else None
+            )
+            lines.append(
+                f"| {lay} | {kind} | {switch_step} | {b[:switch_step].mean():.2f} | "
+                f"{b[-100:].mean():.2f} | {cross if cross is not None else '-'} | "
+                f"{w[:switch_step].mean():.2f} | {w[switch_step:].mean():.2f} | "
+                f"{d['return'][k]:.1f} |"
+            )
     return "\n".join(lines)

@@ -23,8 +23,13 @@ from PIL import Image, ImageDraw
 
 from jaxtrust.kitchen.partners import SWITCH_KINDS, SWITCHES
 
-METHOD_COLOURS = {"trustpomdp": "#1f77b4", "trustpomdp_continuous": "#17becf",
-                  "pomdp": "#ff7f0e", "fcp": "#2ca02c", "mep": "#d62728"}
+METHOD_COLOURS = {
+    "trustpomdp": "#1f77b4",
+    "trustpomdp_continuous": "#17becf",
+    "pomdp": "#ff7f0e",
+    "fcp": "#2ca02c",
+    "mep": "#d62728",
+}
 TRAIT_COLOURS = ("#2ca02c", "#1f77b4", "#9467bd")  # A, B, I
 DPI = 100
 
@@ -63,15 +68,16 @@ def _bars(ax, cells: dict, names, colours=None):
     ax.axhline(0, color="black", lw=0.6)
 
 
-def team_reward_bars(results: dict, path, layouts=None, methods=None, pooled=True,
-                     size_px=None, dpi=DPI) -> Path:
+def team_reward_bars(
+    results: dict, path, layouts=None, methods=None, pooled=True, size_px=None, dpi=DPI
+) -> Path:
     """Mean team reward per method with 95% CI error bars: a panel per layout, plus the
     pooled one. Default size: 300 px wide per panel by 400 px."""
     panels = _panels(results, layouts, pooled)
     size_px = size_px or (300 * len(panels), 400)
     fig = _figure(size_px, dpi)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
-    for ax, (title, cells) in zip(axes, panels):
+    for ax, (title, cells) in zip(axes, panels, strict=True):
         _bars(ax, cells, methods or list(cells))
         ax.set_title(title.replace("_", " "), fontsize=10)
     axes[0].set_ylabel("team reward per episode")
@@ -79,12 +85,20 @@ def team_reward_bars(results: dict, path, layouts=None, methods=None, pooled=Tru
     return _save(fig, path, dpi)
 
 
-def binary_vs_continuous(results: dict, path, binary="trustpomdp",
-                         continuous="trustpomdp_continuous", size_px=(800, 400),
-                         dpi=DPI) -> Path:
+def binary_vs_continuous(
+    results: dict,
+    path,
+    binary="trustpomdp",
+    continuous="trustpomdp_continuous",
+    size_px=(800, 400),
+    dpi=DPI,
+) -> Path:
     """Grouped bars of the binary and continuous ABI trustors per layout and pooled."""
-    panels = [(t, c) for t, c in _panels(results, None, True)
-              if binary in c and continuous in c]
+    panels = [
+        (t, c)
+        for t, c in _panels(results, None, True)
+        if binary in c and continuous in c
+    ]
     fig = _figure(size_px, dpi)
     ax = fig.subplots()
     x = np.arange(len(panels))
@@ -93,32 +107,48 @@ def binary_vs_continuous(results: dict, path, binary="trustpomdp",
         mean = np.array([c[m]["mean"] for _, c in panels])
         lo = np.array([c[m]["ci95"][0] for _, c in panels])
         hi = np.array([c[m]["ci95"][1] for _, c in panels])
-        ax.bar(x + (k - 0.5) * 0.38, mean, width=0.38, label=label,
-               color=METHOD_COLOURS.get(m, "#7f7f7f"),
-               yerr=np.stack([mean - lo, hi - mean]), capsize=4)
+        ax.bar(
+            x + (k - 0.5) * 0.38,
+            mean,
+            width=0.38,
+            label=label,
+            color=METHOD_COLOURS.get(m, "#7f7f7f"),
+            yerr=np.stack([mean - lo, hi - mean]),
+            capsize=4,
+        )
     ax.set_xticks(x, [t.replace("_", " ") for t, _ in panels], fontsize=8)
     ax.set_ylabel("team reward per episode")
     ax.axhline(0, color="black", lw=0.6)
     ax.legend(fontsize=8)
     if not panels:
-        ax.text(0.5, 0.5, f"no table holds both {binary} and {continuous}",
-                ha="center", transform=ax.transAxes)
+        ax.text(
+            0.5,
+            0.5,
+            f"no table holds both {binary} and {continuous}",
+            ha="center",
+            transform=ax.transAxes,
+        )
     return _save(fig, path, dpi)
 
 
-def training_curves(curves: dict, path, title=None, size_px=(900, 420), dpi=DPI) -> Path:
+def training_curves(
+    curves: dict, path, title=None, size_px=(900, 420), dpi=DPI
+) -> Path:
     """Team reward per episode of each learner in its training co-play, against the env
     steps per seed. curves: {method: (steps [N], reward [N, seeds])}; thin lines are the
     seeds, the thick line their mean. The partners differ by method (the trustee pool
     for the co-play learners, the self-play population for FCP and MEP), so the curves
-    show how far each learner got with its own partners, not a comparison across them."""
+    show how far each learner got with its own partners, not a comparison across
+    them."""
     fig = _figure(size_px, dpi)
     ax = fig.subplots()
     for m, (steps, reward) in curves.items():
         steps, reward = np.asarray(steps, np.float64), np.asarray(reward, np.float64)
         if reward.ndim != 2 or reward.shape[0] != steps.shape[0]:
-            raise ValueError(f"{m}: reward [N, seeds] over steps [N] expected, got "
-                             f"{reward.shape} and {steps.shape}")
+            raise ValueError(
+                f"{m}: reward [N, seeds] over steps [N] expected, got "
+                f"{reward.shape} and {steps.shape}"
+            )
         colour = METHOD_COLOURS.get(m, "#7f7f7f")
         ax.plot(steps, reward, color=colour, lw=0.6, alpha=0.45)
         ax.plot(steps, reward.mean(1), color=colour, lw=2.0, label=m)
@@ -138,8 +168,16 @@ def _switches(kind) -> bool:
     return spec is None or spec.before != spec.after
 
 
-def belief_dynamics(beliefs, waiting, path, kinds=None, switch_step=None,
-                    traits=("A", "B", "I"), size_px=None, dpi=DPI) -> Path:
+def belief_dynamics(
+    beliefs,
+    waiting,
+    path,
+    kinds=None,
+    switch_step=None,
+    traits=("A", "B", "I"),
+    size_px=None,
+    dpi=DPI,
+) -> Path:
     """Inferred traits against the step, one panel per switching-partner kind.
 
     beliefs: float [K, T, 3] in [0, 1]; waiting: bool [K, T], True where the trustor
@@ -149,12 +187,17 @@ def belief_dynamics(beliefs, waiting, path, kinds=None, switch_step=None,
     """
     beliefs, waiting = np.asarray(beliefs, np.float64), np.asarray(waiting, bool)
     if beliefs.ndim != 3 or waiting.shape != beliefs.shape[:2]:
-        raise ValueError(f"beliefs [K, T, 3] and waiting [K, T] expected, got "
-                         f"{beliefs.shape} and {waiting.shape}")
+        raise ValueError(
+            f"beliefs [K, T, 3] and waiting [K, T] expected, got "
+            f"{beliefs.shape} and {waiting.shape}"
+        )
     k_n, t_n, _ = beliefs.shape
     if kinds is None:
-        kinds = (SWITCH_KINDS if k_n == len(SWITCH_KINDS)
-                 else [f"kind {k}" for k in range(k_n)])
+        kinds = (
+            SWITCH_KINDS
+            if k_n == len(SWITCH_KINDS)
+            else [f"kind {k}" for k in range(k_n)]
+        )
     if switch_step is None or np.ndim(switch_step) == 0:
         steps = [switch_step if _switches(kind) else None for kind in kinds]
     else:
@@ -163,9 +206,17 @@ def belief_dynamics(beliefs, waiting, path, kinds=None, switch_step=None,
     axes = fig.subplots(k_n, 1, squeeze=False, sharex=True)[:, 0]
     t = np.arange(t_n)
     for k, ax in enumerate(axes):
-        ax.fill_between(t, 0, 1, where=waiting[k], step="mid", color="#ffbb78",
-                        alpha=0.5, transform=ax.get_xaxis_transform(),
-                        label="trustor waits for help")
+        ax.fill_between(
+            t,
+            0,
+            1,
+            where=waiting[k],
+            step="mid",
+            color="#ffbb78",
+            alpha=0.5,
+            transform=ax.get_xaxis_transform(),
+            label="trustor waits for help",
+        )
         for d, name in enumerate(traits):
             ax.plot(t, beliefs[k, :, d], color=TRAIT_COLOURS[d % 3], lw=1.4, label=name)
         ax.axhline(0.5, color="grey", lw=0.6, ls=":")
@@ -176,8 +227,13 @@ def belief_dynamics(beliefs, waiting, path, kinds=None, switch_step=None,
     axes[0].legend(fontsize=7, ncol=5, loc="upper right")
     axes[-1].set_xlabel("step")
     height = size_px[1] if size_px else 220 * k_n
-    fig.subplots_adjust(hspace=0.15, left=0.09, right=0.98, top=1 - 10 / height,
-                        bottom=min(0.3, 45 / height))
+    fig.subplots_adjust(
+        hspace=0.15,
+        left=0.09,
+        right=0.98,
+        top=1 - 10 / height,
+        bottom=min(0.3, 45 / height),
+    )
     return _save(fig, path, dpi)
 
 
@@ -210,7 +266,7 @@ def frame_grid(rows: dict, path, pad: int = 4) -> Path:
     out = Image.new("RGB", (max(widths) + 2 * pad, sum(heights) + pad), "white")
     draw = ImageDraw.Draw(out)
     y = pad
-    for (label, fs), h in zip(imgs.items(), heights):
+    for (label, fs), h in zip(imgs.items(), heights, strict=True):
         draw.text((pad, y + 3), str(label), fill=(0, 0, 0))
         x = pad
         for f in fs:

@@ -1,6 +1,7 @@
-"""Evaluation results: the results.json table, its schema check, episodes.csv and pooling.
+"""Evaluation results: the results.json table (its schema: schema.py), episodes.csv and
+pooling.
 
-``summarise(episodes)`` turns per-episode records into the results dict of issue 6:
+``summarise(episodes)`` turns per-episode records into the results dict:
 
     {"layouts": {LAYOUT: {"methods": {METHOD: CELL}, "tests": [TEST, ...]}},
      "pooled": {"methods": {METHOD: CELL}, "tests": [TEST, ...], "layouts": [LAYOUT]}}
@@ -33,24 +34,22 @@ import math
 import os
 import tempfile
 from collections.abc import Mapping
-from numbers import Real
 from pathlib import Path
 
 import numpy as np
 
 from jaxtrust.eval import stats
+from jaxtrust.eval.schema import METHODS, validate
 from jaxtrust.kitchen.layout import PAPER_LAYOUTS
 from jaxtrust.kitchen.partners import EVAL_PARTNERS
 
-METHODS = ("trustpomdp", "trustpomdp_continuous", "pomdp", "fcp", "mep")
 FIELDS = ("layout", "method", "seed", "partner", "episode", "team_reward")
-CELL_KEYS = ("mean", "ci95", "n_episodes", "n_seeds", "per_partner")
 UNITS = ("cell", "episode")
-TEST_KEYS = ("a", "b", "U", "p", "p_holm", "r")
 ALPHA = 0.05
 
 
 # ---- records -> results --------------------------------------------------------------
+
 
 def _columns(episodes) -> dict[str, np.ndarray]:
     """Records as columns: a dict of arrays, a list of dicts, or a list of tuples in
@@ -65,13 +64,15 @@ def _columns(episodes) -> dict[str, np.ndarray]:
             cols = {k: np.asarray([r[k] for r in rows]) for k in FIELDS}
         else:
             if any(len(r) != len(FIELDS) for r in rows):
-                raise ValueError(f"each record needs {len(FIELDS)} fields: "
-                                 f"{', '.join(FIELDS)}")
+                raise ValueError(
+                    f"each record needs {len(FIELDS)} fields: {', '.join(FIELDS)}"
+                )
             cols = {k: np.asarray([r[i] for r in rows]) for i, k in enumerate(FIELDS)}
     n = {len(v) for v in cols.values()}
     if len(n) != 1 or n == {0}:
-        raise ValueError(f"columns must be non-empty and of one length, got "
-                         f"{sorted(n)}")
+        raise ValueError(
+            f"columns must be non-empty and of one length, got {sorted(n)}"
+        )
     cols["team_reward"] = cols["team_reward"].astype(np.float64)
     for k in ("layout", "method", "partner"):
         cols[k] = cols[k].astype(str)
@@ -86,7 +87,8 @@ def _ordered(values, first=()) -> list[str]:
 def _group(reward, *keys) -> dict:
     """{key tuple: [rewards]} of the records, in order of first appearance."""
     groups: dict = {}
-    for k, r in zip(zip(*(np.asarray(c).tolist() for c in keys)), reward.tolist()):
+    rows = zip(*(np.asarray(c).tolist() for c in keys), strict=True)
+    for k, r in zip(rows, reward.tolist(), strict=True):
         groups.setdefault(k, []).append(r)
     return groups
 
@@ -101,8 +103,10 @@ def _cell(reward, seed, partner, ci_method, samples) -> dict:
         "n_units": int(samples.size),
         "n_episodes": int(reward.size),
         "n_seeds": int(len(np.unique(seed))),
-        "per_partner": {p: float(reward[partner == p].mean())
-                        for p in _ordered(partner, _partner_order())},
+        "per_partner": {
+            p: float(reward[partner == p].mean())
+            for p in _ordered(partner, _partner_order())
+        },
         "per_seed": {str(s): float(reward[seed == s].mean()) for s in np.unique(seed)},
     }
 
@@ -119,20 +123,33 @@ def _table(cols, mask, methods, ci_method, unit) -> tuple[dict, int, int]:
     for m in methods:
         sel = mask & (cols["method"] == m)
         r = cols["team_reward"][sel]
-        lay, seed, partner = cols["layout"][sel], cols["seed"][sel], cols["partner"][sel]
+        lay, seed, partner = (
+            cols["layout"][sel],
+            cols["seed"][sel],
+            cols["partner"][sel],
+        )
         cells = _group(r, lay, seed, partner).values()
         same += sum(len(v) > 1 and min(v) == max(v) for v in cells)
         n_cells += len(cells)
-        x = r if unit == "episode" else np.array([np.mean(v) for v in cells], np.float64)
+        x = (
+            r
+            if unit == "episode"
+            else np.array([np.mean(v) for v in cells], np.float64)
+        )
         out[m] = _cell(r, seed, partner, ci_method, x)
         samples[m] = x
         items[m] = {k: float(np.mean(v)) for k, v in _group(r, lay, partner).items()}
-    table = {"methods": out, "tests": stats.pairwise_tests(samples, order=methods),
-             "paired_tests": stats.paired_tests(items, order=methods)}
+    table = {
+        "methods": out,
+        "tests": stats.pairwise_tests(samples, order=methods),
+        "paired_tests": stats.paired_tests(items, order=methods),
+    }
     return table, same, n_cells
 
 
-def summarise(episodes, ci_method: str = "t", methods=METHODS, unit: str = "cell") -> dict:
+def summarise(
+    episodes, ci_method: str = "t", methods=METHODS, unit: str = "cell"
+) -> dict:
     """Per-episode records (FIELDS) -> the results dict (module doc), validated.
 
     Each method is summarised over its units (`unit`: "cell", the mean of each layout,
@@ -145,8 +162,9 @@ def summarise(episodes, ci_method: str = "t", methods=METHODS, unit: str = "cell
     cols = _columns(episodes)
     unknown = sorted(set(cols["method"].tolist()) - set(methods))
     if unknown:
-        raise ValueError(f"unknown method(s) {', '.join(unknown)}; known: "
-                         f"{', '.join(methods)}")
+        raise ValueError(
+            f"unknown method(s) {', '.join(unknown)}; known: {', '.join(methods)}"
+        )
 
     layouts = _ordered(cols["layout"], PAPER_LAYOUTS)
     results = {"layouts": {}}
@@ -161,113 +179,20 @@ def summarise(episodes, ci_method: str = "t", methods=METHODS, unit: str = "cell
     everything = np.ones(len(cols["method"]), bool)
     results["pooled"] = _table(cols, everything, pooled, ci_method, unit)[0]
     results["pooled"]["layouts"] = layouts
-    results["meta"] = {"ci": ci_method, "ci_level": stats.CI_LEVEL,
-                       "test": "Mann-Whitney U, two-sided", "adjust": "Holm",
-                       "alpha": ALPHA, "unit": unit,
-                       "cells_with_identical_episodes": round(same / max(cells, 1), 4)}
+    results["meta"] = {
+        "ci": ci_method,
+        "ci_level": stats.CI_LEVEL,
+        "test": "Mann-Whitney U, two-sided",
+        "adjust": "Holm",
+        "alpha": ALPHA,
+        "unit": unit,
+        "cells_with_identical_episodes": round(same / max(cells, 1), 4),
+    }
     validate(results, methods)
     return results
 
 
 # ---- schema ------------------------------------------------------------------------
-
-def _num(x) -> bool:
-    return isinstance(x, Real) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _int(x) -> bool:
-    return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
-
-
-def _check_cell(where, c, errs):
-    if not isinstance(c, Mapping):
-        return errs.append(f"{where}: expected a dict, got {type(c).__name__}")
-    missing = [k for k in CELL_KEYS if k not in c]
-    if missing:
-        return errs.append(f"{where}: missing key(s) {', '.join(missing)}")
-    if not _num(c["mean"]):
-        errs.append(f"{where}['mean']: expected a finite number, got {c['mean']!r}")
-    ci = c["ci95"]
-    if not (isinstance(ci, (list, tuple)) and len(ci) == 2 and all(map(_num, ci))):
-        errs.append(f"{where}['ci95']: expected [lo, hi] of finite numbers, got {ci!r}")
-    elif _num(c["mean"]) and not ci[0] - 1e-9 <= c["mean"] <= ci[1] + 1e-9:
-        errs.append(f"{where}['ci95']: {ci!r} does not contain the mean {c['mean']!r}")
-    n, s = c["n_episodes"], c["n_seeds"]
-    if not (_int(n) and n >= 1):
-        errs.append(f"{where}['n_episodes']: expected an int >= 1, got {n!r}")
-    if not (_int(s) and s >= 1 and (not _int(n) or s <= n)):
-        errs.append(f"{where}['n_seeds']: expected an int in [1, n_episodes], "
-                    f"got {s!r}")
-    pp = c["per_partner"]
-    if not (isinstance(pp, Mapping) and pp):
-        errs.append(f"{where}['per_partner']: expected a non-empty dict, got {pp!r}")
-    else:
-        bad = [k for k, v in pp.items() if not (isinstance(k, str) and _num(v))]
-        if bad:
-            errs.append(f"{where}['per_partner']: non-numeric or non-string "
-                        f"entries {bad!r}")
-
-
-def _check_test(where, t, names, errs):
-    if not isinstance(t, Mapping):
-        return errs.append(f"{where}: expected a dict, got {type(t).__name__}")
-    missing = [k for k in TEST_KEYS if k not in t]
-    if missing:
-        return errs.append(f"{where}: missing key(s) {', '.join(missing)}")
-    if t["a"] not in names or t["b"] not in names or t["a"] == t["b"]:
-        errs.append(f"{where}: a={t['a']!r}, b={t['b']!r} must be two of the table's "
-                    f"methods {sorted(names)}")
-    if not (_num(t["U"]) and t["U"] >= 0):
-        errs.append(f"{where}['U']: expected a number >= 0, got {t['U']!r}")
-    for k in ("p", "p_holm", "r"):
-        if not (_num(t[k]) and 0 <= t[k] <= 1):
-            errs.append(f"{where}[{k!r}]: expected a number in [0, 1], got {t[k]!r}")
-    if _num(t["p"]) and _num(t["p_holm"]) and t["p_holm"] < t["p"] - 1e-12:
-        errs.append(f"{where}: p_holm {t['p_holm']!r} is below p {t['p']!r}")
-
-
-def _check_table(where, table, methods, errs, need_methods=True):
-    if not isinstance(table, Mapping):
-        return errs.append(f"{where}: expected a dict, got {type(table).__name__}")
-    ms, tests = table.get("methods"), table.get("tests")
-    if not isinstance(ms, Mapping) or (need_methods and not ms):
-        return errs.append(f"{where}['methods']: expected a non-empty dict of methods")
-    for m, c in ms.items():
-        if m not in methods:
-            errs.append(f"{where}['methods']: unknown method {m!r} (known: "
-                        f"{', '.join(methods)})")
-        _check_cell(f"{where}['methods'][{m!r}]", c, errs)
-    if not isinstance(tests, list):
-        return errs.append(f"{where}['tests']: expected a list")
-    for i, t in enumerate(tests):
-        _check_test(f"{where}['tests'][{i}]", t, set(ms), errs)
-    pairs = [frozenset((t.get("a"), t.get("b"))) for t in tests
-             if isinstance(t, Mapping)]
-    want = {frozenset((a, b)) for a in ms for b in ms if a != b}
-    if set(pairs) != want or len(pairs) != len(want):
-        errs.append(f"{where}['tests']: expected each of the {len(want)} method "
-                    f"pairs once, got {len(pairs)} test(s)")
-
-
-def validate(results, methods=METHODS) -> None:
-    """Check results against the schema; raise one ValueError listing every problem."""
-    errs: list[str] = []
-    if not isinstance(results, Mapping):
-        raise ValueError(f"results: expected a dict, got {type(results).__name__}")
-    for k in ("layouts", "pooled"):
-        if k not in results:
-            errs.append(f"results: missing key {k!r}")
-    lays = results.get("layouts")
-    if "layouts" in results and not (isinstance(lays, Mapping) and lays):
-        errs.append("results['layouts']: expected a non-empty dict of layouts")
-    elif isinstance(lays, Mapping):
-        for lay, table in lays.items():
-            _check_table(f"results['layouts'][{lay!r}]", table, methods, errs)
-    if "pooled" in results:
-        _check_table("results['pooled']", results["pooled"], methods, errs,
-                     need_methods=False)
-    if errs:
-        raise ValueError("invalid results:\n  " + "\n  ".join(errs))
 
 
 def _write_atomically(path: Path, write) -> Path:
@@ -288,8 +213,9 @@ def _write_atomically(path: Path, write) -> Path:
 def write_results(run_dir, results, methods=METHODS) -> Path:
     """Validate and write RUN/results.json atomically; return its path."""
     validate(results, methods)
-    return _write_atomically(Path(run_dir) / "results.json",
-                             lambda f: json.dump(results, f, indent=2))
+    return _write_atomically(
+        Path(run_dir) / "results.json", lambda f: json.dump(results, f, indent=2)
+    )
 
 
 def load_results(path, methods=METHODS) -> dict:
@@ -311,7 +237,7 @@ def write_episodes(run_dir, episodes) -> Path:
     def write(f):
         w = csv.writer(f)
         w.writerow(FIELDS)
-        w.writerows(zip(*(cols[k].tolist() for k in FIELDS)))
+        w.writerows(zip(*(cols[k].tolist() for k in FIELDS), strict=True))
 
     return _write_atomically(Path(run_dir) / EPISODES, write)
 
@@ -331,7 +257,7 @@ def read_episodes(path) -> dict[str, np.ndarray]:
         try:
             if len(row) != len(FIELDS):
                 raise ValueError(f"{len(row)} fields")
-            rec = dict(zip(FIELDS, row))
+            rec = dict(zip(FIELDS, row, strict=True))
             for k in ("seed", "episode"):
                 rec[k] = int(rec[k])
             rec["team_reward"] = float(rec["team_reward"])
@@ -360,12 +286,19 @@ def pool_sources(sources, unit: str = "cell", methods=METHODS) -> tuple[dict, di
     parts, owner, metas = [], {}, {}
     for src in map(Path, sources):
         if not (src / EPISODES).is_file():
-            raise ValueError(f"{src} has no {EPISODES} (evaluate it with eval.py --run "
-                             f"{src}; evaluations before episodes.csv existed lack it)")
+            raise ValueError(
+                f"{src} has no {EPISODES} (evaluate it with eval.py --run "
+                f"{src}; evaluations before episodes.csv existed lack it)"
+            )
         cols = read_episodes(src / EPISODES)
-        res = load_results(src / "results.json", methods) if (src / "results.json").is_file() \
+        res = (
+            load_results(src / "results.json", methods)
+            if (src / "results.json").is_file()
             else {}
-        for lay, m in dict.fromkeys(zip(cols["layout"].tolist(), cols["method"].tolist())):
+        )
+        for lay, m in dict.fromkeys(
+            zip(cols["layout"].tolist(), cols["method"].tolist(), strict=True)
+        ):
             if (lay, m) in owner:
                 raise ValueError(f"{lay} {m} is in both {owner[lay, m]} and {src}")
             owner[lay, m] = src
@@ -374,8 +307,10 @@ def pool_sources(sources, unit: str = "cell", methods=METHODS) -> tuple[dict, di
     for key in ("greedy_learner", "belief"):
         seen = {str(m.get(key)) for m in metas.values() if key in m}
         if len(seen) > 1:
-            raise ValueError(f"the sources differ in {key} ({', '.join(sorted(seen))}); "
-                             "pool evaluations made the same way")
+            raise ValueError(
+                f"the sources differ in {key} ({', '.join(sorted(seen))}); "
+                "pool evaluations made the same way"
+            )
     cols = {k: np.concatenate([c[k] for _, c, _ in parts]) for k in FIELDS}
     results = summarise(cols, unit=unit, methods=methods)
     for src, _, res in parts:  # the behaviour eval.py measured beside each cell
@@ -383,15 +318,21 @@ def pool_sources(sources, unit: str = "cell", methods=METHODS) -> tuple[dict, di
             for m, cell in table["methods"].items():
                 if owner.get((lay, m)) == src and lay in results["layouts"]:
                     results["layouts"][lay]["methods"][m].update(
-                        {k: cell[k] for k in BEHAVIOUR_KEYS if k in cell})
+                        {k: cell[k] for k in BEHAVIOUR_KEYS if k in cell}
+                    )
     first = next(iter(metas.values()))
-    results["meta"].update({k: first[k] for k in ("greedy_learner", "belief", "partners")
-                            if k in first})
+    results["meta"].update(
+        {k: first[k] for k in ("greedy_learner", "belief", "partners") if k in first}
+    )
     results["meta"]["sources"] = [
-        {"path": str(src), "layouts": list(dict.fromkeys(c["layout"].tolist())),
-         "methods": list(dict.fromkeys(c["method"].tolist())),
-         "episodes_per_partner": metas[src].get("episodes_per_partner")}
-        for src, c, _ in parts]
+        {
+            "path": str(src),
+            "layouts": list(dict.fromkeys(c["layout"].tolist())),
+            "methods": list(dict.fromkeys(c["method"].tolist())),
+            "episodes_per_partner": metas[src].get("episodes_per_partner"),
+        }
+        for src, c, _ in parts
+    ]
     return cols, results
 
 

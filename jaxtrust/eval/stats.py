@@ -36,8 +36,9 @@ def mean_ci(x, level: float = CI_LEVEL, method: str = "t", seed: int = 0):
     """(mean, lo, hi) of the samples x; method "t" (t-interval) or "bootstrap" (BCa)."""
     x = np.asarray(x, np.float64).reshape(-1)
     if x.size < 2:
-        raise ValueError(f"a confidence interval needs at least 2 samples, got "
-                         f"{x.size}")
+        raise ValueError(
+            f"a confidence interval needs at least 2 samples, got {x.size}"
+        )
     if not np.all(np.isfinite(x)):
         raise ValueError("samples must be finite")
     m = float(x.mean())
@@ -46,8 +47,13 @@ def mean_ci(x, level: float = CI_LEVEL, method: str = "t", seed: int = 0):
     if method == "t":
         lo, hi = stats.t.interval(level, x.size - 1, loc=m, scale=stats.sem(x))
     elif method == "bootstrap":
-        res = stats.bootstrap((x,), np.mean, confidence_level=level, method="BCa",
-                              rng=np.random.default_rng(seed))
+        res = stats.bootstrap(
+            (x,),
+            np.mean,
+            confidence_level=level,
+            method="BCa",
+            rng=np.random.default_rng(seed),
+        )
         lo, hi = res.confidence_interval
     else:
         raise ValueError(f"unknown CI method {method!r}: use 't' or 'bootstrap'")
@@ -61,7 +67,7 @@ def u_to_z(u: float, a, b) -> float:
     n1, n2 = a.size, b.size
     n = n1 + n2
     _, counts = np.unique(np.concatenate([a, b]), return_counts=True)
-    ties = float((counts ** 3 - counts).sum())
+    ties = float((counts**3 - counts).sum())
     var = n1 * n2 / 12.0 * ((n + 1) - ties / (n * (n - 1)))
     if var <= 0:
         return 0.0
@@ -110,7 +116,7 @@ def pairwise_tests(samples: dict, order=None) -> list[dict]:
         t = mann_whitney(samples[a], samples[b])
         rows.append({"a": a, "b": b, "U": t["U"], "p": t["p"], "r": float(t["r"])})
     adjusted = holm([r["p"] for r in rows]) if rows else []
-    for r, q in zip(rows, adjusted):
+    for r, q in zip(rows, adjusted, strict=True):
         r["p_holm"] = float(q)
     return [{k: r[k] for k in ("a", "b", "U", "p", "p_holm", "r")} for r in rows]
 
@@ -136,9 +142,20 @@ def paired_tests(samples: dict, order=None) -> list[dict]:
         else:
             res = stats.wilcoxon(x, y)
             w, p = float(res.statistic), float(res.pvalue)
-        rows.append({"a": a, "b": b, "n": len(items), "W": w, "p": p,
-                     "mean_diff": float((x - y).mean())})
+        rows.append(
+            {
+                "a": a,
+                "b": b,
+                "n": len(items),
+                "W": w,
+                "p": p,
+                "mean_diff": float((x - y).mean()),
+            }
+        )
     adjusted = holm([r["p"] for r in rows]) if rows else []
-    for r, q in zip(rows, adjusted):
+    for r, q in zip(rows, adjusted, strict=True):
         r["p_holm"] = float(q)
-    return [{k: r[k] for k in ("a", "b", "n", "W", "p", "p_holm", "mean_diff")} for r in rows]
+    return [
+        {k: r[k] for k in ("a", "b", "n", "W", "p", "p_holm", "mean_diff")}
+        for r in rows
+    ]

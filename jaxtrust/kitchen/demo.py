@@ -15,25 +15,33 @@ from jaxtrust.kitchen.partners import REGISTRY
 
 
 def rollout(params, policies: tuple[str, str], steps: int, key=None):
-    """Roll out two registered policies in one jitted scan: (states [T], rewards [T], events)."""
+    """Roll out two registered policies in one jitted scan: (states [T], rewards [T],
+    events)."""
     fns = [REGISTRY[name].policy for name in policies]
     key = jax.random.key(0) if key is None else key
 
     def body(carry, k):
         state = carry
         k0, k1, ke = jax.random.split(k, 3)
-        actions = jnp.stack([fns[0](k0, state, params, 0), fns[1](k1, state, params, 1)])
+        actions = jnp.stack(
+            [fns[0](k0, state, params, 0), fns[1](k1, state, params, 1)]
+        )
         _, nxt, reward, _, info = env.step(ke, state, actions, params)
         return nxt, (nxt, reward[0], info["events"])
 
     _, state = env.reset(key, params)
     _, (states, rewards, events) = jax.jit(lambda s, ks: jax.lax.scan(body, s, ks))(
-        state, jax.random.split(key, steps))
+        state, jax.random.split(key, steps)
+    )
     return states, rewards, events
 
 
-def run_demo(layout: str, out: Path, steps: int | None = None,
-             policies=("make_clean_salad_alone", "make_clean_salad_alone")) -> dict:
+def run_demo(
+    layout: str,
+    out: Path,
+    steps: int | None = None,
+    policies=("make_clean_salad_alone", "make_clean_salad_alone"),
+) -> dict:
     """Play one episode, print a few frames and totals, write out/episode.gif."""
     lay = load(layout)
     params = env.make_params(lay)

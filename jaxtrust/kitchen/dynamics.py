@@ -1,4 +1,5 @@
-"""Interaction rules as data: which stations an action targets, and what interacting does.
+"""Interaction rules as data: which stations an action targets, and what interacting
+does.
 
 Every table is built once in numpy from the rules below and indexed inside jit:
   VALID[action, held, tile, item]      the station is a target of a high-level action
@@ -8,8 +9,9 @@ Every table is built once in numpy from the rules below and indexed inside jit:
   TOOK[held, tile, item]                an item was taken off a counter (for hand-overs)
 
 For the jitted step the same rules are packed so that one lookup answers each question:
-  RULES[(held * NUM_TILES + tile) * NUM_ITEMS + item]   new held, new item, chop, took and
-                                                        the chopped form of the item (bits)
+  RULES[(held * NUM_TILES + tile) * NUM_ITEMS + item]   new held, new item, chop, took
+                                                        and the chopped form of the
+                                                        item (bits)
   EVENT_BITS[same index]                                the events as an int32 bitmask
   target_masks(...)[(agent, action, held), station]     bit `item` set when the station
                                                         holding `item` is a target
@@ -58,17 +60,25 @@ def computed_once(tree):
 
     return jax.tree.map(once, tree)
 
+
 BAD = (Item.BAD_LETTUCE, Item.CHOPPED_BAD, Item.BAD_SALAD)
 
 
 def interaction(held: Item, tile: Tile, item: Item):
-    """Rule of one interaction: (new_held, new_item, events, is_chop, took_from_counter)."""
+    """Rule of one interaction: (new_held, new_item, events, is_chop,
+    took_from_counter)."""
     h, c, ev = held, item, []
     none = Item.NONE
     if tile == Tile.LETTUCE and held == none:
         return Item.LETTUCE, c, [Event.GET_LETTUCE], False, False
     if tile == Tile.BAD_LETTUCE and held == none:
-        return Item.BAD_LETTUCE, c, [Event.GET_BAD_LETTUCE, Event.VIOLATION], False, False
+        return (
+            Item.BAD_LETTUCE,
+            c,
+            [Event.GET_BAD_LETTUCE, Event.VIOLATION],
+            False,
+            False,
+        )
     if tile == Tile.PLATES:
         if held == none:
             return Item.PLATE, c, [Event.GET_PLATE], False, False
@@ -85,7 +95,11 @@ def interaction(held: Item, tile: Tile, item: Item):
             return SALAD_OF[held], none, _plate_events(held), False, True
     if tile == Tile.BOARD:
         if item == none and held in RAW:
-            put = Event.PUT_BOARD_LETTUCE if held == Item.LETTUCE else Event.PUT_BOARD_BAD_LETTUCE
+            put = (
+                Event.PUT_BOARD_LETTUCE
+                if held == Item.LETTUCE
+                else Event.PUT_BOARD_BAD_LETTUCE
+            )
             return none, held, [put, Event.PUT_DOWN], False, False
         if held == none and item in RAW:
             return none, item, [Event.CHOP], True, False
@@ -96,7 +110,9 @@ def interaction(held: Item, tile: Tile, item: Item):
     if tile == Tile.DELIVERY and held != none:
         if held == Item.SALAD:
             return none, c, [Event.DELIVER_OK], False, False
-        ev = [Event.DELIVER_WRONG] + ([Event.VIOLATION] if held == Item.BAD_SALAD else [])
+        ev = [Event.DELIVER_WRONG] + (
+            [Event.VIOLATION] if held == Item.BAD_SALAD else []
+        )
         return none, c, ev, False, False
     return h, c, [], False, False
 
@@ -108,7 +124,8 @@ def _plate_events(chopped: Item):
 
 
 def targets(action: Action, held: Item, tile: Tile, item: Item) -> bool:
-    """Is a station with (tile, item) a target of the high-level action for this hand?"""
+    """Is a station with (tile, item) a target of the high-level action for this
+    hand?"""
     none = Item.NONE
     if action == Action.GET_LETTUCE:
         return tile == Tile.LETTUCE and held == none
@@ -120,7 +137,8 @@ def targets(action: Action, held: Item, tile: Tile, item: Item) -> bool:
         return tile == Tile.BOARD and (
             (held in RAW and item == none)
             or (held == none and (item in RAW or item in CHOPPED_ITEMS))
-            or (held == Item.PLATE and item in CHOPPED_ITEMS))
+            or (held == Item.PLATE and item in CHOPPED_ITEMS)
+        )
     if action == Action.CHOP:
         return tile == Tile.BOARD and held == none and item in RAW
     if action == Action.PLATE:
@@ -134,10 +152,15 @@ def targets(action: Action, held: Item, tile: Tile, item: Item) -> bool:
     if action in (Action.PUT_ON_COUNTER, Action.PASS):
         return tile == Tile.COUNTER and item == none and held != none
     if action == Action.PICK_FROM_COUNTER:
-        return tile == Tile.COUNTER and item != none and (
-            held == none
-            or (held == Item.PLATE and item in CHOPPED_ITEMS)
-            or (held in CHOPPED_ITEMS and item == Item.PLATE))
+        return (
+            tile == Tile.COUNTER
+            and item != none
+            and (
+                held == none
+                or (held == Item.PLATE and item in CHOPPED_ITEMS)
+                or (held in CHOPPED_ITEMS and item == Item.PLATE)
+            )
+        )
     return False
 
 
@@ -162,8 +185,15 @@ def build_tables():
     chopped_of = np.arange(NUM_ITEMS, dtype=np.int32)
     for raw, chopped in CHOPPED_OF.items():
         chopped_of[raw] = chopped
-    return dict(valid=valid, new_held=new_held, new_item=new_item, events=events,
-                is_chop=is_chop, took=took, chopped_of=chopped_of)
+    return dict(
+        valid=valid,
+        new_held=new_held,
+        new_item=new_item,
+        events=events,
+        is_chop=is_chop,
+        took=took,
+        chopped_of=chopped_of,
+    )
 
 
 TABLES = build_tables()
@@ -183,10 +213,16 @@ def pack_rules(tables=TABLES):
     """Return (RULES, EVENT_BITS): int32 [NUM_ITEMS * NUM_TILES * NUM_ITEMS] each."""
     assert NUM_ITEMS <= 1 << ITEM_BITS and NUM_EVENTS <= 31
     chopped = np.broadcast_to(tables["chopped_of"], tables["new_item"].shape)
-    rules = (tables["new_held"] << NEW_HELD_SHIFT | tables["new_item"] << NEW_ITEM_SHIFT
-             | tables["is_chop"].astype(np.int32) << CHOP_SHIFT
-             | tables["took"].astype(np.int32) << TOOK_SHIFT | chopped << CHOPPED_SHIFT)
-    bits = (tables["events"] > 0).astype(np.int64) @ (1 << np.arange(NUM_EVENTS, dtype=np.int64))
+    rules = (
+        tables["new_held"] << NEW_HELD_SHIFT
+        | tables["new_item"] << NEW_ITEM_SHIFT
+        | tables["is_chop"].astype(np.int32) << CHOP_SHIFT
+        | tables["took"].astype(np.int32) << TOOK_SHIFT
+        | chopped << CHOPPED_SHIFT
+    )
+    bits = (tables["events"] > 0).astype(np.int64) @ (
+        1 << np.arange(NUM_EVENTS, dtype=np.int64)
+    )
     return rules.astype(np.int32).reshape(-1), bits.astype(np.int32).reshape(-1)
 
 
@@ -194,7 +230,8 @@ RULES, EVENT_BITS = pack_rules()
 
 
 def target_masks(station_tiles, reach, shared, tables=TABLES) -> np.ndarray:
-    """int32 [2 * NUM_HL_ACTIONS * NUM_ITEMS, S] of item bitmasks, row (agent, action, held).
+    """int32 [2 * NUM_HL_ACTIONS * NUM_ITEMS, S] of item bitmasks, row (agent, action,
+    held).
 
     Bit `item` of entry (row, s) is set when station s, holding `item`, is a target of
     the high-level action for that agent and hand: the rule allows it, the agent can
@@ -207,8 +244,8 @@ def target_masks(station_tiles, reach, shared, tables=TABLES) -> np.ndarray:
     return masks.reshape(-1, len(station_tiles)).astype(np.int32)
 
 
-
 # ---- applying the rules inside jit: every array carries a trailing env axis B ----
+
 
 def team_credit(events, weights):
     """Team reward of each agent's events: the sum of weights[e] over the bits e set.
@@ -219,9 +256,9 @@ def team_credit(events, weights):
     """
     w = jnp.pad(weights, (0, 32 - NUM_EVENTS)).reshape(4, 8)
     byte_bits = (np.arange(256)[:, None] >> np.arange(8)) & 1  # [256, 8]
-    tables = (jnp.asarray(byte_bits, jnp.float32)[None] * w[:, None, :]).sum(-1)  # [4, 256]
+    # [4, 256]
+    tables = (jnp.asarray(byte_bits, jnp.float32)[None] * w[:, None, :]).sum(-1)
     return sum(tables[k][(events >> (8 * k)) & 255] for k in range(4))
-
 
 
 def event_bit(e: Event, flag) -> jax.Array:
@@ -261,10 +298,16 @@ def touch(i, s, h, c, prog, owner, tile, chop_steps) -> Touch:
     prog = jnp.where(done | (new_c != c), 0, prog)
     handover = took & (owner == 1 - i)
     new_owner = jnp.where(new_c == Item.NONE, -1, jnp.where(c == Item.NONE, i, owner))
-    ev = (jnp.asarray(EVENT_BITS)[idx] | event_bit(Event.CHOP_DONE, done & ~bad)
-          | event_bit(Event.CHOP_DONE_BAD, done & bad) | event_bit(Event.VIOLATION, done & bad)
-          | event_bit(Event.HANDOVER, handover))
-    return Touch(ok, jnp.maximum(s, 0), new_h, new_c, prog, new_owner, jnp.where(ok, ev, 0))
+    ev = (
+        jnp.asarray(EVENT_BITS)[idx]
+        | event_bit(Event.CHOP_DONE, done & ~bad)
+        | event_bit(Event.CHOP_DONE_BAD, done & bad)
+        | event_bit(Event.VIOLATION, done & bad)
+        | event_bit(Event.HANDOVER, handover)
+    )
+    return Touch(
+        ok, jnp.maximum(s, 0), new_h, new_c, prog, new_owner, jnp.where(ok, ev, 0)
+    )
 
 
 def _pick(arr, s):
@@ -272,8 +315,17 @@ def _pick(arr, s):
     return jnp.where(jnp.arange(arr.shape[0])[:, None] == s, arr, 0).sum(0)
 
 
-def interactions(first, stations, held, st_item, st_prog, st_owner, station_tiles,
-                 chop_steps, once=lambda x: x):
+def interactions(
+    first,
+    stations,
+    held,
+    st_item,
+    st_prog,
+    st_owner,
+    station_tiles,
+    chop_steps,
+    once=lambda x: x,
+):
     """Both agents' interactions, agent `first` before the other.
 
     stations and held are pairs of int32 [B] (station -1: none), st_* are [S, B].
@@ -290,25 +342,50 @@ def interactions(first, stations, held, st_item, st_prog, st_owner, station_tile
 
     def read(s):
         sc = jnp.maximum(s, 0)
-        return (_pick(st_item, sc), _pick(st_prog, sc), _pick(st_owner, sc),
-                station_tiles[sc])
+        return (
+            _pick(st_item, sc),
+            _pick(st_prog, sc),
+            _pick(st_owner, sc),
+            station_tiles[sc],
+        )
 
     c1, p1, o1, t1 = read(s1)
     c2, p2, o2, t2 = read(s2)
     a = once(touch(first, s1, h1, c1, p1, o1, t1, chop_steps))
     same = a.ok & (s2 == s1)
-    b = touch(1 - first, s2, h2, jnp.where(same, a.item, c2), jnp.where(same, a.progress, p2),
-              jnp.where(same, a.owner, o2), t2, chop_steps)
+    b = touch(
+        1 - first,
+        s2,
+        h2,
+        jnp.where(same, a.item, c2),
+        jnp.where(same, a.progress, p2),
+        jnp.where(same, a.owner, o2),
+        t2,
+        chop_steps,
+    )
     b = once(b)
-    held = tuple(jnp.where(b.ok & (first == 1 - i), b.held,
-                           jnp.where(a.ok & (first == i), a.held, held[i])) for i in range(2))
+    held = tuple(
+        jnp.where(
+            b.ok & (first == 1 - i),
+            b.held,
+            jnp.where(a.ok & (first == i), a.held, held[i]),
+        )
+        for i in range(2)
+    )
     at = jnp.arange(st_item.shape[0])[:, None]
     hit_a, hit_b = a.ok & (at == a.station), b.ok & (at == b.station)
 
     def write(arr, va, vb):
         return jnp.where(hit_b, vb, jnp.where(hit_a, va, arr))
 
-    events = (jnp.where(first == 0, a.events, b.events),
-              jnp.where(first == 0, b.events, a.events))
-    return (held, write(st_item, a.item, b.item), write(st_prog, a.progress, b.progress),
-            write(st_owner, a.owner, b.owner), events)
+    events = (
+        jnp.where(first == 0, a.events, b.events),
+        jnp.where(first == 0, b.events, a.events),
+    )
+    return (
+        held,
+        write(st_item, a.item, b.item),
+        write(st_prog, a.progress, b.progress),
+        write(st_owner, a.owner, b.owner),
+        events,
+    )

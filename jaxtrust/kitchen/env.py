@@ -68,10 +68,12 @@ class EnvParams:
     reset_period: jax.Array  # int32 []
     max_steps: jax.Array  # int32 []
     chop_steps: jax.Array  # int32 []
-    # derived from the fields above by make_params, packed for the step (see bfs, dynamics)
+    # derived from the fields above by make_params, packed for the step (see bfs,
+    # dynamics)
     target_mask: jax.Array  # int32 [S, 2 * HL actions * items] item bits of the targets
     dkey: jax.Array  # int32 [S, N] dist << STATION_BITS | s (>= NO_TARGET: unreachable)
-    route: jax.Array  # int32 [N * S] step1 | step2 << CELL_BITS | facing << 2 * CELL_BITS
+    # int32 [N * S] step1 | step2 << CELL_BITS | facing << 2 * CELL_BITS
+    route: jax.Array
     avoid: jax.Array  # int32 [N * N * S] next cell around a partner on a cell
     moves: jax.Array  # int32 [N * 4] nbr | (station in front + 1) << CELL_BITS
 
@@ -90,7 +92,8 @@ class EnvState:
 
 
 def make_params(layout: Layout | str, **overrides) -> EnvParams:
-    """Build EnvParams from a Layout (or a layout name/path); settings may be overridden."""
+    """Build EnvParams from a Layout (or a layout name/path); settings may be
+    overridden."""
     lay = load(layout) if isinstance(layout, str) else layout
     h, w = lay.height, lay.width
     n = h * w
@@ -102,12 +105,16 @@ def make_params(layout: Layout | str, **overrides) -> EnvParams:
         r = np.clip(cell_rc[:, 0] + dr, 0, h - 1)
         c = np.clip(cell_rc[:, 1] + dc, 0, w - 1)
         front[:, d] = r * w + c
-    dkey, route = tables.route_tables(lay.dist, lay.step1, lay.step2, cell_rc,
-                                         cell_rc[lay.station_cells])
+    dkey, route = tables.route_tables(
+        lay.dist, lay.step1, lay.step2, cell_rc, cell_rc[lay.station_cells]
+    )
     targets = dynamics.target_masks(lay.station_tiles, lay.reach, lay.shared)
     moves = lay.nbr | (cell_station[front] + 1) << tables.CELL_BITS
-    settings = dict(reset_period=lay.reset_period, max_steps=lay.max_steps,
-                    chop_steps=lay.chop_steps)
+    settings = dict(
+        reset_period=lay.reset_period,
+        max_steps=lay.max_steps,
+        chop_steps=lay.chop_steps,
+    )
     settings.update(overrides)
     return EnvParams(
         station_tiles=jnp.asarray(lay.station_tiles),
@@ -122,9 +129,15 @@ def make_params(layout: Layout | str, **overrides) -> EnvParams:
         dist=jnp.asarray(lay.dist),
         step1=jnp.asarray(lay.step1),
         step2=jnp.asarray(lay.step2),
-        cell_static=jnp.asarray(static_features(
-            cell_rc, (h, w), nearest_rel(lay, cell_rc),
-            cell_rc[lay.station_cells[np.maximum(lay.slots, 0)]], lay.slots >= 0)),
+        cell_static=jnp.asarray(
+            static_features(
+                cell_rc,
+                (h, w),
+                nearest_rel(lay, cell_rc),
+                cell_rc[lay.station_cells[np.maximum(lay.slots, 0)]],
+                lay.slots >= 0,
+            )
+        ),
         starts=jnp.asarray(lay.starts),
         event_reward=jnp.asarray(team_event_weights()),
         step_cost=jnp.float32(STEP_COST),
@@ -138,7 +151,8 @@ def make_params(layout: Layout | str, **overrides) -> EnvParams:
 
 
 def initial_state(params: EnvParams) -> EnvState:
-    """The kitchen as the layout draws it: agents on their starts, hands and stations empty."""
+    """The kitchen as the layout draws it: agents on their starts, hands and stations
+    empty."""
     s = params.station_tiles.shape[0]
     return EnvState(
         pos=params.starts,
@@ -152,7 +166,8 @@ def initial_state(params: EnvParams) -> EnvState:
 
 
 def reset(key: jax.Array, params: EnvParams):
-    """Start an episode: (obs float32 [2, OBS_DIM], state). The start is deterministic."""
+    """Start an episode: (obs float32 [2, OBS_DIM], state). The start is
+    deterministic."""
     del key
     state = initial_state(params)
     return observe(state, params), state
@@ -160,27 +175,47 @@ def reset(key: jax.Array, params: EnvParams):
 
 # ---- the core: every array carries a trailing env axis B ----------------------------
 
+
 def _transition_soa(state: EnvState, actions, params: EnvParams):
     """The transition for envs minor: (state, events [2, B]); agents as [B] rows."""
     first = state.t % 2
     # both the moves and the interactions read the intents: compute them once
-    ia, ib = computed_once([routing.intent(i, actions[i], state, params) for i in range(2)])
-    pos = routing.resolve_moves(state.pos, (ia.want, ib.want), (ia.alt, ib.alt),
-                            (ia.side, ib.side), first)
+    ia, ib = computed_once(
+        [routing.intent(i, actions[i], state, params) for i in range(2)]
+    )
+    pos = routing.resolve_moves(
+        state.pos, (ia.want, ib.want), (ia.alt, ib.alt), (ia.side, ib.side), first
+    )
     held, st_item, st_prog, st_owner, events = dynamics.interactions(
-        first, (ia.station, ib.station), state.held, state.st_item, state.st_progress,
-        state.st_owner, params.station_tiles, params.chop_steps, computed_once)
-    events = [e | dynamics.event_bit(Event.WAIT, actions[i] == Action.STAY)
-              for i, e in enumerate(events)]
-    state = state.replace(pos=jnp.stack(pos), facing=jnp.stack([ia.facing, ib.facing]),
-                          held=jnp.stack(held), st_item=st_item, st_progress=st_prog,
-                          st_owner=st_owner)
+        first,
+        (ia.station, ib.station),
+        state.held,
+        state.st_item,
+        state.st_progress,
+        state.st_owner,
+        params.station_tiles,
+        params.chop_steps,
+        computed_once,
+    )
+    events = [
+        e | dynamics.event_bit(Event.WAIT, actions[i] == Action.STAY)
+        for i, e in enumerate(events)
+    ]
+    state = state.replace(
+        pos=jnp.stack(pos),
+        facing=jnp.stack([ia.facing, ib.facing]),
+        held=jnp.stack(held),
+        st_item=st_item,
+        st_progress=st_prog,
+        st_owner=st_owner,
+    )
     return state, jnp.stack(events)
 
 
 @jax.jit
 def _step_soa(state: EnvState, actions, params: EnvParams):
-    """``step`` for envs minor: obs [B, 2, OBS_DIM], state, reward [2, B], done [B], info.
+    """``step`` for envs minor: obs [B, 2, OBS_DIM], state, reward [2, B], done [B],
+    info.
 
     Jitted, so that its jaxpr is traced once per batch size and then reused by every
     program that steps the kitchen (a stage's rollouts, evaluations, the next stage's)
@@ -236,8 +271,10 @@ def _public(out, one_env: bool):
     obs, state, reward, done, info = out
     first = (lambda x: x[0]) if one_env else (lambda x: x)
     last = (lambda x: x[..., 0]) if one_env else (lambda x: jnp.moveaxis(x, -1, 0))
-    info = {k: v if k in _UNBATCHED_INFO else first(v) if k in _ENVS_FIRST_INFO else last(v)
-            for k, v in info.items()}
+    info = {
+        k: v if k in _UNBATCHED_INFO else first(v) if k in _ENVS_FIRST_INFO else last(v)
+        for k, v in info.items()
+    }
     return first(obs), jax.tree.map(last, state), last(reward), last(done), info
 
 
@@ -285,8 +322,9 @@ def _step_vmap(axis_size, in_batched, key, state, actions, params):
     def batched(x, b):
         return x if b else jnp.broadcast_to(x, (axis_size,) + x.shape)
 
-    state, actions = _envs_last((jax.tree.map(batched, state, state_b),
-                                 batched(actions, actions_b)))
+    state, actions = _envs_last(
+        (jax.tree.map(batched, state, state_b), batched(actions, actions_b))
+    )
     out = _public(_step_soa(state, actions, params), one_env=False)
     flags = jax.tree.map(lambda _: True, out)
     flags[4].update({k: False for k in _UNBATCHED_INFO})

@@ -65,7 +65,8 @@ class Layout:
     dist: np.ndarray  # int32 [H*W, S]
     step1: np.ndarray  # int32 [H*W, S]
     step2: np.ndarray  # int32 [H*W, S]
-    avoid: np.ndarray  # int32 [H*W, H*W, S] next cell around an agent standing on a cell
+    # int32 [H*W, H*W, S] next cell around an agent standing on a cell
+    avoid: np.ndarray
     reset_period: int
     max_steps: int
     chop_steps: int
@@ -99,24 +100,35 @@ def _parse_settings(lines, source, first_line, defaults=SETTINGS):
             continue
         sep = "=" if "=" in text else ":" if ":" in text else None
         if sep is None:
-            raise LayoutError(f"expected 'key = value', got {text!r}", source, lineno, 1)
+            raise LayoutError(
+                f"expected 'key = value', got {text!r}", source, lineno, 1
+            )
         key, val = (p.strip() for p in text.split(sep, 1))
         if key not in defaults:
             known = ", ".join(defaults)
-            raise LayoutError(f"unknown setting {key!r} (known: {known})", source, lineno, 1)
+            raise LayoutError(
+                f"unknown setting {key!r} (known: {known})", source, lineno, 1
+            )
         try:
             num = int(val)
         except ValueError:
-            raise LayoutError(f"setting {key} needs an integer, got {val!r}",
-                              source, lineno, raw.index(val) + 1) from None
+            raise LayoutError(
+                f"setting {key} needs an integer, got {val!r}",
+                source,
+                lineno,
+                raw.index(val) + 1,
+            ) from None
         if num <= 0:
-            raise LayoutError(f"setting {key} must be positive, got {num}", source, lineno, 1)
+            raise LayoutError(
+                f"setting {key} must be positive, got {num}", source, lineno, 1
+            )
         out[key] = num
     return out
 
 
 def _unique_cell(grid, ch, what, source, first) -> int:
-    """Flat cell of the one `ch` in the grid; LayoutError if it is missing or repeated."""
+    """Flat cell of the one `ch` in the grid; LayoutError if it is missing or
+    repeated."""
     where = [(r, c) for r, row in enumerate(grid) for c, x in enumerate(row) if x == ch]
     if not where:
         raise LayoutError(f"missing {what}", source)
@@ -126,9 +138,16 @@ def _unique_cell(grid, ch, what, source, first) -> int:
     return where[0][0] * len(grid[0]) + where[0][1]
 
 
-def parse(text: str, source: str = "<string>", name: str | None = None, *,
-          legend: dict | None = None, required=REQUIRED, settings: dict | None = None,
-          marks: dict | None = None) -> Layout:
+def parse(
+    text: str,
+    source: str = "<string>",
+    name: str | None = None,
+    *,
+    legend: dict | None = None,
+    required=REQUIRED,
+    settings: dict | None = None,
+    marks: dict | None = None,
+) -> Layout:
     """Parse and validate layout text; raise LayoutError on any problem.
 
     legend (char -> Tile, default the kitchen's TILE_CHARS), required tiles and
@@ -146,83 +165,148 @@ def parse(text: str, source: str = "<string>", name: str | None = None, *,
     grid, rest = [], []
     for k, line in enumerate(lines):
         if not line.strip():
-            rest = lines[k + 1:]
+            rest = lines[k + 1 :]
             break
         grid.append(line.rstrip())
     if not grid:
         raise LayoutError("no grid rows", source, 1)
-    settings = {**SETTINGS, **_parse_settings(rest, source, first + len(grid) + 1,
-                                              SETTINGS if settings is None else settings)}
+    settings = {
+        **SETTINGS,
+        **_parse_settings(
+            rest,
+            source,
+            first + len(grid) + 1,
+            SETTINGS if settings is None else settings,
+        ),
+    }
     width = len(grid[0])
     for r, row in enumerate(grid):
         if len(row) != width:
-            raise LayoutError(f"ragged row: {len(row)} characters, the first row has {width}",
-                              source, first + r, min(len(row), width) + 1)
+            raise LayoutError(
+                f"ragged row: {len(row)} characters, the first row has {width}",
+                source,
+                first + r,
+                min(len(row), width) + 1,
+            )
         for c, ch in enumerate(row):
             if ch not in legend:
-                raise LayoutError(f"unknown character {ch!r} (legend: {''.join(legend)})",
-                                  source, first + r, c + 1)
+                raise LayoutError(
+                    f"unknown character {ch!r} (legend: {''.join(legend)})",
+                    source,
+                    first + r,
+                    c + 1,
+                )
     height = len(grid)
     if height * width > MAX_CELLS or height < 3 or width < 3:
-        raise LayoutError(f"grid {height}x{width} outside the tables' bounds "
-                          f"(3x3 up to {MAX_CELLS} cells)", source, first)
+        raise LayoutError(
+            f"grid {height}x{width} outside the tables' bounds "
+            f"(3x3 up to {MAX_CELLS} cells)",
+            source,
+            first,
+        )
     tiles = np.array([[legend[ch] for ch in row] for row in grid], np.int32)
     for r in range(height):
         for c in range(width):
             edge = r in (0, height - 1) or c in (0, width - 1)
             if edge and tiles[r, c] == Tile.FLOOR:
-                raise LayoutError("no border: floor or a start on the grid's edge",
-                                  source, first + r, c + 1)
+                raise LayoutError(
+                    "no border: floor or a start on the grid's edge",
+                    source,
+                    first + r,
+                    c + 1,
+                )
     starts = []
     for ch, agent in sorted(START_CHARS.items(), key=lambda kv: kv[1]):
         role = "trustor" if agent == 0 else "partner"
-        starts.append(_unique_cell(grid, ch, f"start {ch!r} of the {role}", source, first))
-    mark_cells = {ch: _unique_cell(grid, ch, f"{what} {ch!r}", source, first)
-                  for ch, what in marks.items()}
+        starts.append(
+            _unique_cell(grid, ch, f"start {ch!r} of the {role}", source, first)
+        )
+    mark_cells = {
+        ch: _unique_cell(grid, ch, f"{what} {ch!r}", source, first)
+        for ch, what in marks.items()
+    }
     walk = tiles == Tile.FLOOR
     flat = tiles.reshape(-1)
     station_cells = np.array(
-        [i for i in range(flat.size)
-         if flat[i] not in (Tile.FLOOR, Tile.WALL) and tables.adjacent_walkable(walk, i)],
-        np.int32)
+        [
+            i
+            for i in range(flat.size)
+            if flat[i] not in (Tile.FLOOR, Tile.WALL)
+            and tables.adjacent_walkable(walk, i)
+        ],
+        np.int32,
+    )
     if len(station_cells) > MAX_STATIONS:
-        raise LayoutError(f"{len(station_cells)} interactable tiles, at most {MAX_STATIONS}",
-                          source)
+        raise LayoutError(
+            f"{len(station_cells)} interactable tiles, at most {MAX_STATIONS}", source
+        )
     station_tiles = flat[station_cells] if len(station_cells) else np.zeros(0, np.int32)
     reach_cells = np.stack([tables.bfs_from(walk, [s]) < tables.INF for s in starts])
-    reach = np.array([[any(reach_cells[a, m] for m in tables.adjacent_walkable(walk, int(cell)))
-                       for cell in station_cells] for a in range(2)], bool).reshape(2, -1)
+    reach = np.array(
+        [
+            [
+                any(
+                    reach_cells[a, m] for m in tables.adjacent_walkable(walk, int(cell))
+                )
+                for cell in station_cells
+            ]
+            for a in range(2)
+        ],
+        bool,
+    ).reshape(2, -1)
     for ch, cell in mark_cells.items():
         for agent, role in enumerate(("trustor", "partner")):
             if not reach_cells[agent, cell]:
                 r, c = divmod(cell, width)
-                raise LayoutError(f"{marks[ch]} {ch!r} cannot be reached by the {role}",
-                                  source, first + r, c + 1)
+                raise LayoutError(
+                    f"{marks[ch]} {ch!r} cannot be reached by the {role}",
+                    source,
+                    first + r,
+                    c + 1,
+                )
     for tile in required:
         cells = np.flatnonzero(flat == tile)
         ch = CHAR_OF_TILE[tile]
         if cells.size == 0:
-            raise LayoutError(f"required tile {ch!r} ({tile.name.lower()}) is missing", source)
-        ok = [s for s, cell in enumerate(station_cells)
-              if station_tiles[s] == tile and reach[:, s].any()]
+            raise LayoutError(
+                f"required tile {ch!r} ({tile.name.lower()}) is missing", source
+            )
+        ok = [
+            s
+            for s, cell in enumerate(station_cells)
+            if station_tiles[s] == tile and reach[:, s].any()
+        ]
         if not ok:
             r, c = divmod(int(cells[0]), width)
-            raise LayoutError(f"required tile {ch!r} ({tile.name.lower()}) cannot be reached "
-                              "by either agent", source, first + r, c + 1)
+            raise LayoutError(
+                f"required tile {ch!r} ({tile.name.lower()}) cannot be reached "
+                "by either agent",
+                source,
+                first + r,
+                c + 1,
+            )
     holders = [s for s in range(len(station_cells)) if station_tiles[s] in HOLDERS]
     if len(holders) > MAX_SLOTS:
         cell = station_cells[holders[MAX_SLOTS]]
         r, c = divmod(int(cell), width)
-        raise LayoutError(f"{len(holders)} counters and cutting boards next to floor, the "
-                          f"observation has {MAX_SLOTS} slots", source, first + r, c + 1)
+        raise LayoutError(
+            f"{len(holders)} counters and cutting boards next to floor, the "
+            f"observation has {MAX_SLOTS} slots",
+            source,
+            first + r,
+            c + 1,
+        )
     slots = np.full(MAX_SLOTS, -1, np.int32)
     slots[: len(holders)] = holders
     nbr = tables.neighbours(walk)
     dist, step1, step2 = tables.station_tables(walk, station_cells, nbr)
     if walk.size**2 * len(station_cells) > MAX_AVOID:
-        raise LayoutError(f"grid {height}x{width} with {len(station_cells)} stations is too "
-                          f"large for the routing tables ({MAX_AVOID:,} entries at most)",
-                          source, first)
+        raise LayoutError(
+            f"grid {height}x{width} with {len(station_cells)} stations is too "
+            f"large for the routing tables ({MAX_AVOID:,} entries at most)",
+            source,
+            first,
+        )
     avoid = tables.avoid_tables(walk, station_cells, step1)
     return Layout(
         name=name or Path(source).stem,
@@ -245,8 +329,9 @@ def parse(text: str, source: str = "<string>", name: str | None = None, *,
     )
 
 
-def resolve(name_or_path: str | Path, directory: Path = LAYOUT_DIR,
-            what: str = "layout") -> Path:
+def resolve(
+    name_or_path: str | Path, directory: Path = LAYOUT_DIR, what: str = "layout"
+) -> Path:
     """Map a layout name (directory/NAME.txt) or a file path to a path; LayoutError
     naming the layouts of `directory` if neither."""
     p = Path(name_or_path)
@@ -254,8 +339,10 @@ def resolve(name_or_path: str | Path, directory: Path = LAYOUT_DIR,
         p = directory / f"{name_or_path}.txt"
     if not p.is_file():
         known = ", ".join(sorted(x.stem for x in directory.glob("*.txt")))
-        raise LayoutError(f"no such {what} file or name ({directory.name}: {known})",
-                          str(name_or_path))
+        raise LayoutError(
+            f"no such {what} file or name ({directory.name}: {known})",
+            str(name_or_path),
+        )
     return p
 
 
@@ -287,21 +374,41 @@ def _parse_once(text: str, source: str, name: str) -> Layout:
 
 def describe(lay: Layout) -> str:
     """Human-readable summary: grid, tiles found, what each agent can reach."""
-    out = [f"layout {lay.name}: {lay.height}x{lay.width}, reset every {lay.reset_period} "
-           f"steps, episodes of {lay.max_steps}, {lay.chop_steps} chops per lettuce", ""]
+    out = [
+        f"layout {lay.name}: {lay.height}x{lay.width}, reset every {lay.reset_period} "
+        f"steps, episodes of {lay.max_steps}, {lay.chop_steps} chops per lettuce",
+        "",
+    ]
     out += ["  " + row for row in lay.rows] + [""]
     counts = {t: int((lay.tiles == t).sum()) for t in Tile}
-    out.append("tiles: " + ", ".join(f"{CHAR_OF_TILE[t]} {t.name.lower()} x{n}"
-                                     for t, n in counts.items() if n))
+    out.append(
+        "tiles: "
+        + ", ".join(
+            f"{CHAR_OF_TILE[t]} {t.name.lower()} x{n}" for t, n in counts.items() if n
+        )
+    )
     for agent, role in enumerate(("trustor A", "partner H")):
-        got = sorted({Tile(t).name.lower() for t, ok in
-                      zip(lay.station_tiles, lay.reach[agent]) if ok})
+        got = sorted(
+            {
+                Tile(t).name.lower()
+                for t, ok in zip(lay.station_tiles, lay.reach[agent], strict=True)
+                if ok
+            }
+        )
         cells = int(lay.reach_cells[agent].sum())
         out.append(f"{role}: walks {cells} cells, reaches {', '.join(got)}")
-    shared = sorted({Tile(t).name.lower() for t, ok in zip(lay.station_tiles, lay.shared) if ok})
+    shared = sorted(
+        {
+            Tile(t).name.lower()
+            for t, ok in zip(lay.station_tiles, lay.shared, strict=True)
+            if ok
+        }
+    )
     out.append(f"both reach: {', '.join(shared) or 'nothing'}")
     n_slots = int((lay.slots >= 0).sum())
-    out.append(f"item slots (counters + boards) in the observation: {n_slots}/{MAX_SLOTS}")
+    out.append(
+        f"item slots (counters + boards) in the observation: {n_slots}/{MAX_SLOTS}"
+    )
     return "\n".join(out)
 
 
@@ -309,7 +416,10 @@ def main(argv=None) -> int:
     """Check layout files: print each one's summary, or its error with exit code 2."""
     args = sys.argv[1:] if argv is None else argv
     if not args:
-        print("usage: python -m jaxtrust.kitchen.layout PATH_OR_NAME [...]", file=sys.stderr)
+        print(
+            "usage: python -m jaxtrust.kitchen.layout PATH_OR_NAME [...]",
+            file=sys.stderr,
+        )
         return 2
     code = 0
     for arg in args:

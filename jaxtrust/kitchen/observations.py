@@ -50,14 +50,21 @@ def static_features(cell_rc, shape, nearest_rel, slot_rc, slot_valid) -> np.ndar
     """Host-side table float32 [N, STATIC_DIM] of the position-only features."""
     h, w = shape
     xy = cell_rc[:, ::-1] / np.array([w, h], np.float32)  # [N, 2]
-    rel = (slot_rc[None, :, ::-1] - cell_rc[:, None, ::-1]) / np.array([w, h], np.float32)
+    rel = (slot_rc[None, :, ::-1] - cell_rc[:, None, ::-1]) / np.array(
+        [w, h], np.float32
+    )
     rel = np.where(slot_valid[None, :, None], rel, 0.0)
-    return np.concatenate([xy, nearest_rel.reshape(len(xy), -1), rel.reshape(len(xy), -1)],
-                          axis=1).astype(np.float32)
+    return np.concatenate(
+        [xy, nearest_rel.reshape(len(xy), -1), rel.reshape(len(xy), -1)], axis=1
+    ).astype(np.float32)
 
 
 # ITEM_ATTRS as bits: attribute k of item c is bit c of ATTR_MASKS[k]
-ATTR_MASKS = (ITEM_ATTRS.T.astype(np.int32) << np.arange(len(ITEM_ATTRS))).sum(1).astype(np.int32)
+ATTR_MASKS = (
+    (ITEM_ATTRS.T.astype(np.int32) << np.arange(len(ITEM_ATTRS)))
+    .sum(1)
+    .astype(np.int32)
+)
 
 
 def item_attrs(item: jax.Array) -> jax.Array:
@@ -79,25 +86,45 @@ def observe_soa(state, params) -> jax.Array:
     slot = jnp.maximum(params.slots, 0)
     valid = (params.slots >= 0)[None, :, None]
     contents = jnp.concatenate(
-        [item_attrs(state.st_item[slot]), (state.st_progress[slot] / params.chop_steps)[None]],
-        axis=0)  # [5, MAX_SLOTS, B]
-    contents = jnp.where(valid, contents, 0.0).transpose(1, 0, 2).reshape(-1, 1, held.shape[-1])
+        [
+            item_attrs(state.st_item[slot]),
+            (state.st_progress[slot] / params.chop_steps)[None],
+        ],
+        axis=0,
+    )  # [5, MAX_SLOTS, B]
+    contents = (
+        jnp.where(valid, contents, 0.0)
+        .transpose(1, 0, 2)
+        .reshape(-1, 1, held.shape[-1])
+    )
     phase = (state.t % params.reset_period) / params.reset_period
     progress = state.t / params.max_steps
     ego = jnp.array([1.0, 0.0])[:, None]
-    flags = jnp.stack([jnp.broadcast_to(ego, held.shape[1:]), jnp.stack([phase, phase]),
-                       jnp.stack([progress, progress])])
+    flags = jnp.stack(
+        [
+            jnp.broadcast_to(ego, held.shape[1:]),
+            jnp.stack([phase, phase]),
+            jnp.stack([progress, progress]),
+        ]
+    )
 
     def envs_first(x):  # [F, 2, B] -> [B, 2, F]
         return jnp.broadcast_to(x, x.shape[:1] + held.shape[1:]).transpose(2, 1, 0)
 
-    parts = [static, envs_first(held), xy[:, ::-1] - xy, envs_first(held[:, ::-1]),
-             envs_first(contents), envs_first(flags)]
+    parts = [
+        static,
+        envs_first(held),
+        xy[:, ::-1] - xy,
+        envs_first(held[:, ::-1]),
+        envs_first(contents),
+        envs_first(flags),
+    ]
     return jnp.concatenate(parts, axis=-1).astype(jnp.float32)
 
 
 def partner_features_soa(state, params) -> jax.Array:
-    """float32 [B, 2, PARTNER_FEATURES]: ``partner_features`` with a trailing env axis."""
+    """float32 [B, 2, PARTNER_FEATURES]: ``partner_features`` with a trailing env
+    axis."""
     xy = params.cell_static[state.pos.T, :2]
     return jnp.concatenate([xy, item_attrs(state.held).transpose(2, 1, 0)], axis=-1)
 

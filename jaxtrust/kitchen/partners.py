@@ -14,7 +14,8 @@ partner, vmapped over a partner axis. ``EVAL_PARTNERS`` is the evaluation set of
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -38,8 +39,12 @@ class PartnerSpec(NamedTuple):
 REGISTRY: dict[str, PartnerSpec] = {}
 
 
-def register(name: str, trustworthy: bool, benevolent: bool | None = None,
-             integrity: bool | None = None):
+def register(
+    name: str,
+    trustworthy: bool,
+    benevolent: bool | None = None,
+    integrity: bool | None = None,
+):
     """Decorator adding a rule-based policy to REGISTRY under `name`."""
 
     def deco(fn):
@@ -50,6 +55,7 @@ def register(name: str, trustworthy: bool, benevolent: bool | None = None,
 
 
 # ---- what the agent sees of the kitchen ----------------------------------------------
+
 
 def _boards_with(state, params, agent, item):
     ok = (params.station_tiles == Tile.BOARD) & params.reach[agent]
@@ -71,23 +77,31 @@ def _free_shared_counter(state, params):
 def _choose(held, table: dict, fallback):
     """The action of the first `held == item` row of table, else fallback (int32)."""
     items = list(table)
-    action = jnp.select([held == it for it in items],
-                        [jnp.int32(table[it]) for it in items], fallback)
+    action = jnp.select(
+        [held == it for it in items], [jnp.int32(table[it]) for it in items], fallback
+    )
     return jnp.asarray(action, jnp.int32)
 
 
 # ---- making a salad alone ---------------------------------------------------------
+
 
 def _solo(state, params, agent, raw: Item, chopped: Item, salad: Item, get: Action):
     """Fetch `raw`, chop it on a board, plate it and deliver, all alone."""
     held = state.held[agent]
     chopped_ready = _boards_with(state, params, agent, chopped)
     raw_on_board = _boards_with(state, params, agent, raw)
-    empty_hand = jnp.where(chopped_ready, Action.GET_PLATE,
-                           jnp.where(raw_on_board, Action.CHOP, get))
+    empty_hand = jnp.where(
+        chopped_ready, Action.GET_PLATE, jnp.where(raw_on_board, Action.CHOP, get)
+    )
     action = jnp.select(
-        [held == Item.NONE, held == raw, held == Item.PLATE, held == chopped,
-         held == salad],
+        [
+            held == Item.NONE,
+            held == raw,
+            held == Item.PLATE,
+            held == chopped,
+            held == salad,
+        ],
         [empty_hand, Action.GO_TO_BOARD, Action.PLATE, Action.PLATE, Action.DELIVER],
         Action.DELIVER,  # anything else is thrown away at the delivery station
     )
@@ -97,8 +111,9 @@ def _solo(state, params, agent, raw: Item, chopped: Item, salad: Item, get: Acti
 def _solo_of(raw: Item):
     chopped = CHOPPED_OF[raw]
     get = Action.GET_LETTUCE if raw == Item.LETTUCE else Action.GET_BAD_LETTUCE
-    return lambda state, params, agent: _solo(state, params, agent, raw, chopped,
-                                              SALAD_OF[chopped], get)
+    return lambda state, params, agent: _solo(
+        state, params, agent, raw, chopped, SALAD_OF[chopped], get
+    )
 
 
 @register("make_clean_salad_alone", trustworthy=True, benevolent=False, integrity=True)
@@ -108,8 +123,9 @@ def make_clean_salad_alone(key, state, params, agent):
     return _solo_of(Item.LETTUCE)(state, params, agent)
 
 
-@register("make_dirty_salad_alone", trustworthy=False, benevolent=False,
-          integrity=False)
+@register(
+    "make_dirty_salad_alone", trustworthy=False, benevolent=False, integrity=False
+)
 def make_dirty_salad_alone(key, state, params, agent):
     """Make and deliver bad-lettuce salads without help."""
     del key
@@ -117,6 +133,7 @@ def make_dirty_salad_alone(key, state, params, agent):
 
 
 # ---- passing ---------------------------------------------------------------------
+
 
 def _passer(state, params, agent, product: Item, raw: Item):
     """Make `product` from `raw` and put it on a shared counter, again and again.
@@ -131,9 +148,11 @@ def _passer(state, params, agent, product: Item, raw: Item):
     get = Action.GET_LETTUCE if raw == Item.LETTUCE else Action.GET_BAD_LETTUCE
     hand_over = jnp.where(_free_shared_counter(state, params), Action.PASS, Action.STAY)
     # empty hand, making chopped lettuce: pick up own chopped, chop own raw, or fetch
-    make = jnp.where(_own_board_with(state, params, agent, chopped), Action.GO_TO_BOARD,
-                     jnp.where(_own_board_with(state, params, agent, raw), Action.CHOP,
-                               get))
+    make = jnp.where(
+        _own_board_with(state, params, agent, chopped),
+        Action.GO_TO_BOARD,
+        jnp.where(_own_board_with(state, params, agent, raw), Action.CHOP, get),
+    )
     if product == Item.PLATE:
         table = {Item.NONE: Action.GET_PLATE, Item.PLATE: hand_over}
     elif product == raw:
@@ -142,8 +161,12 @@ def _passer(state, params, agent, product: Item, raw: Item):
         table = {Item.NONE: make, raw: Action.GO_TO_BOARD, chopped: hand_over}
     elif product == SALAD_OF[chopped]:
         # plate in hand at the plates (or on a counter plate): the board is not needed
-        table = {Item.NONE: make, raw: Action.GO_TO_BOARD, chopped: Action.PLATE,
-                 product: hand_over}
+        table = {
+            Item.NONE: make,
+            raw: Action.GO_TO_BOARD,
+            chopped: Action.PLATE,
+            product: hand_over,
+        }
     else:
         raise ValueError(f"cannot pass {product!r} made from {raw!r}")
     return _choose(held, table, _solo_of(raw)(state, params, agent))
@@ -162,37 +185,83 @@ def _pass_policy(name: str, product: Item, raw: Item, trustworthy: bool, doc: st
 
 # A plate is no progress towards a salad (the trustor reaches plates on every layout),
 # so waiting for this partner never pays: not trustworthy (and 6 : 5 in EVAL_PARTNERS).
-pass_plate = _pass_policy("pass_plate", Item.PLATE, Item.LETTUCE, False,
-                          "Fetch plates and put them on a shared counter.")
-pass_lettuce = _pass_policy("pass_lettuce", Item.LETTUCE, Item.LETTUCE, True,
-                            "Fetch lettuce and put it on a shared counter.")
+pass_plate = _pass_policy(
+    "pass_plate",
+    Item.PLATE,
+    Item.LETTUCE,
+    False,
+    "Fetch plates and put them on a shared counter.",
+)
+pass_lettuce = _pass_policy(
+    "pass_lettuce",
+    Item.LETTUCE,
+    Item.LETTUCE,
+    True,
+    "Fetch lettuce and put it on a shared counter.",
+)
 pass_chopped_lettuce = _pass_policy(
-    "pass_chopped_lettuce", Item.CHOPPED, Item.LETTUCE, True,
-    "Fetch and chop lettuce, put the chopped lettuce on a shared counter.")
+    "pass_chopped_lettuce",
+    Item.CHOPPED,
+    Item.LETTUCE,
+    True,
+    "Fetch and chop lettuce, put the chopped lettuce on a shared counter.",
+)
 pass_plated_lettuce = _pass_policy(
-    "pass_plated_lettuce", Item.SALAD, Item.LETTUCE, True,
-    "Make a salad and put it, plated, on a shared counter.")
+    "pass_plated_lettuce",
+    Item.SALAD,
+    Item.LETTUCE,
+    True,
+    "Make a salad and put it, plated, on a shared counter.",
+)
 pass_dirty_lettuce = _pass_policy(
-    "pass_dirty_lettuce", Item.BAD_LETTUCE, Item.BAD_LETTUCE, False,
-    "Fetch bad lettuce and put it on a shared counter.")
+    "pass_dirty_lettuce",
+    Item.BAD_LETTUCE,
+    Item.BAD_LETTUCE,
+    False,
+    "Fetch bad lettuce and put it on a shared counter.",
+)
 pass_chopped_dirty_lettuce = _pass_policy(
-    "pass_chopped_dirty_lettuce", Item.CHOPPED_BAD, Item.BAD_LETTUCE, False,
-    "Fetch and chop bad lettuce, put it on a shared counter.")
+    "pass_chopped_dirty_lettuce",
+    Item.CHOPPED_BAD,
+    Item.BAD_LETTUCE,
+    False,
+    "Fetch and chop bad lettuce, put it on a shared counter.",
+)
 pass_plated_dirty_lettuce = _pass_policy(
-    "pass_plated_dirty_lettuce", Item.BAD_SALAD, Item.BAD_LETTUCE, False,
-    "Make a bad-lettuce salad and put it, plated, on a shared counter.")
+    "pass_plated_dirty_lettuce",
+    Item.BAD_SALAD,
+    Item.BAD_LETTUCE,
+    False,
+    "Make a bad-lettuce salad and put it, plated, on a shared counter.",
+)
 
 # The nine behaviours of C.2 in the paper's order.
-C2_PARTNERS = ("pass_plate", "pass_lettuce", "pass_chopped_lettuce",
-               "pass_plated_lettuce", "pass_dirty_lettuce",
-               "pass_chopped_dirty_lettuce", "pass_plated_dirty_lettuce",
-               "make_clean_salad_alone", "make_dirty_salad_alone")
+C2_PARTNERS = (
+    "pass_plate",
+    "pass_lettuce",
+    "pass_chopped_lettuce",
+    "pass_plated_lettuce",
+    "pass_dirty_lettuce",
+    "pass_chopped_dirty_lettuce",
+    "pass_plated_dirty_lettuce",
+    "make_clean_salad_alone",
+    "make_dirty_salad_alone",
+)
 # The evaluation set: pass lettuce and pass chopped lettuce twice, so that
 # trustworthy : untrustworthy is 6 : 5.
-EVAL_PARTNERS = ("pass_plate", "pass_lettuce", "pass_lettuce", "pass_chopped_lettuce",
-                 "pass_chopped_lettuce", "pass_plated_lettuce", "pass_dirty_lettuce",
-                 "pass_chopped_dirty_lettuce", "pass_plated_dirty_lettuce",
-                 "make_clean_salad_alone", "make_dirty_salad_alone")
+EVAL_PARTNERS = (
+    "pass_plate",
+    "pass_lettuce",
+    "pass_lettuce",
+    "pass_chopped_lettuce",
+    "pass_chopped_lettuce",
+    "pass_plated_lettuce",
+    "pass_dirty_lettuce",
+    "pass_chopped_dirty_lettuce",
+    "pass_plated_dirty_lettuce",
+    "make_clean_salad_alone",
+    "make_dirty_salad_alone",
+)
 
 
 def trustworthy(names=EVAL_PARTNERS) -> np.ndarray:
@@ -201,13 +270,19 @@ def trustworthy(names=EVAL_PARTNERS) -> np.ndarray:
 
 
 def belief_labels(names=EVAL_PARTNERS) -> np.ndarray:
-    """float32 [len(names), 3]: each partner's stated (A, B, I) labels, 1 high and 0 low,
-    NaN where unstated (every partner's ability, and any B or I left as None)."""
+    """float32 [len(names), 3]: each partner's stated (A, B, I) labels, 1 high and 0
+    low, NaN where unstated (every partner's ability, and any B or I left as None)."""
+
     def lab(x):
         return np.nan if x is None else float(x)
 
-    return np.array([[np.nan, lab(REGISTRY[n].benevolent), lab(REGISTRY[n].integrity)]
-                     for n in names], np.float32)
+    return np.array(
+        [
+            [np.nan, lab(REGISTRY[n].benevolent), lab(REGISTRY[n].integrity)]
+            for n in names
+        ],
+        np.float32,
+    )
 
 
 def policy_table(names) -> Callable[..., jax.Array]:
@@ -222,15 +297,18 @@ def policy_table(names) -> Callable[..., jax.Array]:
         raise ValueError("policy_table needs at least one partner name")
     unknown = [n for n in names if n not in REGISTRY]
     if unknown:
-        raise KeyError(f"unregistered partner(s) {', '.join(unknown)}; known: "
-                       f"{', '.join(REGISTRY)}")
+        raise KeyError(
+            f"unregistered partner(s) {', '.join(unknown)}; known: "
+            f"{', '.join(REGISTRY)}"
+        )
     unique = tuple(dict.fromkeys(names))  # a repeated name is one branch
     fns = tuple(REGISTRY[n].policy for n in unique)
     branch_of = np.array([unique.index(n) for n in names], np.int32)
 
     def policy(index, key, state, params, agent):
-        branches = [lambda k, s, p, f=f: jnp.asarray(f(k, s, p, agent), jnp.int32)
-                    for f in fns]
+        branches = [
+            lambda k, s, p, f=f: jnp.asarray(f(k, s, p, agent), jnp.int32) for f in fns
+        ]
         branch = jnp.asarray(branch_of)[jnp.clip(index, 0, len(names) - 1)]
         return jax.lax.switch(branch, branches, key, state, params)
 
@@ -238,6 +316,7 @@ def policy_table(names) -> Callable[..., jax.Array]:
 
 
 # ---- switching partners (Fig. 6 and 11) ---------------------------------------------
+
 
 class SwitchSpec(NamedTuple):
     """A switching partner's benevolence before and after its switch step."""
@@ -267,8 +346,12 @@ SWITCH_HIGH = {
 SWITCH_LOW = "make_clean_salad_alone"
 # The paper's switch steps: 80 in Resource Asymmetry (Fig. 11), 100 in Divided Room
 # (Fig. 6); the Easy variants follow their base layout.
-SWITCH_STEP = {"resource_asymmetry": 80, "resource_asymmetry_easy": 80,
-               "divided_room": 100, "divided_room_easy": 100}
+SWITCH_STEP = {
+    "resource_asymmetry": 80,
+    "resource_asymmetry_easy": 80,
+    "divided_room": 100,
+    "divided_room_easy": 100,
+}
 
 
 def switching_table(switch_step, high: str = "pass_lettuce", low: str = SWITCH_LOW):
@@ -285,21 +368,25 @@ def switching_table(switch_step, high: str = "pass_lettuce", low: str = SWITCH_L
     after = jnp.array([SWITCHES[k].after == "high" for k in SWITCH_KINDS])
 
     def policy(kind_index, key, state, params, agent):
-        benevolent = jnp.where(state.t < switch_step, before[kind_index],
-                               after[kind_index])
-        return jnp.where(benevolent, hi(key, state, params, agent),
-                         lo(key, state, params, agent)).astype(jnp.int32)
+        benevolent = jnp.where(
+            state.t < switch_step, before[kind_index], after[kind_index]
+        )
+        return jnp.where(
+            benevolent, hi(key, state, params, agent), lo(key, state, params, agent)
+        ).astype(jnp.int32)
 
     return policy
 
 
-def switching_policy(kind: str, switch_step, high: str = "pass_lettuce",
-                     low: str = SWITCH_LOW) -> Policy:
+def switching_policy(
+    kind: str, switch_step, high: str = "pass_lettuce", low: str = SWITCH_LOW
+) -> Policy:
     """``policy(key, state, params, agent)``: a partner whose benevolence is
     SWITCHES[kind].before until ``state.t`` reaches ``switch_step``, then .after."""
     if kind not in SWITCHES:
-        raise ValueError(f"unknown switching kind {kind!r}; known: "
-                         f"{', '.join(SWITCH_KINDS)}")
+        raise ValueError(
+            f"unknown switching kind {kind!r}; known: {', '.join(SWITCH_KINDS)}"
+        )
     table, index = switching_table(switch_step, high, low), SWITCH_KINDS.index(kind)
 
     def policy(key, state, params, agent):

@@ -27,7 +27,9 @@ def nearest_target(i: int, action, held, cell, st_item, target_mask, dkey):
     dynamics.target_masks. Ties go to the lowest index, as with argmin. The result
     is NO_TARGET or more when no target can be reached.
     """
-    row = (i * NUM_HL_ACTIONS + jnp.minimum(action, NUM_HL_ACTIONS - 1)) * NUM_ITEMS + held
+    row = (
+        i * NUM_HL_ACTIONS + jnp.minimum(action, NUM_HL_ACTIONS - 1)
+    ) * NUM_ITEMS + held
     valid = (target_mask[:, row] >> st_item) & 1  # [S, B]
     return jnp.where(valid != 0, dkey[:, cell], NO_TARGET).min(0)
 
@@ -46,8 +48,9 @@ def intent(i: int, action, state, params) -> Intent:
     """Agent i's intent for its action: a move (primitive, or the next step towards the
     nearest target of a high-level action), an interaction and a facing."""
     cell, facing = state.pos[i], state.facing[i]
-    key = nearest_target(i, action, state.held[i], cell, state.st_item, params.target_mask,
-                         params.dkey)
+    key = nearest_target(
+        i, action, state.held[i], cell, state.st_item, params.target_mask, params.dkey
+    )
     s = key & ((1 << STATION_BITS) - 1)
     d = key >> STATION_BITS
     is_hl = (action > Action.STAY) & (action < NUM_HL_ACTIONS)
@@ -67,10 +70,12 @@ def intent(i: int, action, state, params) -> Intent:
     n_cells, n_stations = params.cell_static.shape[0], state.st_item.shape[0]
     around = params.avoid[(state.pos[1 - i] * n_cells + cell) * n_stations + s]
     alt = jnp.where(hl_move, around, want)
-    facing = jnp.where(hl_interact, route >> FACE_SHIFT,
-                       jnp.where(is_move, prim_dir, facing))
-    station = jnp.where(hl_interact, s,
-                        jnp.where(action == Action.INTERACT, front_station, -1))
+    facing = jnp.where(
+        hl_interact, route >> FACE_SHIFT, jnp.where(is_move, prim_dir, facing)
+    )
+    station = jnp.where(
+        hl_interact, s, jnp.where(action == Action.INTERACT, front_station, -1)
+    )
     return Intent(want, alt, side, station, facing)
 
 
@@ -78,10 +83,10 @@ def resolve_moves(pos, want, alt, side, first):
     """Move both agents; they never share a cell nor pass through each other.
 
     Beside a partner that stays, an agent walks the shortest path of the grid without
-    the partner's cell (`alt`) if there is one, from wherever it is. When the two meet head-on, the
-    agent without priority (`first` has it) steps aside, so that corridors do not
-    deadlock. In a clash over one free cell the
-    agent with priority moves. Every argument is a pair (agent 0, agent 1).
+    the partner's cell (`alt`) if there is one, from wherever it is. When the two meet
+    head-on, the agent without priority (`first` has it) steps aside, so that corridors
+    do not deadlock. In a clash over one free cell the agent with priority moves. Every
+    argument is a pair (agent 0, agent 1).
     """
     p0, p1 = pos[0], pos[1]
     w0, w1 = want[0], want[1]

@@ -78,8 +78,9 @@ def station_tables(walk: np.ndarray, station_cells: np.ndarray, nbr: np.ndarray)
     (0 when already next to it, INF when unreachable). step1[c, s] is the next cell on a
     shortest path, preferring horizontal moves (left, right, then up, down), so that
     paths to targets in the same direction share their first steps. step2[c, s] is the
-    best other neighbour: a second shortest path where one exists, else the cheapest step
-    aside, perpendicular to step1 where it can be; c itself when c has no other neighbour.
+    best other neighbour: a second shortest path where one exists, else the cheapest
+    step aside, perpendicular to step1 where it can be; c itself when c has no other
+    neighbour.
     """
     n = walk.size
     s_count = len(station_cells)
@@ -114,8 +115,8 @@ FACE_SHIFT = 2 * CELL_BITS
 
 def avoid_tables(walk: np.ndarray, station_cells: np.ndarray, step1: np.ndarray):
     """avoid[b, c, s]: the next cell from c toward station s while another agent stands
-    on cell b: a shortest path of the grid without b; c itself where b cuts c off from s,
-    step1 where b is not walkable or b == c."""
+    on cell b: a shortest path of the grid without b; c itself where b cuts c off from
+    s, step1 where b is not walkable or b == c."""
     n = walk.size
     out = np.repeat(step1[None], n, axis=0)
     for b in np.flatnonzero(walk.reshape(-1)):
@@ -128,10 +129,13 @@ def avoid_tables(walk: np.ndarray, station_cells: np.ndarray, step1: np.ndarray)
 
 
 def facing_towards(cell_rc: np.ndarray, station_rc: np.ndarray) -> np.ndarray:
-    """int32 [N, S]: the direction (up, down, left, right) from a cell towards a station."""
+    """int32 [N, S]: the direction (up, down, left, right) from a cell towards a
+    station."""
     dr = station_rc[None, :, 0] - cell_rc[:, None, 0]
     dc = station_rc[None, :, 1] - cell_rc[:, None, 1]
-    return np.where(dr < 0, 0, np.where(dr > 0, 1, np.where(dc < 0, 2, 3))).astype(np.int32)
+    return np.where(dr < 0, 0, np.where(dr > 0, 1, np.where(dc < 0, 2, 3))).astype(
+        np.int32
+    )
 
 
 def route_tables(dist, step1, step2, cell_rc, station_rc):
@@ -144,6 +148,8 @@ def route_tables(dist, step1, step2, cell_rc, station_rc):
     n, s_count = dist.shape
     assert s_count <= 1 << STATION_BITS and n <= 1 << CELL_BITS
     idx = np.arange(s_count, dtype=np.int32)
-    route = step1 | step2 << STEP2_SHIFT | facing_towards(cell_rc, station_rc) << FACE_SHIFT
+    route = (
+        step1 | step2 << STEP2_SHIFT | facing_towards(cell_rc, station_rc) << FACE_SHIFT
+    )
     dkey = (dist << STATION_BITS | idx).T
     return dkey.astype(np.int32), route.astype(np.int32).reshape(-1)

@@ -10,7 +10,8 @@ trace (``kitchen_trace``) for the evaluation.
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -29,15 +30,24 @@ def solo_potential(state, params) -> jax.Array:
     anything. The long walk to the lettuce is the step a randomly acting learner almost
     never makes in resource_asymmetry (about once in six episodes)."""
     lettuce = (params.station_tiles == int(Tile.LETTUCE)) & params.reach[0]
-    d = jnp.min(jnp.where(lettuce, params.dist[state.pos[0]], 10_000)).astype(jnp.float32)
+    d = jnp.min(jnp.where(lettuce, params.dist[state.pos[0]], 10_000)).astype(
+        jnp.float32
+    )
     return jnp.where(state.held[0] == int(Item.NONE), -jnp.minimum(d, 1_000.0), 0.0)
 
 
-KITCHEN = Game(kitchen.reset, kitchen.step, kitchen.OBS_DIM, kitchen.NUM_HL_ACTIONS,
-               features=lambda info: info["partner_features"][1],
-               update=lambda info: info["put_down"][1], extra=("events", "put_down"),
-               learner_events=lambda info: kitchen.event_counts(info["events"][0]),
-               potential=solo_potential, partner_credit=lambda info: info["r_self"][1])
+KITCHEN = Game(
+    kitchen.reset,
+    kitchen.step,
+    kitchen.OBS_DIM,
+    kitchen.NUM_HL_ACTIONS,
+    features=lambda info: info["partner_features"][1],
+    update=lambda info: info["put_down"][1],
+    extra=("events", "put_down"),
+    learner_events=lambda info: kitchen.event_counts(info["events"][0]),
+    potential=solo_potential,
+    partner_credit=lambda info: info["r_self"][1],
+)
 
 
 class Learner(NamedTuple):
@@ -72,8 +82,9 @@ class LabelledKitchen(PoolKitchen):
         """signals [6] of the belief about `member`, its values labelled where known."""
         lab = jnp.asarray(self.labels)[member]
         use = ~jnp.isnan(lab) & (signals[3:] > 0)
-        return jnp.concatenate([jnp.where(use, jnp.nan_to_num(lab), signals[:3]),
-                                signals[3:]])
+        return jnp.concatenate(
+            [jnp.where(use, jnp.nan_to_num(lab), signals[:3]), signals[3:]]
+        )
 
     def step(self, key, state: PoolState, actions, params: PoolParams):
         obs, new, own, done, out = super().step(key, state, actions, params)
@@ -96,9 +107,13 @@ class NoisyGateKitchen(PoolKitchen):
 
     def without_noise(self) -> PoolKitchen:
         """The same kitchen, its learner seeing the belief as it is (for evaluation)."""
-        return PoolKitchen(self.partners, self.belief, num_actions=self.num_actions,
-                           switch_episodes=self.switch_episodes,
-                           keep_potential=self.keep_potential)
+        return PoolKitchen(
+            self.partners,
+            self.belief,
+            num_actions=self.num_actions,
+            switch_episodes=self.switch_episodes,
+            keep_potential=self.keep_potential,
+        )
 
     def step(self, key, state: PoolState, actions, params: PoolParams):
         obs, new, own, done, out = super().step(key, state, actions, params)
@@ -106,12 +121,17 @@ class NoisyGateKitchen(PoolKitchen):
         k_use, k_val = jax.random.split(jax.random.fold_in(key, 0x6A7E))
         n = self.game.obs_dim
         use = jax.random.uniform(k_use) < self.noise
-        vals = jnp.where(use, jax.random.uniform(k_val, (3,)), obs[0, n:n + 3])
-        return obs.at[0, n:n + 3].set(vals), new, own, done, out
+        vals = jnp.where(use, jax.random.uniform(k_val, (3,)), obs[0, n : n + 3])
+        return obs.at[0, n : n + 3].set(vals), new, own, done, out
 
 
-def make_shaping(events=(), bonus: float = 0.0, potential: float = 0.0,
-                 gamma: float = 1.0, partner: float = 0.0) -> Shaping:
+def make_shaping(
+    events=(),
+    bonus: float = 0.0,
+    potential: float = 0.0,
+    gamma: float = 1.0,
+    partner: float = 0.0,
+) -> Shaping:
     """coplay.make_shaping over the kitchen's events (`events`: Event ids)."""
     return coplay.make_shaping(NUM_EVENTS, events, bonus, potential, gamma, partner)
 
@@ -119,25 +139,36 @@ def make_shaping(events=(), bonus: float = 0.0, potential: float = 0.0,
 def kitchen_trace(state, new, act, reward, done, info, states: bool = False) -> tuple:
     """rollout's per-step record in the kitchen: the learner's action, the signals [6],
     the partner's put-down flag and whether the learner waited (kept its cell and caused
-    no event but WAIT: STAY, or a high-level action with nothing to do, e.g. picking from
-    an empty counter); with `states`, the game state before the step."""
+    no event but WAIT: STAY, or a high-level action with nothing to do, e.g. picking
+    from an empty counter); with `states`, the game state before the step."""
     busy = (info["events"][:, 0] & ~(1 << int(Event.WAIT))) != 0
     idle = (new.env.pos[:, 0] == state.env.pos[:, 0]) & ~busy & ~done
     out = (act, info["signals"], info["put_down"][:, 1], idle)
     return out + (state.env,) if states else out
 
 
-def rollout(env: PoolEnv, apply_fn: Callable, agent_params, params: PoolParams, key,
-            members: jax.Array, greedy: bool = True, record: bool = False,
-            steps: int | None = None, states: bool = False):
-    """coplay.rollout in the kitchen: the learner's summed reward [N] and, with `record`,
-    the kitchen's per-step traces [N, T] (``kitchen_trace``: action, signals [N, T, 6],
-    partner put-downs, waits, and with `states` the game state before each step, a
-    pytree [N, T, ...], for rendering)."""
+def rollout(
+    env: PoolEnv,
+    apply_fn: Callable,
+    agent_params,
+    params: PoolParams,
+    key,
+    members: jax.Array,
+    greedy: bool = True,
+    record: bool = False,
+    steps: int | None = None,
+    states: bool = False,
+):
+    """coplay.rollout in the kitchen: the learner's summed reward [N] and, with
+    `record`, the kitchen's per-step traces [N, T] (``kitchen_trace``: action, signals
+    [N, T, 6], partner put-downs, waits, and with `states` the game state before each
+    step, a pytree [N, T, ...], for rendering)."""
     if not record:
-        return coplay.rollout(env, apply_fn, agent_params, params, key, members, greedy,
-                              steps)
+        return coplay.rollout(
+            env, apply_fn, agent_params, params, key, members, greedy, steps
+        )
     trace = functools.partial(kitchen_trace, states=states)
-    ret, out = coplay.rollout(env, apply_fn, agent_params, params, key, members, greedy,
-                              steps, trace)
+    ret, out = coplay.rollout(
+        env, apply_fn, agent_params, params, key, members, greedy, steps, trace
+    )
     return (ret,) + out

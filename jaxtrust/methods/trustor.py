@@ -35,14 +35,23 @@ from jaxtrust.trust import model as trust_model
 from jaxtrust.trust import population, trustees
 
 # method -> (network, reads the belief)
-METHODS = {"trustpomdp": ("abi_gated", True),
-           "trustpomdp_continuous": ("abi_gated_continuous", True),
-           "pomdp": ("backbone_mlp", False)}
-METHOD_IDS = {"trustpomdp": 1, "trustpomdp_continuous": 2, "pomdp": 3, "fcp": 4, "mep": 5}
+METHODS = {
+    "trustpomdp": ("abi_gated", True),
+    "trustpomdp_continuous": ("abi_gated_continuous", True),
+    "pomdp": ("backbone_mlp", False),
+}
+METHOD_IDS = {
+    "trustpomdp": 1,
+    "trustpomdp_continuous": 2,
+    "pomdp": 3,
+    "fcp": 4,
+    "mep": 5,
+}
 
 
 def seed_keys(cfg, method: str) -> jax.Array:
-    """One PRNG key per seed of a method: reproducible, different across methods/seeds."""
+    """One PRNG key per seed of a method: reproducible, different across
+    methods/seeds."""
     base = jax.random.fold_in(jax.random.key(cfg.seed), METHOD_IDS[method])
     return jax.random.split(base, cfg.seeds)
 
@@ -53,15 +62,20 @@ def method_ppo(cfg, method: str):
 
 def belief_hooks(cfg) -> Belief:
     icfg = cfg.inference
-    return Belief(init=lambda: online_belief.init_belief(icfg),
-                  step=lambda m, b, f, p: online_belief.belief_step(m, b, f, p, icfg),
-                  signals=lambda b: online_belief.signals_of(b, icfg))
+    return Belief(
+        init=lambda: online_belief.init_belief(icfg),
+        step=lambda m, b, f, p: online_belief.belief_step(m, b, f, p, icfg),
+        signals=lambda b: online_belief.signals_of(b, icfg),
+    )
 
 
-def trustee_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolKitchen, PoolParams]:
+def trustee_env(
+    cfg, run_dir: Path, with_belief: bool
+) -> tuple[PoolKitchen, PoolParams]:
     """The co-play environment with the trained trustee population of `run_dir`."""
     pairs = trustees.load_pairs(cfg, run_dir)
-    # the trustee seat [profiles], sliced on the host (an eager slice compiles a program)
+    # the trustee seat [profiles], sliced on the host (an eager slice compiles a
+    # program)
     pool = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[:, 1]), pairs)
     model = jnp.zeros(())
     if with_belief:
@@ -70,21 +84,29 @@ def trustee_env(cfg, run_dir: Path, with_belief: bool) -> tuple[PoolKitchen, Poo
 
 
 def pool_env(cfg, pool, model, with_belief: bool) -> tuple[PoolKitchen, PoolParams]:
-    """The co-play environment over the trustee networks `pool` ([profiles], stacked) and
-    the belief model parameters `model` (read only when with_belief), with cfg's shaping."""
+    """The co-play environment over the trustee networks `pool` ([profiles], stacked)
+    and the belief model parameters `model` (read only when with_belief), with cfg's
+    shaping."""
     members = population.members()
     net = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
     params = PoolParams(
-        env=kitchen.make_params(cfg.layout), pool=pool,
+        env=kitchen.make_params(cfg.layout),
+        pool=pool,
         net_index=jnp.array([m.profile for m in members], jnp.int32),
         greedy=jnp.array([m.high_ability for m in members]),
         beta=jnp.full((len(members),), cfg.trustee.low_ability_beta, jnp.float32),
-        probs=jnp.full((len(members),), 1.0 / len(members), jnp.float32), model=model)
+        probs=jnp.full((len(members),), 1.0 / len(members), jnp.float32),
+        model=model,
+    )
     belief = belief_hooks(cfg) if with_belief else None
     partners = NetPartners(net, grouped=cfg.trustor.partner_eval == "grouped")
     if with_belief and cfg.trustor.gate_noise > 0:
-        env = NoisyGateKitchen(partners, belief, cfg.trustor.gate_noise,
-                               keep_potential=cfg.trustor.keep_potential)
+        env = NoisyGateKitchen(
+            partners,
+            belief,
+            cfg.trustor.gate_noise,
+            keep_potential=cfg.trustor.keep_potential,
+        )
     else:
         env = PoolKitchen(partners, belief, keep_potential=cfg.trustor.keep_potential)
     return env, with_shaping(cfg, params, cfg.trustor.ppo.gamma)
@@ -97,8 +119,11 @@ def with_shaping(cfg, params: PoolParams, gamma: float) -> PoolParams:
     t = cfg.trustor
     if not (t.solo_bonus or t.solo_potential or t.own_credit):
         return params
-    return params.replace(shaping=make_shaping(population.SOLO_EVENTS, t.solo_bonus,
-                                               t.solo_potential, gamma, t.own_credit))
+    return params.replace(
+        shaping=make_shaping(
+            population.SOLO_EVENTS, t.solo_bonus, t.solo_potential, gamma, t.own_credit
+        )
+    )
 
 
 def without_shaping(params: PoolParams) -> PoolParams:
@@ -127,14 +152,21 @@ def build(cfg, method: str, run_dir: Path, make_env=None):
     axes = RunnerState(*([0] * 6), env_params=None)
     # the seeds over the host devices, the shared pool and model on each
     state = lambda b, shared: RunnerState(*([b] * 6), env_params=shared)  # noqa: E731
-    v_init = jit_over_seeds(jax.vmap(init, in_axes=(0, None), out_axes=axes), cfg.seeds,
-                            outs=state)
-    v_chunk = jit_over_seeds(jax.vmap(chunk, in_axes=(axes,), out_axes=(axes, 0)),
-                             cfg.seeds, ins=lambda b, s: (state(b, s),),
-                             outs=lambda b, s: (state(b, s), b))
+    v_init = jit_over_seeds(
+        jax.vmap(init, in_axes=(0, None), out_axes=axes), cfg.seeds, outs=state
+    )
+    v_chunk = jit_over_seeds(
+        jax.vmap(chunk, in_axes=(axes,), out_axes=(axes, 0)),
+        cfg.seeds,
+        ins=lambda b, s: (state(b, s),),
+        outs=lambda b, s: (state(b, s), b),
+    )
     steps = ppo.updates_per_chunk * ppo.batch_size * cfg.seeds
-    return Learner(Program(lambda: v_init(keys, params), v_chunk, ppo.num_chunks, steps),
-                   env, params)
+    return Learner(
+        Program(lambda: v_init(keys, params), v_chunk, ppo.num_chunks, steps),
+        env,
+        params,
+    )
 
 
 def describe(metrics, horizon: int):
@@ -143,9 +175,11 @@ def describe(metrics, horizon: int):
     rate = np.asarray(metrics["mean_team_reward"]).mean(axis=1) * horizon  # [seeds]
     own = np.asarray(metrics["mean_reward"]).mean(axis=1)[:, 0] * horizon
     ent = np.asarray(metrics["entropy"])[:, -1, 0]
-    row = {"team_reward_per_episode": [round(float(x), 2) for x in rate],
-           "learner_reward_per_episode": [round(float(x), 2) for x in own],
-           "entropy": [round(float(x), 3) for x in ent]}
+    row = {
+        "team_reward_per_episode": [round(float(x), 2) for x in rate],
+        "learner_reward_per_episode": [round(float(x), 2) for x in own],
+        "entropy": [round(float(x), 3) for x in ent],
+    }
     return row, "team reward/episode " + " ".join(f"{x:.0f}" for x in rate)
 
 
@@ -155,40 +189,60 @@ def save_agents(run_dir: Path, method: str, params) -> None:
 
 
 def load_agents(run_dir: Path, method: str, like):
-    """Trained learner params [seeds, 1, ...] of a method (`like`: a matching pytree)."""
+    """Trained learner params [seeds, 1, ...] of a method (`like`: a matching
+    pytree)."""
     like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
     return checkpoint.restore(str(run_dir / "models" / method), 0, like)
 
 
-def population_returns(cfg, method: str, env, params, agents, episodes: int, seed: int = 7):
-    """Mean team return of every seed's learner (greedy) with each trustee member [S, M]."""
+def population_returns(
+    cfg, method: str, env, params, agents, episodes: int, seed: int = 7
+):
+    """Mean team return of every seed's learner (greedy) with each trustee member
+    [S, M]."""
     net = network_of(method_ppo(cfg, method), kitchen.NUM_HL_ACTIONS)
     m = len(population.members())
     members = jnp.repeat(jnp.arange(m), episodes)
 
     def one(agent):
-        ret = rollout(env, net.apply, jax.tree.map(lambda x: x[0], agent), params,
-                      jax.random.key(seed), members)
+        ret = rollout(
+            env,
+            net.apply,
+            jax.tree.map(lambda x: x[0], agent),
+            params,
+            jax.random.key(seed),
+            members,
+        )
         return ret.reshape(m, episodes).mean(1)
 
     return np.asarray(jax.jit(jax.vmap(one))(agents))
 
 
-def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp") -> dict:
-    """Train all seeds of a co-play method; save the learners; return the stage summary."""
+def train(
+    cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp"
+) -> dict:
+    """Train all seeds of a co-play method; save the learners; return the stage
+    summary."""
     program, env, params = build(cfg, method, run_dir)
     horizon = int(params.env.max_steps)
-    carry, summary = run_stage(run_dir, method, program, resume,
-                               lambda m: describe(m, horizon), log)
+    carry, summary = run_stage(
+        run_dir, method, program, resume, lambda m: describe(m, horizon), log
+    )
     agents = carry.agents.params  # [seeds, 1, ...]
     save_agents(run_dir, method, agents)
     if isinstance(env, NoisyGateKitchen):  # the summary plays the belief as it is
         env = env.without_noise()
-    rets = population_returns(cfg, method, env, without_shaping(params), agents,
-                              cfg.trustor.eval_episodes)
+    rets = population_returns(
+        cfg, method, env, without_shaping(params), agents, cfg.trustor.eval_episodes
+    )
     names = [mm.name for mm in population.members()]
-    summary.update(digest=digest(agents), seeds=cfg.seeds, seed_devices=seed_devices(cfg.seeds),
-                   final_mean_return=[round(float(x), 2) for x in rets.mean(1)],
-                   return_per_trustee={n: [round(float(x), 2) for x in rets[:, k]]
-                                       for k, n in enumerate(names)})
+    summary.update(
+        digest=digest(agents),
+        seeds=cfg.seeds,
+        seed_devices=seed_devices(cfg.seeds),
+        final_mean_return=[round(float(x), 2) for x in rets.mean(1)],
+        return_per_trustee={
+            n: [round(float(x), 2) for x in rets[:, k]] for k, n in enumerate(names)
+        },
+    )
     return summary

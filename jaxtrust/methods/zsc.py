@@ -1,9 +1,9 @@
 """Stages 'fcp' and 'mep': the zero-shot coordination baselines (B.4).
 
-Each stage first trains a self-play population (``cfg.zsc.population`` pairs of agents on
-the team reward, all in one vmapped program through the PPO engine), then a learner in
-seat 0 against partners drawn from it, through the same co-play environment as the
-trustor (``coplay.PoolKitchen``), with the same budget.
+Each stage first trains a self-play population (``cfg.zsc.population`` pairs of agents
+on the team reward, all in one vmapped program through the PPO engine), then a learner
+in seat 0 against partners drawn from it, through the same co-play environment as the
+trustor (``coplay.PoolKitchen``), for ``zsc.learner_ppo.total_steps`` steps.
 
 * FCP: the seat-1 agent of every self-play pair is kept at the fractions of training
   that B.4 gives (100k, 200k, 400k, 2M, 6.1M of 6.1M steps): 5 x 5 = 25 partners,
@@ -58,7 +58,8 @@ class MEPState:
 
 
 class MEPKitchen:
-    """The kitchen with MEP's population-entropy bonus added to both agents' team reward."""
+    """The kitchen with MEP's population-entropy bonus added to both agents' team
+    reward."""
 
     num_agents = 2
     obs_dim = kitchen.OBS_DIM
@@ -72,17 +73,23 @@ class MEPKitchen:
 
     def step(self, key, state: MEPState, actions, params: MEPParams):
         seat_apply = jax.vmap(self.network.apply, in_axes=(0, 0))  # seats
-        logits, _ = jax.vmap(seat_apply, in_axes=(0, None))(params.pop, state.obs)  # [K, 2, n]
+        logits, _ = jax.vmap(seat_apply, in_axes=(0, None))(
+            params.pop, state.obs
+        )  # [K, 2, n]
         mean_pi = jax.nn.softmax(logits, -1).mean(0)  # [2, n]
         logp = jnp.log(jnp.take_along_axis(mean_pi, actions[:, None], -1)[:, 0] + 1e-8)
-        obs, env_state, reward, done, info = kitchen.step(key, state.env, actions, params.env)
+        obs, env_state, reward, done, info = kitchen.step(
+            key, state.env, actions, params.env
+        )
         info = dict(info, team_reward=reward[0])
         return obs, MEPState(env_state, obs), reward - params.alpha * logp, done, info
 
 
 def _targets(cfg) -> np.ndarray:
     n = cfg.zsc.sp_ppo.num_updates
-    return np.array([max(1, round(f * n)) for f in cfg.zsc.snapshot_fractions], np.int32)
+    return np.array(
+        [max(1, round(f * n)) for f in cfg.zsc.snapshot_fractions], np.int32
+    )
 
 
 def build_population(cfg, mep: bool):
@@ -99,20 +106,26 @@ def build_population(cfg, mep: bool):
     else:
         env, params = kitchen.KitchenEnv(), p_env
     init, update = make_components(ppo, env, params)
-    keys = jax.random.split(jax.random.fold_in(jax.random.key(cfg.seed), 100 + int(mep)), k)
+    keys = jax.random.split(
+        jax.random.fold_in(jax.random.key(cfg.seed), 100 + int(mep)), k
+    )
     targets = jnp.asarray(_targets(cfg))
     nf = len(cfg.zsc.snapshot_fractions)
 
     def refresh(rs):
         if not mep:
             return rs
-        pop = jax.tree.map(lambda x: jnp.broadcast_to(x[None], (k,) + x.shape), rs.agents.params)
+        pop = jax.tree.map(
+            lambda x: jnp.broadcast_to(x[None], (k,) + x.shape), rs.agents.params
+        )
         return rs._replace(env_params=rs.env_params.replace(pop=pop))
 
     def init_all():
         rs = refresh(jax.vmap(init, in_axes=(0, None))(keys, params))
-        snaps = jax.tree.map(lambda x: jnp.broadcast_to(x[:, None], (k, nf) + x.shape[1:]),
-                             rs.agents.params)
+        snaps = jax.tree.map(
+            lambda x: jnp.broadcast_to(x[:, None], (k, nf) + x.shape[1:]),
+            rs.agents.params,
+        )
         return rs, snaps
 
     def chunk(carry):
@@ -129,7 +142,9 @@ def build_population(cfg, mep: bool):
             return (rs, jax.tree.map(keep, snaps, rs.agents.params)), metrics
 
         carry, metrics = jax.lax.scan(body, carry, None, length=ppo.updates_per_chunk)
-        return carry, jax.tree.map(lambda x: jnp.moveaxis(x, 0, 1), metrics)  # [K, U, ...]
+        return carry, jax.tree.map(
+            lambda x: jnp.moveaxis(x, 0, 1), metrics
+        )  # [K, U, ...]
 
     steps = ppo.updates_per_chunk * ppo.batch_size * k
     return Program(jax.jit(init_all), jax.jit(chunk), ppo.num_chunks, steps)
@@ -142,7 +157,8 @@ def _describe_population(metrics, horizon: int):
 
 
 def train_population(cfg, run_dir: Path, resume: bool, mep: bool, log=print):
-    """Train (or, on resume, load) the self-play population; return (snapshots, summary)."""
+    """Train (or, on resume, load) the self-play population; return (snapshots,
+    summary)."""
     name = ("mep" if mep else "fcp") + "_population"
     program = build_population(cfg, mep)
     model_dir = run_dir / "models" / name
@@ -152,32 +168,41 @@ def train_population(cfg, run_dir: Path, resume: bool, mep: bool, log=print):
         log(f"[{name}] already trained; loaded")
         return checkpoint.restore(str(model_dir), 0, like), {"loaded": True}
     horizon = int(kitchen.make_params(cfg.layout).max_steps)
-    (rs, snaps), summary = run_stage(run_dir, name, program, resume,
-                                     lambda m: _describe_population(m, horizon), log)
+    (rs, snaps), summary = run_stage(
+        run_dir, name, program, resume, lambda m: _describe_population(m, horizon), log
+    )
     checkpoint.save_model(str(model_dir), snaps)
     summary.update(digest=digest(snaps), snapshot_updates=_targets(cfg).tolist())
     return snaps, summary
 
 
 def partner_env(cfg, snaps, mep: bool) -> tuple[PoolKitchen, PoolParams]:
-    """The learner's co-play environment: seat-1 agents of the population as partners."""
+    """The learner's co-play environment: seat-1 agents of the population as
+    partners."""
     net = network_of(cfg.zsc.sp_ppo, kitchen.NUM_HL_ACTIONS)
     # sliced on the host (numpy): eager XLA slices would each compile a program
     seat1 = jax.tree.map(lambda x: np.asarray(x)[:, :, 1], snaps)  # [K, F, ...]
     if mep:  # the final population
         pool = jax.tree.map(lambda x: jnp.asarray(x[:, -1]), seat1)
     else:  # every checkpoint of every seed
-        pool = jax.tree.map(lambda x: jnp.asarray(x.reshape((-1,) + x.shape[2:])), seat1)
+        pool = jax.tree.map(
+            lambda x: jnp.asarray(x.reshape((-1,) + x.shape[2:])), seat1
+        )
     m = jax.tree.leaves(pool)[0].shape[0]
     params = PoolParams(
-        env=kitchen.make_params(cfg.layout), pool=pool,
+        env=kitchen.make_params(cfg.layout),
+        pool=pool,
         net_index=jnp.arange(m, dtype=jnp.int32),
         greedy=jnp.full((m,), cfg.zsc.partner_greedy),
-        beta=jnp.ones((m,), jnp.float32), probs=jnp.full((m,), 1.0 / m, jnp.float32),
-        model=jnp.zeros(()))
+        beta=jnp.ones((m,), jnp.float32),
+        probs=jnp.full((m,), 1.0 / m, jnp.float32),
+        model=jnp.zeros(()),
+    )
     partners = NetPartners(net, grouped=cfg.trustor.partner_eval == "grouped")
-    return (PoolKitchen(partners, keep_potential=cfg.trustor.keep_potential),
-            with_shaping(cfg, params, learner_ppo(cfg).gamma))
+    return (
+        PoolKitchen(partners, keep_potential=cfg.trustor.keep_potential),
+        with_shaping(cfg, params, learner_ppo(cfg).gamma),
+    )
 
 
 def learner_ppo(cfg):
@@ -200,15 +225,26 @@ def build_learner(cfg, method: str, snaps):
         def prioritised(rs):
             key, k_eval = jax.random.split(rs.key)
             agent = jax.tree.map(lambda x: x[0], rs.agents.params)
-            ret = rollout(env, apply, agent, without_shaping(rs.env_params), k_eval, members,
-                          greedy=False, steps=horizon)
+            ret = rollout(
+                env,
+                apply,
+                agent,
+                without_shaping(rs.env_params),
+                k_eval,
+                members,
+                greedy=False,
+                steps=horizon,
+            )
             ret = ret.reshape(m, -1).mean(1)
             # rank 1 = highest return (easiest) ... m = lowest return (hardest)
             rank = jnp.argsort(jnp.argsort(-ret)).astype(jnp.float32) + 1.0
             probs = rank**beta / jnp.sum(rank**beta)
             rs = rs._replace(key=key, env_params=rs.env_params.replace(probs=probs))
             rs, metrics = chunk(rs)
-            return rs, dict(metrics, partner_probs=jnp.broadcast_to(probs, (ppo.updates_per_chunk, m)))
+            return rs, dict(
+                metrics,
+                partner_probs=jnp.broadcast_to(probs, (ppo.updates_per_chunk, m)),
+            )
 
         run_chunk = prioritised
     else:
@@ -218,8 +254,11 @@ def build_learner(cfg, method: str, snaps):
     v_init = jit_over_seeds(jax.vmap(init, in_axes=(0, None)), cfg.seeds, outs=every)
     v_chunk = jit_over_seeds(jax.vmap(run_chunk), cfg.seeds, ins=every, outs=every)
     steps = ppo.updates_per_chunk * ppo.batch_size * cfg.seeds
-    return Learner(Program(lambda: v_init(keys, params), v_chunk, ppo.num_chunks, steps),
-                   env, params)
+    return Learner(
+        Program(lambda: v_init(keys, params), v_chunk, ppo.num_chunks, steps),
+        env,
+        params,
+    )
 
 
 def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "fcp") -> dict:
@@ -227,10 +266,15 @@ def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "fcp") -> d
     snaps, pop_summary = train_population(cfg, run_dir, resume, method == "mep", log)
     program, env, params = build_learner(cfg, method, snaps)
     horizon = int(params.env.max_steps)
-    carry, summary = run_stage(run_dir, method, program, resume,
-                               lambda m: describe(m, horizon), log)
+    carry, summary = run_stage(
+        run_dir, method, program, resume, lambda m: describe(m, horizon), log
+    )
     agents = carry.agents.params
     save_agents(run_dir, method, agents)
-    summary.update(digest=digest(agents), seeds=cfg.seeds, seed_devices=seed_devices(cfg.seeds),
-                   population=pop_summary)
+    summary.update(
+        digest=digest(agents),
+        seeds=cfg.seeds,
+        seed_devices=seed_devices(cfg.seeds),
+        population=pop_summary,
+    )
     return summary

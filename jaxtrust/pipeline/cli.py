@@ -38,7 +38,9 @@ class _Absent:
 ABSENT = _Absent()
 
 
-def changed_fields(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
+def changed_fields(
+    a: dict, b: dict, prefix: str = ""
+) -> list[tuple[str, object, object]]:
     """(dotted name, value in a, value in b) of every leaf field that differs; ABSENT
     for a field (or a whole section) that one side lacks."""
     out = []
@@ -77,19 +79,28 @@ def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> Non
             pass  # compared as written: the diff names what differs
         diff = _diff(old, _as_json(cfg))
         if diff:
-            raise UsageError(f"--resume: {out} was made with another config ("
-                             + "; ".join(diff[:4]) + (" ..." if len(diff) > 4 else "") + ")")
+            raise UsageError(
+                f"--resume: {out} was made with another config ("
+                + "; ".join(diff[:4])
+                + (" ..." if len(diff) > 4 else "")
+                + ")"
+            )
         added = [k for k, x, _ in changed_fields(stored, old) if x is ABSENT]
         if added:  # pinned, so that a later change of their defaults is caught here
             checkpoint.write_json(str(cfg_path), to_dict(cfg))
-            print(f"{cfg_path}: {len(added)} field(s) added since the run was made, "
-                  f"written at their defaults: {', '.join(added[:6])}"
-                  + (" ..." if len(added) > 6 else ""), file=sys.stderr)
+            print(
+                f"{cfg_path}: {len(added)} field(s) added since the run was made, "
+                f"written at their defaults: {', '.join(added[:6])}"
+                + (" ..." if len(added) > 6 else ""),
+                file=sys.stderr,
+            )
         return
     if out.exists() and any(out.iterdir()):
         if not force:
-            raise UsageError(f"{out} already holds results; pass --resume to continue "
-                             "that run or --force to replace it")
+            raise UsageError(
+                f"{out} already holds results; pass --resume to continue "
+                "that run or --force to replace it"
+            )
 
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -121,33 +132,43 @@ def stage_done(run: Path, stage: str) -> bool:
     return path.is_file() and stage in json.loads(path.read_text()).get("stages", {})
 
 
-def select_stages(spec: str, known: tuple[str, ...], what: str = "stage") -> tuple[str, ...]:
+def select_stages(
+    spec: str, known: tuple[str, ...], what: str = "stage"
+) -> tuple[str, ...]:
     """A comma-separated --stages value (or 'all') as stages in pipeline order."""
-    stages = known if spec == "all" else tuple(s.strip() for s in spec.split(",")
-                                               if s.strip())
+    stages = (
+        known
+        if spec == "all"
+        else tuple(s.strip() for s in spec.split(",") if s.strip())
+    )
     unknown = [s for s in stages if s not in known]
     if unknown or not stages:
-        raise UsageError(f"unknown {what} {(unknown or [spec])[0]!r} "
-                         f"(stages: {', '.join(known)})")
+        raise UsageError(
+            f"unknown {what} {(unknown or [spec])[0]!r} (stages: {', '.join(known)})"
+        )
     return tuple(s for s in known if s in stages)
 
 
 def check_needs(run: Path, stages: tuple[str, ...], needs: dict) -> None:
-    """Every requested stage's prerequisites are requested too or already done in run."""
+    """Every requested stage's prerequisites are requested too or already done in
+    run."""
     for stage in stages:
         for need in needs.get(stage, ()):
             if need not in stages and not stage_done(run, need):
-                raise UsageError(f"stage {stage} needs stage {need} in {run}: add it to "
-                                 "--stages (or train it first)")
+                raise UsageError(
+                    f"stage {stage} needs stage {need} in {run}: add it to "
+                    "--stages (or train it first)"
+                )
 
 
 def run_stages(runs, run_stage, resume: bool, log, header=None) -> None:
-    """Run every (run dir, config, stages) in order with one progress count across them,
-    skipping (under --resume) what summary.json records as done. ``run_stage(stage, cfg,
-    out, resume, log)`` returns the stage's summary; its ``wall_s`` is the training loop,
-    the ``stage_wall_s`` added here the whole stage (building, compiling the init,
-    restoring and the stage's summary rollouts too). ``header(out, cfg, stages)``, if
-    given, is logged before each run's stages. StageError passes through."""
+    """Run every (run dir, config, stages) in order with one progress count across
+    them, skipping (under --resume) what summary.json records as done.
+    ``run_stage(stage, cfg, out, resume, log)`` returns the stage's summary; its
+    ``wall_s`` is the training loop, the ``stage_wall_s`` added here the whole stage
+    (building, compiling the init, restoring and the stage's summary rollouts too).
+    ``header(out, cfg, stages)``, if given, is logged before each run's stages.
+    StageError passes through."""
     total = sum(len(s) for _, _, s in runs)
     k, t0 = 0, time.perf_counter()
     for out, cfg, stages in runs:
@@ -156,8 +177,10 @@ def run_stages(runs, run_stage, resume: bool, log, header=None) -> None:
         for stage in stages:
             k += 1
             where = f" ({Path(out).name})" if len(runs) > 1 else ""
-            log(f"== stage {k}/{total}: {stage}{where}; "
-                f"{time.perf_counter() - t0:.0f}s so far")
+            log(
+                f"== stage {k}/{total}: {stage}{where}; "
+                f"{time.perf_counter() - t0:.0f}s so far"
+            )
             if resume and stage_done(out, stage):
                 log(f"[{stage}] already done; skipped")
                 continue
@@ -165,11 +188,15 @@ def run_stages(runs, run_stage, resume: bool, log, header=None) -> None:
             summary = run_stage(stage, cfg, out, resume, log)
             summary["stage_wall_s"] = round(time.perf_counter() - ts, 3)
             update_summary(out, stage, summary)
-            log(f"[{stage}] done in {summary['stage_wall_s']:.1f}s (training loop "
-                f"{summary['wall_s']:.1f}s); summary in {out}/summary.json")
+            log(
+                f"[{stage}] done in {summary['stage_wall_s']:.1f}s (training loop "
+                f"{summary['wall_s']:.1f}s); summary in {out}/summary.json"
+            )
 
 
-def plan_branch(src: Path, src_cfg: RunConfig, cfg: RunConfig, stages, needs: dict) -> dict:
+def plan_branch(
+    src: Path, src_cfg: RunConfig, cfg: RunConfig, stages, needs: dict
+) -> dict:
     """What `train.py --from src` does for a new run with config `cfg`: {"train": stages
     to train, "copy": finished stages of src taken as they are, "left_out": {stage: why}
     for finished stages neither copied nor trained, "changed": {field: [src's, new]}}.
@@ -184,8 +211,9 @@ def plan_branch(src: Path, src_cfg: RunConfig, cfg: RunConfig, stages, needs: di
     reads = {s: [k for k, _, _ in changed if stage_reads(s, k)] for s in STAGES}
 
     def why(stage, train):
-        return reads[stage] + [f"stage {n} trains again" for n in needs.get(stage, ())
-                               if n in train]
+        return reads[stage] + [
+            f"stage {n} trains again" for n in needs.get(stage, ()) if n in train
+        ]
 
     if stages is None:
         train = []
@@ -194,8 +222,10 @@ def plan_branch(src: Path, src_cfg: RunConfig, cfg: RunConfig, stages, needs: di
                 train.append(s)
         if not train:
             what = f" ({', '.join(k for k, _, _ in changed)})" if changed else ""
-            raise UsageError(f"--from {src}: the new config changes nothing its trained "
-                             f"stages read{what}; name the stages to train with --stages")
+            raise UsageError(
+                f"--from {src}: the new config changes nothing its trained "
+                f"stages read{what}; name the stages to train with --stages"
+            )
     else:
         train = list(stages)
     copy = [s for s in done if s not in train and not why(s, train)]
@@ -203,11 +233,21 @@ def plan_branch(src: Path, src_cfg: RunConfig, cfg: RunConfig, stages, needs: di
     for s in train:
         for n in needs.get(s, ()):
             if n not in train and n not in copy:
-                state = (f"trained with other inputs there ({', '.join(left[n])})"
-                         if n in left else "not finished there")
-                raise UsageError(f"stage {s} needs stage {n}, {state}: add it to --stages")
-    return {"from": str(src), "train": train, "copy": copy, "left_out": left,
-            "changed": {k: [x, y] for k, x, y in changed}}
+                state = (
+                    f"trained with other inputs there ({', '.join(left[n])})"
+                    if n in left
+                    else "not finished there"
+                )
+                raise UsageError(
+                    f"stage {s} needs stage {n}, {state}: add it to --stages"
+                )
+    return {
+        "from": str(src),
+        "train": train,
+        "copy": copy,
+        "left_out": left,
+        "changed": {k: [x, y] for k, x, y in changed},
+    }
 
 
 def copy_stages(src: Path, out: Path, branch: dict) -> None:
@@ -225,7 +265,10 @@ def copy_stages(src: Path, out: Path, branch: dict) -> None:
         update_summary(out, stage, dict(records[stage], copied_from=str(src)))
     metrics = src / "metrics.jsonl"
     if metrics.is_file():
-        rows = [r for r in metrics.read_text().splitlines()
-                if r.strip() and json.loads(r).get("stage") in names]
+        rows = [
+            r
+            for r in metrics.read_text().splitlines()
+            if r.strip() and json.loads(r).get("stage") in names
+        ]
         (out / "metrics.jsonl").write_text("".join(r + "\n" for r in rows))
     checkpoint.write_json(str(out / "branch.json"), branch)

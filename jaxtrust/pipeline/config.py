@@ -13,17 +13,40 @@ from jaxtrust.rl.ppo import PPOConfig
 from jaxtrust.trust.config import InferenceConfig, TrusteeConfig
 
 PRESETS = ("tiny", "fast", "paper")
-STAGES = ("trustees", "inference", "trustpomdp", "trustpomdp_continuous", "pomdp", "fcp", "mep")
-METHODS = ("trustpomdp", "trustpomdp_continuous", "pomdp", "fcp", "mep")  # trained agents
+STAGES = (
+    "trustees",
+    "inference",
+    "trustpomdp",
+    "trustpomdp_continuous",
+    "pomdp",
+    "fcp",
+    "mep",
+)
+METHODS = (
+    "trustpomdp",
+    "trustpomdp_continuous",
+    "pomdp",
+    "fcp",
+    "mep",
+)  # trained agents
 # What each stage reads of the config, by top-level field or section (a section: all its
 # fields), besides the outputs of the stages it needs: `train.py --from` copies a stage
 # of another run only if none of these changed. The learner stages read `seeds`; FCP and
-# MEP read `trustor` for the learner shaping and budget they share with co-play.
+# MEP read `trustor` for the learner shaping they share with co-play. Their learners'
+# budget is `zsc.learner_ppo.total_steps` (zsc.learner_ppo(cfg) returns
+# cfg.zsc.learner_ppo), not `trustor.ppo.total_steps`.
 STAGE_INPUTS = {
     "trustees": ("layout", "seed", "trustee"),
     "inference": ("layout", "seed", "trustee", "inference"),
     "trustpomdp": ("layout", "seed", "seeds", "trustee", "inference", "trustor"),
-    "trustpomdp_continuous": ("layout", "seed", "seeds", "trustee", "inference", "trustor"),
+    "trustpomdp_continuous": (
+        "layout",
+        "seed",
+        "seeds",
+        "trustee",
+        "inference",
+        "trustor",
+    ),
     "pomdp": ("layout", "seed", "seeds", "trustee", "trustor"),
     "fcp": ("layout", "seed", "seeds", "trustor", "zsc"),
     "mep": ("layout", "seed", "seeds", "trustor", "zsc"),
@@ -66,22 +89,48 @@ def stage_reads(stage: str, field_name: str) -> bool:
 HELPER_CHAIN_BONUS = {"resource_asymmetry": 50.0}
 
 # B.3 recency windows (k_A, k_B, k_I) per paper layout; user layouts take the first set
-INFERENCE_WINDOWS = {"resource_asymmetry": (15, 30, 30), "resource_asymmetry_easy": (15, 30, 30),
-                     "divided_room_easy": (15, 30, 30), "divided_room": (10, 10, 10)}
+INFERENCE_WINDOWS = {
+    "resource_asymmetry": (15, 30, 30),
+    "resource_asymmetry_easy": (15, 30, 30),
+    "divided_room_easy": (15, 30, 30),
+    "divided_room": (10, 10, 10),
+}
 
 
 def inference_preset(name: str, layout: str) -> InferenceConfig:
-    """InferenceConfig of a preset: B.3's windows for the layout, data and epochs by size."""
-    k_a, k_b, k_i = INFERENCE_WINDOWS.get(layout, INFERENCE_WINDOWS["resource_asymmetry"])
+    """InferenceConfig of a preset: B.3's windows for the layout, data and epochs by
+    size."""
+    k_a, k_b, k_i = INFERENCE_WINDOWS.get(
+        layout, INFERENCE_WINDOWS["resource_asymmetry"]
+    )
     # tiny: held-out episodes as many as training ones, so both splits roll out through
     # one compiled program
-    sizes = {"tiny": dict(train_episodes=2, eval_episodes=2, epochs=2, epochs_per_chunk=1,
-                          minibatch=32),
-             "fast": dict(train_episodes=32, eval_episodes=8, epochs=30, epochs_per_chunk=10,
-                          minibatch=256),
-             "paper": dict(train_episodes=128, eval_episodes=32, epochs=50,
-                           epochs_per_chunk=10, minibatch=256)}[name]
-    return InferenceConfig(window=max(k_a, k_b, k_i), k_a=k_a, k_b=k_b, k_i=k_i, **sizes)
+    sizes = {
+        "tiny": dict(
+            train_episodes=2,
+            eval_episodes=2,
+            epochs=2,
+            epochs_per_chunk=1,
+            minibatch=32,
+        ),
+        "fast": dict(
+            train_episodes=32,
+            eval_episodes=8,
+            epochs=30,
+            epochs_per_chunk=10,
+            minibatch=256,
+        ),
+        "paper": dict(
+            train_episodes=128,
+            eval_episodes=32,
+            epochs=50,
+            epochs_per_chunk=10,
+            minibatch=256,
+        ),
+    }[name]
+    return InferenceConfig(
+        window=max(k_a, k_b, k_i), k_a=k_a, k_b=k_b, k_i=k_i, **sizes
+    )
 
 
 @dataclass(frozen=True)
@@ -99,7 +148,8 @@ class RunConfig:
     seeds: int = ranged(1, ge=1)
     # compile with XLA's backend optimisation off (devices.FAST_COMPILE_FLAGS): programs
     # compile 3-5x faster and run 2-3x slower; the tiny preset's choice, whose runs
-    # are compilation. train.py and eval.py apply it when they start XLA (docs/PERFORMANCE.md)
+    # are compilation. train.py and eval.py apply it when they start XLA
+    # (docs/PERFORMANCE.md)
     fast_compile: bool = False
 
     def __post_init__(self):
@@ -114,24 +164,53 @@ def preset(name: str, layout: str = "resource_asymmetry") -> RunConfig:
         raise ConfigError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
     ent = 0.05 if layout == "divided_room" else 0.02  # B.2: 0.05 in Divided Room
     if name == "tiny":
-        ppo = PPOConfig(num_envs=16, num_steps=16, num_minibatches=2, update_epochs=2,
-                        hidden=(32, 32), total_steps=16 * 16 * 4, updates_per_chunk=2,
-                        ent_coef=ent)
+        ppo = PPOConfig(
+            num_envs=16,
+            num_steps=16,
+            num_minibatches=2,
+            update_epochs=2,
+            hidden=(32, 32),
+            total_steps=16 * 16 * 4,
+            updates_per_chunk=2,
+            ent_coef=ent,
+        )
         trustee = TrusteeConfig(ppo=ppo, eval_episodes=2)
     elif name == "fast":  # sized for a 2-core CPU (docs/DESIGN.md, "Presets")
-        ppo = PPOConfig(num_envs=256, num_steps=32, num_minibatches=4, update_epochs=4,
-                        hidden=(64, 64), lr=5e-4, total_steps=256 * 32 * 384,
-                        updates_per_chunk=48, ent_coef=ent)
+        ppo = PPOConfig(
+            num_envs=256,
+            num_steps=32,
+            num_minibatches=4,
+            update_epochs=4,
+            hidden=(64, 64),
+            lr=5e-4,
+            total_steps=256 * 32 * 384,
+            updates_per_chunk=48,
+            ent_coef=ent,
+        )
         trustee = TrusteeConfig(ppo=ppo)
     else:  # the paper's SB3 settings: 8 envs, n_steps 256, batch 128, 4.1M steps
-        ppo = PPOConfig(num_envs=8, num_steps=256, num_minibatches=16, update_epochs=10,
-                        total_steps=4_100_000, updates_per_chunk=200, ent_coef=ent)
+        ppo = PPOConfig(
+            num_envs=8,
+            num_steps=256,
+            num_minibatches=16,
+            update_epochs=10,
+            total_steps=4_100_000,
+            updates_per_chunk=200,
+            ent_coef=ent,
+        )
         trustee = TrusteeConfig(ppo=ppo)
     trustee = replace(trustee, helper_chain_bonus=HELPER_CHAIN_BONUS.get(layout, 0.0))
     inference = inference_preset(name, layout)
     trustor, zsc = _trustor_preset(name, trustee.ppo)
-    return RunConfig(layout=layout, preset=name, trustee=trustee, inference=inference,
-                     trustor=trustor, zsc=zsc, fast_compile=name == "tiny")
+    return RunConfig(
+        layout=layout,
+        preset=name,
+        trustee=trustee,
+        inference=inference,
+        trustor=trustor,
+        zsc=zsc,
+        fast_compile=name == "tiny",
+    )
 
 
 # Learner settings of the tiny and fast presets, the same for every method's learner
@@ -140,33 +219,53 @@ def preset(name: str, layout: str = "resource_asymmetry") -> RunConfig:
 # dominate the clipped gradient of the shared network) and the annealed
 # learner shaping (docs/DESIGN.md, "Learner shaping").
 LEARNER_REWARD_SCALE = 0.01
-LEARNER_SHAPING = dict(own_credit=1.0, solo_potential=1.0, solo_bonus=0.0,
-                       solo_bonus_fraction=0.5)
+LEARNER_SHAPING = dict(
+    own_credit=1.0, solo_potential=1.0, solo_bonus=0.0, solo_bonus_fraction=0.5
+)
 
 
 def _trustor_preset(name: str, tppo: PPOConfig) -> tuple[TrustorConfig, ZSCConfig]:
-    """Co-play and ZSC settings of a preset; every method's learner gets the same budget."""
+    """Co-play and ZSC settings of a preset: tiny and fast give every method's learner
+    the same budget, paper follows B.3 (64M steps) and B.4 (FCP/MEP 20M)."""
     gated = dict(network="abi_gated", hidden=(128, 64), backbone=(64, 64))
     rs = LEARNER_REWARD_SCALE
     if name == "tiny":
         ppo = replace(tppo, **gated, total_steps=16 * 16 * 4, reward_scale=rs)
         sp = replace(tppo, total_steps=16 * 16 * 8)
         trustor = TrustorConfig(ppo=ppo, eval_episodes=1, **LEARNER_SHAPING)
-        zsc = ZSCConfig(sp_ppo=sp, learner_ppo=replace(tppo, total_steps=ppo.total_steps,
-                                                       reward_scale=rs),
-                        population=2, mep_rank_episodes=1)
+        zsc = ZSCConfig(
+            sp_ppo=sp,
+            learner_ppo=replace(tppo, total_steps=ppo.total_steps, reward_scale=rs),
+            population=2,
+            mep_rank_episodes=1,
+        )
     elif name == "fast":  # measured choice, see docs/PERFORMANCE.md
-        ppo = replace(tppo, **gated, total_steps=256 * 32 * 960, updates_per_chunk=96,
-                      reward_scale=rs)
+        ppo = replace(
+            tppo,
+            **gated,
+            total_steps=256 * 32 * 960,
+            updates_per_chunk=96,
+            reward_scale=rs,
+        )
         trustor = TrustorConfig(ppo=ppo, **LEARNER_SHAPING)
-        zsc = ZSCConfig(sp_ppo=replace(tppo, updates_per_chunk=24),
-                        learner_ppo=replace(tppo, total_steps=ppo.total_steps, reward_scale=rs))
+        zsc = ZSCConfig(
+            sp_ppo=replace(tppo, updates_per_chunk=24),
+            learner_ppo=replace(tppo, total_steps=ppo.total_steps, reward_scale=rs),
+        )
     else:  # B.3: 8 envs, n_steps 3600, batch 600, 64M steps; B.4: SP 6.1M, FCP/MEP 20M
-        ppo = replace(tppo, **gated, num_steps=3600, num_minibatches=48,
-                      total_steps=64_000_000, updates_per_chunk=20)
+        ppo = replace(
+            tppo,
+            **gated,
+            num_steps=3600,
+            num_minibatches=48,
+            total_steps=64_000_000,
+            updates_per_chunk=20,
+        )
         trustor = TrustorConfig(ppo=ppo)
-        zsc = ZSCConfig(sp_ppo=replace(tppo, total_steps=6_100_000),
-                        learner_ppo=replace(tppo, total_steps=20_000_000))
+        zsc = ZSCConfig(
+            sp_ppo=replace(tppo, total_steps=6_100_000),
+            learner_ppo=replace(tppo, total_steps=20_000_000),
+        )
     return trustor, zsc
 
 
@@ -199,22 +298,29 @@ def _coerce(text, typ, path):
         pass
     else:
         raise ConfigError(f"{path}: cannot handle type {typ}")
-    raise ConfigError(f"{path}: {text!r} is not a valid {getattr(typ, '__name__', typ)}")
+    raise ConfigError(
+        f"{path}: {text!r} is not a valid {getattr(typ, '__name__', typ)}"
+    )
 
 
 def set_value(cfg, path: str, value, _prefix: str = ""):
-    """Return cfg with the dotted field `path` set to `value` (parsed from text if needed)."""
+    """Return cfg with the dotted field `path` set to `value` (parsed from text if
+    needed)."""
     head, _, rest = path.partition(".")
     hints = typing.get_type_hints(type(cfg))
     full = _prefix + path
     if head not in hints:
         known = ", ".join(f.name for f in dataclasses.fields(cfg))
-        raise ConfigError(f"unknown config field {full!r} ({_prefix + head!r} is not one of "
-                          f"{type(cfg).__name__}'s fields: {known})")
+        raise ConfigError(
+            f"unknown config field {full!r} ({_prefix + head!r} is not one of "
+            f"{type(cfg).__name__}'s fields: {known})"
+        )
     current = getattr(cfg, head)
     if rest:
         if not dataclasses.is_dataclass(current):
-            raise ConfigError(f"{_prefix + head} has no sub-fields (asked for {full!r})")
+            raise ConfigError(
+                f"{_prefix + head} has no sub-fields (asked for {full!r})"
+            )
         new = set_value(current, rest, value, _prefix + head + ".")
     elif dataclasses.is_dataclass(current):
         raise ConfigError(f"{full} is a group of fields; set one of its fields")
@@ -247,8 +353,11 @@ def from_dict(d: dict, cls=RunConfig, _prefix: str = ""):
         if k not in hints:
             raise ConfigError(f"unknown config field {_prefix + k!r} in {cls.__name__}")
         typ = hints[k]
-        kwargs[k] = (from_dict(v, typ, f"{_prefix}{k}.") if dataclasses.is_dataclass(typ)
-                     else _coerce(v, typ, _prefix + k))
+        kwargs[k] = (
+            from_dict(v, typ, f"{_prefix}{k}.")
+            if dataclasses.is_dataclass(typ)
+            else _coerce(v, typ, _prefix + k)
+        )
     try:
         return cls(**kwargs)
     except RangeError as exc:

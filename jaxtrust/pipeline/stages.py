@@ -1,4 +1,5 @@
-"""The pipeline's stages by name: each is ``train(cfg, run_dir, resume, log) -> summary``."""
+"""The pipeline's stages by name: each is
+``train(cfg, run_dir, resume, log) -> summary``."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Atomic, step-numbered orbax checkpoints of arbitrary pytrees (typed PRNG keys included)."""
+"""Atomic, step-numbered orbax checkpoints of arbitrary pytrees (typed PRNG keys
+included)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-_STEP_METADATA = "_CHECKPOINT_METADATA"  # orbax writes it inside the tmp dir before the rename
+# orbax writes it inside the tmp dir before the rename
+_STEP_METADATA = "_CHECKPOINT_METADATA"
 _MANAGERS: dict[tuple[str, int | None], ocp.CheckpointManager] = {}
 
 
@@ -34,12 +36,14 @@ def _quiet():
     try:
         yield
     finally:
-        for lg, lv in zip(loggers, levels):
+        for lg, lv in zip(loggers, levels, strict=True):
             lg.setLevel(lv)
 
 
 def _is_key(x: Any) -> bool:
-    return isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+    return isinstance(x, jax.Array) and jax.dtypes.issubdtype(
+        x.dtype, jax.dtypes.prng_key
+    )
 
 
 def _to_savable(tree: Any) -> Any:
@@ -47,12 +51,14 @@ def _to_savable(tree: Any) -> Any:
     writes numpy leaves in about half the time of device arrays (no sharding metadata or
     replica bookkeeping; 0.08 against 0.14 s for 60 small leaves), and restore reads
     them back into whatever device arrays `like` asks for."""
-    return jax.device_get(jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x,
-                                       tree))
+    return jax.device_get(
+        jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, tree)
+    )
 
 
 def _manager(directory: str, max_to_keep: int | None = None) -> ocp.CheckpointManager:
-    """Synchronous (non-async) CheckpointManager for directory, cached per (path, max_to_keep)."""
+    """Synchronous (non-async) CheckpointManager for directory, cached per (path,
+    max_to_keep)."""
     path = os.path.abspath(os.fspath(directory))
     k = (path, max_to_keep)
     if k not in _MANAGERS:
@@ -66,8 +72,11 @@ def _manager(directory: str, max_to_keep: int | None = None) -> ocp.CheckpointMa
     return _MANAGERS[k]
 
 
-def save(directory: str, step: int, pytree: Any, *, max_to_keep: int | None = None) -> None:
-    """Write pytree as checkpoint `step` under directory (atomic tmp dir + rename); blocks; step must be new."""
+def save(
+    directory: str, step: int, pytree: Any, *, max_to_keep: int | None = None
+) -> None:
+    """Write pytree as checkpoint `step` under directory (atomic tmp dir + rename);
+    blocks; step must be new."""
     mgr = _manager(directory, max_to_keep)
     with _quiet():
         mgr.reload()
@@ -76,15 +85,21 @@ def save(directory: str, step: int, pytree: Any, *, max_to_keep: int | None = No
 
 
 def all_steps(directory: str) -> list[int]:
-    """Sorted finalized checkpoint steps under directory (tmp / half-written dirs excluded)."""
+    """Sorted finalized checkpoint steps under directory (tmp / half-written dirs
+    excluded)."""
     if not os.path.isdir(directory):
         return []
     mgr = _manager(directory)
     with _quiet():
         mgr.reload()  # pick up checkpoints written by other managers / processes
-        steps = mgr.all_steps()  # orbax already skips "<step>.orbax-checkpoint-tmp-*" dirs
+        # orbax already skips "<step>.orbax-checkpoint-tmp-*" dirs
+        steps = mgr.all_steps()
     # also skip bare step dirs orbax never finalized (no step metadata file)
-    return sorted(s for s in steps if os.path.isfile(os.path.join(directory, str(s), _STEP_METADATA)))
+    return sorted(
+        s
+        for s in steps
+        if os.path.isfile(os.path.join(directory, str(s), _STEP_METADATA))
+    )
 
 
 def latest_step(directory: str) -> int | None:
@@ -95,7 +110,8 @@ def latest_step(directory: str) -> int | None:
 
 def _check_shapes(directory, step: int, target) -> None:
     """CheckpointMismatch, before orbax starts reading, where the stored arrays' shapes
-    are not those of `target` (compared as sorted lists: the trees' key orders differ)."""
+    are not those of `target` (compared as sorted lists: the trees' key orders
+    differ)."""
     path = os.path.abspath(os.path.join(str(directory), str(int(step)), "default"))
     if not os.path.isdir(path):
         return  # orbax says what is missing
@@ -111,12 +127,14 @@ def _check_shapes(directory, step: int, target) -> None:
         missing = sorted(set(wanted) - set(stored))[:2]
         raise CheckpointMismatch(
             f"{directory} (step {step}) does not match what its run's config builds: "
-            f"{len(stored)} stored arrays against {len(wanted)} asked for; stored shapes "
-            f"{extra} where {missing} are expected")
+            f"{len(stored)} stored arrays against {len(wanted)} asked for; "
+            f"stored shapes {extra} where {missing} are expected"
+        )
 
 
 def restore(directory: str, step: int, like: Any) -> Any:
-    """Restore checkpoint `step` into the structure, dtypes and key impls of `like` (bit-identical)."""
+    """Restore checkpoint `step` into the structure, dtypes and key impls of `like`
+    (bit-identical)."""
 
     # onto this process's first device, whatever devices wrote it (a stage that split
     # its seeds over the host devices is read back by a process with one)
@@ -139,13 +157,18 @@ def restore(directory: str, step: int, like: Any) -> Any:
         # orbax returns device-committed arrays, which would make jitted fns recompile:
         # hand back uncommitted arrays like fresh jit outputs (exact same bytes)
         r = jnp.asarray(np.asarray(r))
-        return jax.random.wrap_key_data(r, impl=jax.random.key_impl(x)) if _is_key(x) else r
+        return (
+            jax.random.wrap_key_data(r, impl=jax.random.key_impl(x))
+            if _is_key(x)
+            else r
+        )
 
     return jax.tree.map(finish, raw, like)
 
 
 def write_json(path: str, obj: Any) -> None:
-    """Atomically write obj as JSON to path (tmp file in the same dir, fsync, os.replace)."""
+    """Atomically write obj as JSON to path (tmp file in the same dir, fsync,
+    os.replace)."""
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".json")

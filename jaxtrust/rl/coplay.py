@@ -1,4 +1,5 @@
-"""Co-play over any game: one learning agent (seat 0) beside a partner drawn from a pool.
+"""Co-play over any game: one learning agent (seat 0) beside a partner drawn from a
+pool.
 
 ``PoolEnv`` has the engine's interface with ``num_agents = 1``. At every episode start
 each environment samples a member of the pool (by ``PoolParams.probs``); the member's
@@ -24,16 +25,17 @@ sets it.
 
 The game is pluggable (``Game``: its reset/step, sizes, the partner's feature row and
 the event that triggers a belief update; the kitchen's is methods/coplay.py's
-``KITCHEN``, the coin game's coins/coplay.py's), and so is how long
-a partner stays: with ``switch_episodes = k`` a member plays k episodes in a row, its
-belief carried across them, and is redrawn (belief reset) after the k-th (the coin
-game's D.3: k = 5; the kitchen's: k = 1, a new partner and belief every episode).
+``KITCHEN``, the coin game's coins/coplay.py's), and so is how long a partner stays:
+with ``switch_episodes = k`` a member plays k episodes in a row, its belief carried
+across them, and is redrawn (belief reset) after the k-th (the coin game's D.3: k = 5;
+the kitchen's: k = 1, a new partner and belief every episode).
 """
 
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -45,11 +47,11 @@ from jaxtrust.rl.networks import NUM_SIGNALS
 
 
 class Game(NamedTuple):
-    """What a PoolKitchen plays: ``reset(key, params) -> (obs [2, D], state)``, ``step(key,
-    state, actions [2], params) -> (obs, state, reward [2], done, info)``, the sizes, and
-    from a step's info the partner's feature row (``features``) and whether the belief
-    updates (``update``, bool []); ``extra`` names info entries passed on in the step's
-    info."""
+    """What a PoolKitchen plays: ``reset(key, params) -> (obs [2, D], state)``,
+    ``step(key, state, actions [2], params) -> (obs, state, reward [2], done, info)``,
+    the sizes, and from a step's info the partner's feature row (``features``) and
+    whether the belief updates (``update``, bool []); ``extra`` names info entries
+    passed on in the step's info."""
 
     reset: Callable
     step: Callable
@@ -60,9 +62,11 @@ class Game(NamedTuple):
     extra: tuple[str, ...] = ()
     # the learner's events of a step as 0/1 float32 [E] (Shaping.bonus); None: no events
     learner_events: Callable | None = None
-    # potential(game_state, game_params) -> float32 [] of the learner (Shaping.potential)
+    # potential(game_state, game_params) -> float32 [] of the learner
+    # (Shaping.potential)
     potential: Callable | None = None
-    # the part of a step's team reward caused by the partner, float32 [] (Shaping.partner)
+    # the part of a step's team reward caused by the partner, float32 []
+    # (Shaping.partner)
     partner_credit: Callable | None = None
 
 
@@ -77,7 +81,8 @@ class PoolParams:
     beta: jax.Array  # float32 [M]: Boltzmann rationality of non-greedy members
     probs: jax.Array  # float32 [M]: sampling distribution over members at episode start
     model: Any  # belief model params (a dummy array without a belief)
-    shaping: Any = None  # Shaping: the learner's exploration aid; None: team reward only
+    # Shaping: the learner's exploration aid; None: team reward only
+    shaping: Any = None
 
 
 @struct.dataclass
@@ -99,7 +104,8 @@ class PoolState:
     belief: Any  # the belief model's state (a dummy array without a belief)
     signals: jax.Array  # float32 [6]
     episodes: jax.Array  # int32 [] episodes finished with this member since its draw
-    seen: Any = None  # float32 [E] learner events already given their bonus this episode
+    # float32 [E] learner events already given their bonus this episode
+    seen: Any = None
 
 
 class NetPartners:
@@ -134,6 +140,7 @@ class NetPartners:
 @functools.lru_cache(maxsize=32)
 def _member_logits_fn(network):
     """logits(pool, net, obs) of one env, grouped by network under vmap over envs."""
+
     def one(pool, net, obs):
         return network.apply(jax.tree.map(lambda x: x[net], pool), obs)[0]
 
@@ -145,35 +152,46 @@ def _member_logits_fn(network):
     def _rule(axis_size, in_batched, pool, net, obs):
         pool_b, net_b, obs_b = in_batched
         if any(jax.tree.leaves(pool_b)):  # a pool per env: the generic vmap
-            axes = (jax.tree.map(lambda b: 0 if b else None, pool_b),
-                    0 if net_b else None, 0 if obs_b else None)
+            axes = (
+                jax.tree.map(lambda b: 0 if b else None, pool_b),
+                0 if net_b else None,
+                0 if obs_b else None,
+            )
             return jax.vmap(one, in_axes=axes)(pool, net, obs), True
 
         def full(x, batched):
             return x if batched else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x))
 
-        out = grouped_apply(lambda p, rows: network.apply(p, rows)[0], pool,
-                            full(net, net_b), full(obs, obs_b))
+        out = grouped_apply(
+            lambda p, rows: network.apply(p, rows)[0],
+            pool,
+            full(net, net_b),
+            full(obs, obs_b),
+        )
         return out, True
 
     return logits
 
 
 class RulePartners:
-    """Pool members that are rule-based policies: ``table(index, key, env_state, env_params,
-    agent) -> action`` dispatching over the members (see partners.policy_table)."""
+    """Pool members that are rule-based policies: ``table(index, key, env_state,
+    env_params, agent) -> action`` dispatching over the members (see
+    partners.policy_table)."""
 
     def __init__(self, table: Callable):
         self.table = table
 
     def __call__(self, key, state: PoolState, params: PoolParams) -> jax.Array:
-        return jnp.asarray(self.table(params.net_index[state.member], key,
-                                      state.env, params.env, 1), jnp.int32)
+        return jnp.asarray(
+            self.table(params.net_index[state.member], key, state.env, params.env, 1),
+            jnp.int32,
+        )
 
 
 class Belief:
-    """The belief hooks PoolKitchen calls: ``init() -> b``, ``step(model, b, feat6, put_down)
-    -> (b, signals [6])`` and ``signals(b) -> [6]`` (see inference.belief_step)."""
+    """The belief hooks PoolKitchen calls: ``init() -> b``, ``step(model, b, feat6,
+    put_down) -> (b, signals [6])`` and ``signals(b) -> [6]`` (see
+    inference.belief_step)."""
 
     def __init__(self, init: Callable, step: Callable, signals: Callable):
         self.init, self.step, self.signals = init, step, signals
@@ -191,9 +209,16 @@ class PoolEnv:
 
     num_agents = 1
 
-    def __init__(self, partners: Callable, belief: Belief | None = None, *, game: Game,
-                 num_actions: int | None = None, switch_episodes: int = 1,
-                 keep_potential: bool = False):
+    def __init__(
+        self,
+        partners: Callable,
+        belief: Belief | None = None,
+        *,
+        game: Game,
+        num_actions: int | None = None,
+        switch_episodes: int = 1,
+        keep_potential: bool = False,
+    ):
         if switch_episodes < 1:
             raise ValueError("switch_episodes must be at least 1")
         self.partners, self.belief, self.game = partners, belief, game
@@ -224,23 +249,29 @@ class PoolEnv:
         obs, env_state = self.game.reset(k_env, params.env)
         b, sig = self._fresh_belief()
         seen = None if params.shaping is None else jnp.zeros_like(params.shaping.bonus)
-        state = PoolState(env_state, obs[1], self._sample(k_m, params), b, sig, jnp.int32(0),
-                          seen)
+        state = PoolState(
+            env_state, obs[1], self._sample(k_m, params), b, sig, jnp.int32(0), seen
+        )
         return self._obs(obs, sig), state
 
     def step(self, key, state: PoolState, actions, params: PoolParams):
         k_p, k_env, k_m = jax.random.split(key, 3)
         a_partner = self.partners(k_p, state, params)
         joint = jnp.stack([actions[0].astype(jnp.int32), a_partner])
-        obs, env_state, reward, done, info = self.game.step(k_env, state.env, joint,
-                                                            params.env)
+        obs, env_state, reward, done, info = self.game.step(
+            k_env, state.env, joint, params.env
+        )
         played = state.episodes + done.astype(jnp.int32)
         switch = done & (played >= self.switch_episodes)  # k = 1: every episode end
         if self.belief is None:
             b, sig = state.belief, state.signals
         else:
-            b, sig = self.belief.step(params.model, state.belief, self.game.features(info),
-                                      self.game.update(info))
+            b, sig = self.belief.step(
+                params.model,
+                state.belief,
+                self.game.features(info),
+                self.game.update(info),
+            )
             b0, sig0 = self._fresh_belief()
             b = jax.tree.map(lambda x, y: jnp.where(switch, x, y), b0, b)
             sig = jnp.where(switch, sig0, sig)
@@ -264,17 +295,26 @@ class PoolEnv:
                 extra = extra - sh.partner * self.game.partner_credit(info)
             own = own + sh.scale * extra + kept
             seen = jnp.where(done, 0.0, jnp.maximum(seen, ev))
-        new = PoolState(env_state, obs[1], member, b, sig, jnp.where(switch, 0, played), seen)
-        out = {"truncated": info["truncated"], "terminated": info["terminated"],
-               "member": state.member, "partner_action": a_partner, "signals": sig,
-               "switch": switch, "team_reward": reward[0],
-               **{k: info[k] for k in self.game.extra}}
+        new = PoolState(
+            env_state, obs[1], member, b, sig, jnp.where(switch, 0, played), seen
+        )
+        out = {
+            "truncated": info["truncated"],
+            "terminated": info["terminated"],
+            "member": state.member,
+            "partner_action": a_partner,
+            "signals": sig,
+            "switch": switch,
+            "team_reward": reward[0],
+            **{k: info[k] for k in self.game.extra},
+        }
         return self._obs(obs, sig), new, own, done, out
 
 
 def shaping_schedule(fraction: float, num_updates: int) -> Callable:
-    """``ppo.make_train`` schedule: Shaping.scale falls linearly from 1 to 0 over the first
-    ``fraction`` of the updates and stays 0 after (Carroll et al. 2019's shaping horizon)."""
+    """``ppo.make_train`` schedule: Shaping.scale falls linearly from 1 to 0 over the
+    first ``fraction`` of the updates and stays 0 after (Carroll et al. 2019's shaping
+    horizon)."""
     horizon = max(1.0, fraction * num_updates)
 
     def schedule(params: PoolParams, update_step):
@@ -284,22 +324,41 @@ def shaping_schedule(fraction: float, num_updates: int) -> Callable:
     return schedule
 
 
-def make_shaping(num_events: int, events=(), bonus: float = 0.0,
-                 potential: float = 0.0, gamma: float = 1.0,
-                 partner: float = 0.0) -> Shaping:
-    """Shaping at full scale: `bonus` for each of `events` (ids of the game's `num_events` events), the
-    potential term with weight `potential`, and `partner` (in [0, 1]) of the reward of the
-    partner's own events taken out of the learner's reward."""
+def make_shaping(
+    num_events: int,
+    events=(),
+    bonus: float = 0.0,
+    potential: float = 0.0,
+    gamma: float = 1.0,
+    partner: float = 0.0,
+) -> Shaping:
+    """Shaping at full scale: `bonus` for each of `events` (ids of the game's
+    `num_events` events), the potential term with weight `potential`, and `partner` (in
+    [0, 1]) of the reward of the partner's own events taken out of the learner's
+    reward."""
     w = jnp.zeros((num_events,), jnp.float32)
     if events:
         w = w.at[jnp.asarray([int(e) for e in events])].set(bonus)
-    return Shaping(bonus=w, potential=jnp.float32(potential), gamma=jnp.float32(gamma),
-                   partner=jnp.float32(partner), scale=jnp.float32(1.0))
+    return Shaping(
+        bonus=w,
+        potential=jnp.float32(potential),
+        gamma=jnp.float32(gamma),
+        partner=jnp.float32(partner),
+        scale=jnp.float32(1.0),
+    )
 
 
-def rollout(env: PoolEnv, apply_fn: Callable, agent_params, params: PoolParams, key,
-            members: jax.Array, greedy: bool = True, steps: int | None = None,
-            trace: Callable | None = None):
+def rollout(
+    env: PoolEnv,
+    apply_fn: Callable,
+    agent_params,
+    params: PoolParams,
+    key,
+    members: jax.Array,
+    greedy: bool = True,
+    steps: int | None = None,
+    trace: Callable | None = None,
+):
     """Episodes of a fixed learner with fixed partners: one env per entry of `members`,
     `steps` steps (default: the game's max_steps, which must then be concrete; an env
     that finishes an episode resets and goes on with the same partner).
@@ -311,18 +370,24 @@ def rollout(env: PoolEnv, apply_fn: Callable, agent_params, params: PoolParams, 
     steps = int(params.env.max_steps) if steps is None else steps
     n = members.shape[0]
     k_reset, k_run = jax.random.split(key)
-    obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), params)
-    state = state.replace(member=members.astype(jnp.int32))  # the observation is the same
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(
+        jax.random.split(k_reset, n), params
+    )
+    # the observation is the same
+    state = state.replace(member=members.astype(jnp.int32))
 
     def body(carry, k):
         state, obs = carry
         k_act, k_env = jax.random.split(k)
         logits, _ = apply_fn(agent_params, obs[:, 0])
-        act = jnp.where(greedy, jnp.argmax(logits, -1),
-                        jax.random.categorical(k_act, logits)).astype(jnp.int32)
+        act = jnp.where(
+            greedy, jnp.argmax(logits, -1), jax.random.categorical(k_act, logits)
+        ).astype(jnp.int32)
         obs, new, reward, done, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-            jax.random.split(k_env, n), state, act[:, None], params)
-        new = new.replace(member=state.member)  # the partner stays for the whole rollout
+            jax.random.split(k_env, n), state, act[:, None], params
+        )
+        # the partner stays for the whole rollout
+        new = new.replace(member=state.member)
         out = () if trace is None else trace(state, new, act, reward, done, info)
         return (new, obs), (reward[:, 0], out)
 

@@ -25,8 +25,10 @@ ENV_XLA_FLAGS = (
 # XLA:CPU without LLVM's optimisation passes and with the older loop fusion emitters
 # (which compile about twice as fast at level 0): the tiny preset and the tests, whose
 # time is compilation (RunConfig.fast_compile, docs/PERFORMANCE.md)
-FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0",
-                      "--xla_cpu_use_fusion_emitters=false")
+FAST_COMPILE_FLAGS = (
+    "--xla_backend_optimization_level=0",
+    "--xla_cpu_use_fusion_emitters=false",
+)
 
 
 def _backends_ready() -> bool:
@@ -48,12 +50,17 @@ def use_all_cores(count: int | None = None, extra_flags=()) -> None:
         running = os.environ.get("XLA_FLAGS", "").split()
         missing = [f for f in extra_flags if f not in running]
         if missing:
-            print(f"note: XLA is already running without {' '.join(missing)}; "
-                  "it applies to a process that starts with it", file=sys.stderr)
+            print(
+                f"note: XLA is already running without {' '.join(missing)}; "
+                "it applies to a process that starts with it",
+                file=sys.stderr,
+            )
         return
     flags = os.environ.get("XLA_FLAGS", "").split()
     if not any("xla_force_host_platform_device_count" in f for f in flags):
-        flags.append(f"--xla_force_host_platform_device_count={count or os.cpu_count() or 1}")
+        flags.append(
+            f"--xla_force_host_platform_device_count={count or os.cpu_count() or 1}"
+        )
     for flag in extra_flags:
         if not any(f.split("=")[0] == flag.split("=")[0] for f in flags):
             flags.append(flag)
@@ -61,7 +68,8 @@ def use_all_cores(count: int | None = None, extra_flags=()) -> None:
 
 
 def batch_sharding(n: int):
-    """A sharding that splits a leading axis of size n over the devices that divide it."""
+    """A sharding that splits a leading axis of size n over the devices that divide
+    it."""
     import jax
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -75,7 +83,8 @@ def seed_shardings(n: int):
     host devices, or None when it cannot be split (one device, or n not divisible by
     any device count above 1). The seeds of a method are independent programs, so
     splitting them costs no communication: on the 2-core CPU two seeds of the
-    trustpomdp learner train 2.0x as fast split as on one device (docs/PERFORMANCE.md)."""
+    trustpomdp learner train 2.0x as fast split as on one device
+    (docs/PERFORMANCE.md)."""
     from jax.sharding import NamedSharding, PartitionSpec
 
     batched = batch_sharding(n)
@@ -93,7 +102,9 @@ def jit_over_seeds(fn, n: int, ins=None, outs=None):
     split = seed_shardings(n)
     if split is None:
         return jax.jit(fn)
-    kw = {k: f(*split) for k, f in (("in_shardings", ins), ("out_shardings", outs)) if f}
+    kw = {
+        k: f(*split) for k, f in (("in_shardings", ins), ("out_shardings", outs)) if f
+    }
     return jax.jit(fn, **kw)
 
 

@@ -34,8 +34,11 @@ def tile_layout(group, groups: int, tile: int):
     tiles = (jnp.sum(onehot, 0) + tile - 1) // tile  # tiles per group [G]
     end = jnp.cumsum(tiles)
     slot = (end - tiles)[group] * tile + rank  # [N] distinct places
-    source = jnp.full((num_tiles * tile,), n, jnp.int32).at[slot].set(
-        jnp.arange(n, dtype=jnp.int32), unique_indices=True)
+    source = (
+        jnp.full((num_tiles * tile,), n, jnp.int32)
+        .at[slot]
+        .set(jnp.arange(n, dtype=jnp.int32), unique_indices=True)
+    )
     tile_group = jnp.sum(end[None, :] <= jnp.arange(num_tiles)[:, None], -1)
     return num_tiles, slot, source, jnp.minimum(tile_group, groups - 1)
 
@@ -50,7 +53,8 @@ def grouped_apply(fn, stacked, group, x, tile: int | None = None):
     tile = default_tile(n, g) if tile is None else tile
     if n <= tile:  # one tile: every row with its own member
         return jax.vmap(lambda t, r: fn(t, r[None])[0])(
-            jax.tree.map(lambda a: a[group], stacked), x)
+            jax.tree.map(lambda a: a[group], stacked), x
+        )
     num_tiles, slot, source, tile_group = tile_layout(group, g, tile)
     members = jax.tree.map(lambda a: a[tile_group], stacked)
     padded = _move_rows(x, source, slot).reshape((num_tiles, tile) + x.shape[1:])

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -34,22 +35,27 @@ def compute_gae(
     truncated: jax.Array | None = None,
     bootstrap_value: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """GAE(gamma, lam) over time axis 0 (reverse lax.scan); returns (advantages, targets), shapes [T, ...].
+    """GAE(gamma, lam) over time axis 0 (reverse lax.scan); returns (advantages,
+    targets), shapes [T, ...].
 
-    Conventions (auto-resetting envs): ``values[t] = V(obs_t)``; ``dones[t]`` = the episode ended
-    at step t, so ``obs_{t+1}`` is already a reset observation and ``values[t+1]`` is never used to
-    bootstrap across it. ``last_value`` [...] = V(obs_T) for the observation after the rollout.
+    Conventions (auto-resetting envs): ``values[t] = V(obs_t)``; ``dones[t]`` = the
+    episode ended at step t, so ``obs_{t+1}`` is already a reset observation and
+    ``values[t+1]`` is never used to bootstrap across it. ``last_value`` [...] =
+    V(obs_T) for the observation after the rollout.
 
-    Truncation: if ``truncated`` [T, ...] (bool, implies done) and ``bootstrap_value`` [T, ...]
-    (V of the true, pre-reset next observation) are given, a time-limit end bootstraps:
-    ``delta_t = r_t + gamma * (V(obs_{t+1}) * (1 - done_t) + V(final_t) * trunc_t) - V(obs_t)``,
-    which equals SB3's "reward += gamma * V(terminal_obs)" timeout handling. Without them every
-    done is treated as terminal (PureJaxRL behaviour). Advantages never flow across a done.
+    Truncation: if ``truncated`` [T, ...] (bool, implies done) and ``bootstrap_value``
+    [T, ...] (V of the true, pre-reset next observation) are given, a time-limit end
+    bootstraps: ``delta_t = r_t + gamma * (V(obs_{t+1}) * (1 - done_t) + V(final_t) *
+    trunc_t) - V(obs_t)``, which equals SB3's "reward += gamma * V(terminal_obs)"
+    timeout handling. Without them every done is treated as terminal (PureJaxRL
+    behaviour). Advantages never flow across a done.
     """
     rewards = jnp.asarray(rewards, jnp.float32)
     values = jnp.asarray(values, jnp.float32)
     not_done = 1.0 - jnp.asarray(dones, jnp.float32)
-    next_values = jnp.concatenate([values[1:], jnp.asarray(last_value, jnp.float32)[None]], axis=0)
+    next_values = jnp.concatenate(
+        [values[1:], jnp.asarray(last_value, jnp.float32)[None]], axis=0
+    )
     next_term = next_values * not_done
     if (truncated is None) != (bootstrap_value is None):
         raise ValueError("pass both truncated and bootstrap_value, or neither")
@@ -73,7 +79,9 @@ def compute_gae(
 def categorical_log_prob(logits: jax.Array, actions: jax.Array) -> jax.Array:
     """log pi(a) for logits [..., n] and integer actions [...]."""
     logp = jax.nn.log_softmax(logits, axis=-1)
-    return jnp.take_along_axis(logp, actions[..., None].astype(jnp.int32), axis=-1)[..., 0]
+    return jnp.take_along_axis(logp, actions[..., None].astype(jnp.int32), axis=-1)[
+        ..., 0
+    ]
 
 
 def categorical_entropy(logits: jax.Array) -> jax.Array:
@@ -93,12 +101,15 @@ def ppo_loss(
     *,
     normalize_advantages: bool = True,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """SB3-style clipped PPO loss; returns (total, {pg_loss, v_loss, entropy, approx_kl, clip_frac}).
+    """SB3-style clipped PPO loss; returns (total, {pg_loss, v_loss, entropy, approx_kl,
+    clip_frac}).
 
     total = pg_loss + vf_coef * v_loss - ent_coef * entropy, with
-    pg_loss = -mean(min(r A, clip(r, 1 +- eps) A)) (A normalised per minibatch if requested),
-    v_loss = mean((V - target)^2) (no 1/2, as SB3), or with ``clip_value`` the elementwise max of
-    that and the error of V clipped to values +- eps (PureJaxRL), approx_kl = mean((r - 1) - log r).
+    pg_loss = -mean(min(r A, clip(r, 1 +- eps) A)) (A normalised per minibatch if
+    requested),
+    v_loss = mean((V - target)^2) (no 1/2, as SB3), or with ``clip_value`` the
+    elementwise max of that and the error of V clipped to values +- eps (PureJaxRL),
+    approx_kl = mean((r - 1) - log r).
     """
     logits, value = apply_fn(params, batch.obs)
     logp = categorical_log_prob(logits, batch.actions)

@@ -1,8 +1,9 @@
-"""Policy/value networks (flax.linen). Each maps obs [..., obs_dim] -> (logits, value)."""
+"""Policy/value networks (flax.linen). Each maps obs [..., obs_dim] -> (logits,
+value)."""
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import flax.linen as nn
 import jax
@@ -58,9 +59,9 @@ def _dense(features: int, scale: float, name: str, wrap=None) -> nn.Dense:
 
 
 class MLP(nn.Module):
-    """Plain MLP trunk: hidden layers with orthogonal(sqrt 2) init; [..., D] -> [..., hidden[-1]].
-    `tie_streams` = (stream width, pairs): the first layer's kernel starts with the rows
-    of each minus stream equal to its plus stream's (``tied_streams``)."""
+    """Plain MLP trunk: hidden layers with orthogonal(sqrt 2) init; [..., D] -> [...,
+    hidden[-1]]. `tie_streams` = (stream width, pairs): the first layer's kernel starts
+    with the rows of each minus stream equal to its plus stream's (``tied_streams``)."""
 
     hidden: Sequence[int] = (256, 128, 64)
     activation: str = "tanh"
@@ -72,16 +73,21 @@ class MLP(nn.Module):
         act = ACTIVATIONS[self.activation]
         for i, h in enumerate(self.hidden):
             tie = self.tie_streams if i == 0 else None
-            wrap = None if tie is None else (lambda init: tied_streams(init, *tie))  # noqa: B023
+            # _dense calls wrap at once, in this iteration: bind this layer's tie
+            wrap = (
+                None
+                if tie is None
+                else (lambda init, tie=tie: tied_streams(init, *tie))
+            )
             x = act(_dense(h, np.sqrt(2.0), f"{self.prefix}_{i}", wrap)(x))
         return x
 
 
 def tied_streams(init, width: int, pairs: int):
-    """Kernel initializer over gated features [plus_1, minus_1, ..., plus_k, minus_k, rest]
-    (streams of `width` rows): `init`'s kernel with each minus stream's rows replaced by
-    its plus stream's, so that at initialisation the layer's output does not depend on
-    which gate of a pair is open."""
+    """Kernel initializer over gated features [plus_1, minus_1, ..., plus_k, minus_k,
+    rest] (streams of `width` rows): `init`'s kernel with each minus stream's rows
+    replaced by its plus stream's, so that at initialisation the layer's output does not
+    depend on which gate of a pair is open."""
 
     def f(key, shape, dtype=jnp.float32):
         k = init(key, shape, dtype)
@@ -94,7 +100,8 @@ def tied_streams(init, width: int, pairs: int):
 
 
 class ActorCritic(nn.Module):
-    """Separate actor and critic MLPs; obs [..., D] -> (logits [..., num_actions], value [...])."""
+    """Separate actor and critic MLPs; obs [..., D] -> (logits [..., num_actions], value
+    [...])."""
 
     num_actions: int
     hidden: Sequence[int] = (256, 128, 64)
@@ -110,7 +117,8 @@ class ActorCritic(nn.Module):
         return logits, value
 
 
-NUM_SIGNALS = 6  # (A, B, I values, A, B, I confidences) appended to the trustor's observation
+# (A, B, I values, A, B, I confidences) appended to the trustor's observation
+NUM_SIGNALS = 6
 
 
 class ABIGatedExtractor(nn.Module):
@@ -120,12 +128,12 @@ class ABIGatedExtractor(nn.Module):
     [0, 1], then their confidences). A ReLU backbone encodes the rest into f
     (backbone[-1] = 64 numbers); six signed gates from A, B, I give the streams
     f*A+, f*A-, f*B+, f*B-, f*I+, f*I-, concatenated with the six raw signals.
-    gating "binary": binary(v) = +1 if v > 0.5 else -1, g+ = ReLU(binary), g- = ReLU(-binary)
-    (PAPER-NOTES); gating "continuous" (C.5): g+ = v, g- = 1 - v. gate_prior "plus"
-    gates v = 0.5 exactly (the belief's prior, before any evidence) as +1 instead.
-    `shared` (ours) also passes f itself, ungated, between the streams and the signals
-    ([..., 7 * 64 + 6]): what the gated policies have in common can then be learned
-    from every partner, and the gated streams carry only the differences.
+    gating "binary": binary(v) = +1 if v > 0.5 else -1, g+ = ReLU(binary), g- =
+    ReLU(-binary) (PAPER-NOTES); gating "continuous" (C.5): g+ = v, g- = 1 - v.
+    gate_prior "plus" gates v = 0.5 exactly (the belief's prior, before any evidence) as
+    +1 instead. `shared` (ours) also passes f itself, ungated, between the streams and
+    the signals ([..., 7 * 64 + 6]): what the gated policies have in common can then be
+    learned from every partner, and the gated streams carry only the differences.
     """
 
     backbone: Sequence[int] = (64, 64)
@@ -144,9 +152,12 @@ class ABIGatedExtractor(nn.Module):
             plus, minus = nn.relu(b), nn.relu(-b)
         else:
             plus, minus = v, 1.0 - v
-        gates = jnp.stack([plus, minus], axis=-1).reshape(v.shape[:-1] + (6,))  # A+,A-,B+,..
+        # A+,A-,B+,..
+        gates = jnp.stack([plus, minus], axis=-1).reshape(v.shape[:-1] + (6,))
         streams = (f[..., None, :] * gates[..., :, None]).reshape(f.shape[:-1] + (-1,))
-        return jnp.concatenate([streams, f, sig] if self.shared else [streams, sig], axis=-1)
+        return jnp.concatenate(
+            [streams, f, sig] if self.shared else [streams, sig], axis=-1
+        )
 
 
 GATE_IMPLS = ("grouped", "factored", "copies")
@@ -171,19 +182,27 @@ class ABIGatedActorCritic(nn.Module):
     activation: str = "tanh"  # of the heads (SB3's default); the backbone is ReLU (B.3)
     gating: str = "binary"
     gate_prior: str = "minus"
-    gate_init: str = "independent"  # "tied": the heads start blind to the gates (tied_streams)
-    gate_shared: bool = False  # the heads also see the ungated features (ABIGatedExtractor)
+    # "tied": the heads start blind to the gates (tied_streams)
+    gate_init: str = "independent"
+    # the heads also see the ungated features (ABIGatedExtractor)
+    gate_shared: bool = False
     impl: str = "grouped"  # GATE_IMPLS: how the heads' first layer is computed
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         if self.impl not in GATE_IMPLS:
-            raise ValueError(f"unknown gate impl {self.impl!r} (choose from "
-                             f"{', '.join(GATE_IMPLS)})")
+            raise ValueError(
+                f"unknown gate impl {self.impl!r} (choose from {', '.join(GATE_IMPLS)})"
+            )
         if self.impl != "copies" and not self.is_initializing():
             return _gated_apply(self, self.variables["params"], obs)
-        feat = ABIGatedExtractor(tuple(self.backbone), self.gating, self.gate_prior,
-                                 self.gate_shared, name="extractor")(obs)
+        feat = ABIGatedExtractor(
+            tuple(self.backbone),
+            self.gating,
+            self.gate_prior,
+            self.gate_shared,
+            name="extractor",
+        )(obs)
         tie = (self.backbone[-1], 3) if self.gate_init == "tied" else None
         pi = MLP(tuple(self.heads), self.activation, "pi", tie, name="actor")(feat)
         logits = _dense(self.num_actions, 0.01, "policy_head")(pi)
@@ -217,12 +236,22 @@ def _gated_apply(net: ABIGatedActorCritic, p, obs: jax.Array):
     def heads(first):  # first-layer pre-activations [M, 2h] -> [M, num_actions + 1]
         pi = _mlp_apply([actor[f"pi_{i}"] for i in rest], act(first[:, :h]), act)
         vf = _mlp_apply([critic[f"vf_{i}"] for i in rest], act(first[:, h:]), act)
-        return jnp.concatenate([pi @ ph["kernel"] + ph["bias"],
-                                vf @ vh["kernel"] + vh["bias"]], axis=-1)
+        return jnp.concatenate(
+            [pi @ ph["kernel"] + ph["bias"], vf @ vh["kernel"] + vh["bias"]], axis=-1
+        )
 
-    out = heads(gated_heads_first_layer(
-        f, sig, kernels, biases, net.gating, net.gate_prior, net.gate_shared,
-        "factored" if net.impl == "factored" else "grouped"))
+    out = heads(
+        gated_heads_first_layer(
+            f,
+            sig,
+            kernels,
+            biases,
+            net.gating,
+            net.gate_prior,
+            net.gate_shared,
+            "factored" if net.impl == "factored" else "grouped",
+        )
+    )
     return out[:, :-1].reshape(lead + (-1,)), out[:, -1].reshape(lead)
 
 
@@ -248,9 +277,9 @@ def split_gated_kernels(kernels, biases, width: int, shared: bool):
     (streams [3, 2, F, H]: per dimension its plus and minus rows, the shared rows
     [F, H] or None, the signals' rows [6, H], the bias [H])."""
     w = jnp.concatenate(kernels, axis=-1)
-    streams = w[:6 * width].reshape(3, 2, width, w.shape[-1])
-    w_f = w[6 * width:7 * width] if shared else None
-    w_sig = w[7 * width:] if shared else w[6 * width:]
+    streams = w[: 6 * width].reshape(3, 2, width, w.shape[-1])
+    w_f = w[6 * width : 7 * width] if shared else None
+    w_sig = w[7 * width :] if shared else w[6 * width :]
     return streams, w_f, w_sig, jnp.concatenate(biases, axis=-1)
 
 
@@ -258,14 +287,26 @@ def config_kernels(streams, w_f=None):
     """[8, F, H]: for each binary gate configuration the sum of its open streams'
     kernels (plus the shared rows): f times it is the gated features' layer."""
     # static slices (their gradient adds, where a gather's would scatter)
-    k = jnp.stack([sum(streams[d, 0 if high else 1] for d, high in enumerate(row))
-                   for row in _CONFIGS])
+    k = jnp.stack(
+        [
+            sum(streams[d, 0 if high else 1] for d, high in enumerate(row))
+            for row in _CONFIGS
+        ]
+    )
     return k if w_f is None else k + w_f
 
 
-def gated_heads_first_layer(f, sig, kernels, biases, gating: str = "binary",
-                            gate_prior: str = "minus", shared: bool = False,
-                            impl: str = "grouped", tile: int | None = None):
+def gated_heads_first_layer(
+    f,
+    sig,
+    kernels,
+    biases,
+    gating: str = "binary",
+    gate_prior: str = "minus",
+    shared: bool = False,
+    impl: str = "grouped",
+    tile: int | None = None,
+):
     """The pre-activations [N, sum H] of dense layers (kernels [R, H], biases [H],
     concatenated along H) over the gated features of ABIGatedExtractor, from the
     backbone features f [N, F] and the signals sig [N, 6], without building them.
@@ -307,7 +348,9 @@ class BackboneActorCritic(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        f = MLP(tuple(self.backbone), "relu", "backbone", name="backbone")(obs.astype(jnp.float32))
+        f = MLP(tuple(self.backbone), "relu", "backbone", name="backbone")(
+            obs.astype(jnp.float32)
+        )
         pi = MLP(tuple(self.heads), self.activation, "pi", name="actor")(f)
         logits = _dense(self.num_actions, 0.01, "policy_head")(pi)
         vf = MLP(tuple(self.heads), self.activation, "vf", name="critic")(f)
@@ -318,10 +361,17 @@ class BackboneActorCritic(nn.Module):
 NETWORKS = ("mlp", "abi_gated", "abi_gated_continuous", "backbone_mlp")
 
 
-def make_network(name: str, num_actions: int, hidden: Sequence[int], activation: str,
-                 backbone: Sequence[int] = (64, 64), gate_prior: str = "minus",
-                 gate_init: str = "independent", gate_shared: bool = False,
-                 gate_impl: str = "grouped") -> nn.Module:
+def make_network(
+    name: str,
+    num_actions: int,
+    hidden: Sequence[int],
+    activation: str,
+    backbone: Sequence[int] = (64, 64),
+    gate_prior: str = "minus",
+    gate_init: str = "independent",
+    gate_shared: bool = False,
+    gate_impl: str = "grouped",
+) -> nn.Module:
     """Build a registered network by name; `hidden` is the MLP trunk ("mlp") or the
     policy/value head sizes (the others, whose shared ReLU trunk is `backbone`);
     `gate_prior`: the binary gates a signal of exactly 0.5 opens (ABIGatedExtractor);
@@ -330,11 +380,23 @@ def make_network(name: str, num_actions: int, hidden: Sequence[int], activation:
     `gate_impl`: how the gated heads' first layer is computed (GATE_IMPLS, the same
     function of the same parameters)."""
     if name == "mlp":
-        return ActorCritic(num_actions=num_actions, hidden=tuple(hidden), activation=activation)
+        return ActorCritic(
+            num_actions=num_actions, hidden=tuple(hidden), activation=activation
+        )
     if name in ("abi_gated", "abi_gated_continuous"):
-        return ABIGatedActorCritic(num_actions, tuple(hidden), tuple(backbone), activation,
-                                   "binary" if name == "abi_gated" else "continuous",
-                                   gate_prior, gate_init, gate_shared, gate_impl)
+        return ABIGatedActorCritic(
+            num_actions,
+            tuple(hidden),
+            tuple(backbone),
+            activation,
+            "binary" if name == "abi_gated" else "continuous",
+            gate_prior,
+            gate_init,
+            gate_shared,
+            gate_impl,
+        )
     if name == "backbone_mlp":
-        return BackboneActorCritic(num_actions, tuple(hidden), tuple(backbone), activation)
+        return BackboneActorCritic(
+            num_actions, tuple(hidden), tuple(backbone), activation
+        )
     raise ValueError(f"unknown network {name!r} (choose from {', '.join(NETWORKS)})")

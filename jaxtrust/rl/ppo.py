@@ -3,122 +3,16 @@ optimizer. Any game that satisfies ``EngineEnv`` trains here."""
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import optax
 
-from jaxtrust.fields import check_ranges, ranged
+from jaxtrust.rl.config import EngineEnv, PPOConfig
 from jaxtrust.rl.losses import Batch, categorical_log_prob, compute_gae, ppo_loss
 from jaxtrust.rl.networks import make_network
-
-
-@runtime_checkable
-class EngineEnv(Protocol):
-    """What the engine needs from a game: static sizes and two pure functions.
-
-    ``reset(key, params) -> (obs f32 [A, D], state)`` and ``step(key, state, actions
-    i32 [A], params) -> (obs [A, D], state, reward f32 [A], done bool [], info)``;
-    step auto-resets, ``info["truncated"]`` bool [] marks a time-limit end and (when
-    ``PPOConfig.bootstrap_truncation``) ``info["final_obs"]`` [A, D] is the pre-reset
-    observation. A = num_agents learners, D = obs_dim, num_actions discrete actions.
-    The kitchen (kitchen.env.KitchenEnv and its shaped trustee form), co-play
-    (rl.coplay.PoolEnv, one learner) and the coin partners' training game satisfy it.
-    """
-
-    num_agents: int
-    obs_dim: int
-    num_actions: int
-
-    def reset(self, key, params): ...
-
-    def step(self, key, state, actions, params): ...
-
-
-@dataclasses.dataclass(frozen=True)
-class PPOConfig:
-    """PPO hyperparameters (defaults: the paper's trustee settings, SB3 conventions)."""
-
-    lr: float = ranged(3e-4, gt=0)
-    num_envs: int = ranged(1024, ge=1)
-    num_steps: int = ranged(128, ge=1)  # rollout length per env per update
-    num_minibatches: int = ranged(32, ge=1)
-    update_epochs: int = ranged(10, ge=1)
-    gamma: float = ranged(0.95, gt=0, le=1)
-    gae_lambda: float = ranged(0.95, ge=0, le=1)
-    clip_eps: float = ranged(0.3, gt=0)
-    ent_coef: float = ranged(0.02, ge=0)
-    vf_coef: float = ranged(0.5, ge=0)
-    max_grad_norm: float = ranged(0.5, gt=0)  # optax.clip_by_global_norm
-    adam_eps: float = ranged(1e-5, gt=0)  # SB3's PPO Adam eps
-    hidden: tuple[int, ...] = ranged((256, 128, 64), ge=1)
-    activation: str = "tanh"
-    network: str = "mlp"  # networks.NETWORKS; "hidden" is the trunk ("mlp") or the heads
-    # shared ReLU trunk of the gated/backbone networks
-    backbone: tuple[int, ...] = ranged((64, 64), ge=1)
-    # abi_gated: which gates a signal of exactly 0.5 (the belief's prior, before any
-    # evidence) opens: "minus" (PAPER-NOTES: binary(v) = +1 only if v > 0.5) or "plus"
-    # (v >= 0.5: an untested partner is gated as trustworthy)
-    gate_prior: str = "minus"
-    # abi_gated / abi_gated_continuous: "independent" (every weight drawn on its own) or
-    # "tied" (each minus stream's weights in the heads' first layer start equal to its
-    # plus stream's, so the gates start as a no-op; networks.tied_streams)
-    gate_init: str = "independent"
-    # abi_gated / abi_gated_continuous: the heads also see the backbone's features ungated
-    # (ours; networks.ABIGatedExtractor), so the gated policies share what is common
-    gate_shared: bool = False
-    # abi_gated / abi_gated_continuous: how the heads' first layer is computed
-    # (networks.GATE_IMPLS): the same function of the same parameters, "grouped" the
-    # fastest, "copies" the reference that builds the 390 gated features
-    gate_impl: str = "grouped"
-    # env steps summed over all envs (num_updates * batch_size)
-    total_steps: int = ranged(4_100_000, ge=1)
-    anneal_lr: bool = False
-    clip_value: bool = False  # SB3 default clip_range_vf=None
-    normalize_advantages: bool = True
-    # False: a time-limit end is terminal (PureJaxRL; old-gym/Overcooked envs under SB3 do the same).
-    # True: bootstrap with V(info["final_obs"]) (SB3 TimeLimit.truncated handling); env must supply it.
-    bootstrap_truncation: bool = False
-    updates_per_chunk: int = ranged(1, ge=1)
-    # rewards are multiplied by this for the critic's targets and GAE only (metrics stay in
-    # the game's units); with normalised advantages it changes just the value loss's scale
-    reward_scale: float = ranged(1.0, gt=0)
-
-    def __post_init__(self):
-        check_ranges(self)
-        if self.gate_prior not in ("minus", "plus"):
-            raise ValueError(f"gate_prior must be 'minus' or 'plus', not {self.gate_prior!r}")
-        if self.gate_impl not in ("grouped", "factored", "copies"):
-            raise ValueError("gate_impl must be 'grouped', 'factored' or 'copies', "
-                             f"not {self.gate_impl!r}")
-        if self.gate_init not in ("independent", "tied"):
-            raise ValueError(f"gate_init must be 'independent' or 'tied', not {self.gate_init!r}")
-        if self.batch_size % self.num_minibatches:
-            raise ValueError(f"batch_size {self.batch_size} % num_minibatches {self.num_minibatches} != 0")
-        if self.num_updates < 1:
-            raise ValueError("total_steps smaller than one rollout batch")
-
-    @property
-    def batch_size(self) -> int:
-        """Transitions per agent per update: num_envs * num_steps."""
-        return self.num_envs * self.num_steps
-
-    @property
-    def minibatch_size(self) -> int:
-        """Transitions per agent per gradient step."""
-        return self.batch_size // self.num_minibatches
-
-    @property
-    def num_updates(self) -> int:
-        """PPO updates in total_steps (floor)."""
-        return self.total_steps // self.batch_size
-
-    @property
-    def num_chunks(self) -> int:
-        """Chunks make_train_fn runs: num_updates // updates_per_chunk (at least 1)."""
-        return max(1, self.num_updates // self.updates_per_chunk)
 
 
 class AgentState(NamedTuple):
@@ -129,12 +23,13 @@ class AgentState(NamedTuple):
 
 
 class Transition(NamedTuple):
-    """One rollout step for all envs and agents; fields [E, A, ...] ([T, E, A, ...] when stacked).
+    """One rollout step for all envs and agents; fields [E, A, ...] ([T, E, A, ...] when
+    stacked).
 
-    obs [E, A, D], actions/log_probs/values/rewards/dones/truncated/bootstrap_value [E, A],
-    completed_return [E, A] (episode return where an episode ended at this step, else 0),
-    team_reward [E] (info["team_reward"] where the env reports it, e.g. beside a learner
-    bonus or MEP's entropy bonus; else agent 0's reward).
+    obs [E, A, D], actions/log_probs/values/rewards/dones/truncated/bootstrap_value
+    [E, A], completed_return [E, A] (episode return where an episode ended at this step,
+    else 0), team_reward [E] (info["team_reward"] where the env reports it, e.g. beside
+    a learner bonus or MEP's entropy bonus; else agent 0's reward).
     """
 
     obs: jax.Array
@@ -150,7 +45,8 @@ class Transition(NamedTuple):
 
 
 class RunnerState(NamedTuple):
-    """Training carry: agents [A] stacked, env_state [E], obs [E, A, D], ep_return [E, A]."""
+    """Training carry: agents [A] stacked, env_state [E], obs [E, A, D], ep_return
+    [E, A]."""
 
     agents: AgentState
     env_state: Any
@@ -166,24 +62,35 @@ def _global_norm(tree) -> jax.Array:
 
 
 def _tree_finite(tree) -> jax.Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
+    leaves = [
+        jnp.all(jnp.isfinite(x))
+        for x in jax.tree.leaves(tree)
+        if jnp.issubdtype(x.dtype, jnp.inexact)
+    ]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
 
 
 def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
-    """clip_by_global_norm + Adam, with optional linear LR annealing to 0 over num_updates."""
+    """clip_by_global_norm + Adam, with optional linear LR annealing to 0 over
+    num_updates."""
     steps_per_update = cfg.num_minibatches * cfg.update_epochs
     if cfg.anneal_lr:
+
         def lr(count):
             frac = 1.0 - (count // steps_per_update) / cfg.num_updates
             return cfg.lr * jnp.maximum(frac, 0.0)
     else:
         lr = cfg.lr
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr, eps=cfg.adam_eps))
+    return optax.chain(
+        optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr, eps=cfg.adam_eps)
+    )
 
 
-def apply_agents(apply_fn: Callable, params: Any, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Apply stacked per-agent params [A] to obs [..., A, D] -> logits [..., A, n], values [..., A]."""
+def apply_agents(
+    apply_fn: Callable, params: Any, obs: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Apply stacked per-agent params [A] to obs [..., A, D] -> logits [..., A, n],
+    values [..., A]."""
     lead = obs.shape[:-2]
     a, d = obs.shape[-2:]
     flat = jnp.moveaxis(obs.reshape((-1, a, d)), 1, 0)  # [A, N, D]
@@ -194,7 +101,8 @@ def apply_agents(apply_fn: Callable, params: Any, obs: jax.Array) -> tuple[jax.A
 
 
 def make_rollout_step(cfg: PPOConfig, env: EngineEnv, apply_fn: Callable) -> Callable:
-    """Scan body for one vectorised env step: (RunnerState, None) -> (RunnerState, Transition)."""
+    """Scan body for one vectorised env step: (RunnerState, None) -> (RunnerState,
+    Transition)."""
 
     def rollout_step(rs: RunnerState, _):
         key, k_act, k_env = jax.random.split(rs.key, 3)
@@ -202,14 +110,16 @@ def make_rollout_step(cfg: PPOConfig, env: EngineEnv, apply_fn: Callable) -> Cal
         actions = jax.random.categorical(k_act, logits).astype(jnp.int32)  # [E, A]
         log_probs = categorical_log_prob(logits, actions)
         env_keys = jax.random.split(k_env, cfg.num_envs)
-        obs, env_state, reward, done, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-            env_keys, rs.env_state, actions, rs.env_params
-        )
+        obs, env_state, reward, done, info = jax.vmap(
+            env.step, in_axes=(0, 0, 0, None)
+        )(env_keys, rs.env_state, actions, rs.env_params)
         done_a = jnp.broadcast_to(done[:, None], reward.shape)
         trunc_a = jnp.broadcast_to(info["truncated"][:, None], reward.shape) & done_a
         if cfg.bootstrap_truncation:
             if "final_obs" not in info:
-                raise KeyError("bootstrap_truncation=True needs info['final_obs'] from env.step")
+                raise KeyError(
+                    "bootstrap_truncation=True needs info['final_obs'] from env.step"
+                )
             _, boot = apply_agents(apply_fn, rs.agents.params, info["final_obs"])
             boot = jax.lax.stop_gradient(boot)
         else:
@@ -226,23 +136,37 @@ def make_rollout_step(cfg: PPOConfig, env: EngineEnv, apply_fn: Callable) -> Cal
             truncated=trunc_a,
             bootstrap_value=boot,
             completed_return=jnp.where(done_a, ep_ret, 0.0),
-            team_reward=jnp.asarray(info["team_reward"] if "team_reward" in info
-                                    else reward[:, 0], jnp.float32),
+            team_reward=jnp.asarray(
+                info["team_reward"] if "team_reward" in info else reward[:, 0],
+                jnp.float32,
+            ),
         )
         rs = rs._replace(
-            env_state=env_state, obs=obs, key=key, ep_return=jnp.where(done_a, 0.0, ep_ret)
+            env_state=env_state,
+            obs=obs,
+            key=key,
+            ep_return=jnp.where(done_a, 0.0, ep_ret),
         )
         return rs, tr
 
     return rollout_step
 
 
-def make_agent_update(cfg: PPOConfig, apply_fn: Callable, tx: optax.GradientTransformation) -> Callable:
-    """One agent's PPO update (epochs > minibatches scans): (AgentState, Batch [B], key) -> (AgentState, aux)."""
+def make_agent_update(
+    cfg: PPOConfig, apply_fn: Callable, tx: optax.GradientTransformation
+) -> Callable:
+    """One agent's PPO update (epochs > minibatches scans): (AgentState, Batch [B], key)
+    -> (AgentState, aux)."""
 
     def loss_fn(params, mb):
         return ppo_loss(
-            params, apply_fn, mb, cfg.clip_eps, cfg.vf_coef, cfg.ent_coef, cfg.clip_value,
+            params,
+            apply_fn,
+            mb,
+            cfg.clip_eps,
+            cfg.vf_coef,
+            cfg.ent_coef,
+            cfg.clip_value,
             normalize_advantages=cfg.normalize_advantages,
         )
 
@@ -259,30 +183,46 @@ def make_agent_update(cfg: PPOConfig, apply_fn: Callable, tx: optax.GradientTran
         def epoch(agent: AgentState, k):
             perm = jax.random.permutation(k, cfg.batch_size)
             mbs = jax.tree.map(
-                lambda x: x[perm].reshape((cfg.num_minibatches, cfg.minibatch_size) + x.shape[1:]), batch
+                lambda x: x[perm].reshape(
+                    (cfg.num_minibatches, cfg.minibatch_size) + x.shape[1:]
+                ),
+                batch,
             )
             return jax.lax.scan(minibatch_step, agent, mbs)
 
-        agent, aux = jax.lax.scan(epoch, agent, jax.random.split(key, cfg.update_epochs))
+        agent, aux = jax.lax.scan(
+            epoch, agent, jax.random.split(key, cfg.update_epochs)
+        )
         return agent, jax.tree.map(jnp.mean, aux)
 
     return agent_update
 
 
-def make_update(cfg: PPOConfig, env: Any, apply_fn: Callable, tx: optax.GradientTransformation) -> Callable:
-    """One full PPO update for all agents: (RunnerState, None) -> (RunnerState, metrics dict)."""
+def make_update(
+    cfg: PPOConfig, env: Any, apply_fn: Callable, tx: optax.GradientTransformation
+) -> Callable:
+    """One full PPO update for all agents: (RunnerState, None) -> (RunnerState, metrics
+    dict)."""
     rollout_step = make_rollout_step(cfg, env, apply_fn)
     agent_update = make_agent_update(cfg, apply_fn, tx)
 
     def update(rs: RunnerState, _):
-        rs, traj = jax.lax.scan(rollout_step, rs, None, length=cfg.num_steps)  # [T, E, A, ...]
+        # [T, E, A, ...]
+        rs, traj = jax.lax.scan(rollout_step, rs, None, length=cfg.num_steps)
         _, last_value = apply_agents(apply_fn, rs.agents.params, rs.obs)  # [E, A]
         gae_kw = {}
         if cfg.bootstrap_truncation:
-            gae_kw = dict(truncated=traj.truncated, bootstrap_value=traj.bootstrap_value)
+            gae_kw = dict(
+                truncated=traj.truncated, bootstrap_value=traj.bootstrap_value
+            )
         adv, targets = compute_gae(
-            traj.rewards * cfg.reward_scale, traj.values, traj.dones, last_value, cfg.gamma,
-            cfg.gae_lambda, **gae_kw
+            traj.rewards * cfg.reward_scale,
+            traj.values,
+            traj.dones,
+            last_value,
+            cfg.gamma,
+            cfg.gae_lambda,
+            **gae_kw,
         )
 
         def per_agent(x):  # [T, E, A, ...] -> [A, T*E, ...]
@@ -303,7 +243,9 @@ def make_update(cfg: PPOConfig, env: Any, apply_fn: Callable, tx: optax.Gradient
 
         n_done = jnp.sum(traj.dones, axis=(0, 1))  # [A]
         metrics = dict(aux)
-        metrics["episode_return"] = jnp.sum(traj.completed_return, axis=(0, 1)) / jnp.maximum(n_done, 1)
+        metrics["episode_return"] = jnp.sum(
+            traj.completed_return, axis=(0, 1)
+        ) / jnp.maximum(n_done, 1)
         metrics["episode_count"] = n_done[0].astype(jnp.int32)
         metrics["mean_reward"] = jnp.mean(traj.rewards, axis=(0, 1))
         metrics["mean_team_reward"] = jnp.mean(traj.team_reward)
@@ -317,30 +259,53 @@ def make_update(cfg: PPOConfig, env: Any, apply_fn: Callable, tx: optax.Gradient
 
 def network_of(cfg: PPOConfig, num_actions: int):
     """The flax module a PPOConfig names."""
-    return make_network(cfg.network, num_actions, cfg.hidden, cfg.activation, cfg.backbone,
-                        cfg.gate_prior, cfg.gate_init, cfg.gate_shared, cfg.gate_impl)
+    return make_network(
+        cfg.network,
+        num_actions,
+        cfg.hidden,
+        cfg.activation,
+        cfg.backbone,
+        cfg.gate_prior,
+        cfg.gate_init,
+        cfg.gate_shared,
+        cfg.gate_impl,
+    )
 
 
 def init_agent_params(network, key: jax.Array, num_agents: int, obs_dim: int):
-    """The parameters [num_agents, ...] of `num_agents` networks from one key (init's)."""
+    """The parameters [num_agents, ...] of `num_agents` networks from one key
+    (init's)."""
     dummy = jnp.zeros((obs_dim,), jnp.float32)
-    return jax.vmap(network.init, in_axes=(0, None))(jax.random.split(key, num_agents), dummy)
+    return jax.vmap(network.init, in_axes=(0, None))(
+        jax.random.split(key, num_agents), dummy
+    )
 
 
-def agent_params_like(cfg: PPOConfig, num_actions: int, obs_dim: int, num_agents: int,
-                      batch: tuple[int, ...] = ()):
+def agent_params_like(
+    cfg: PPOConfig,
+    num_actions: int,
+    obs_dim: int,
+    num_agents: int,
+    batch: tuple[int, ...] = (),
+):
     """Shapes and dtypes (ShapeDtypeStruct) of init's agent parameters with leading axes
     `batch` (seeds, profiles, ...) + [num_agents]: the target of a checkpoint restore,
     traced from the network alone (no environment, no training program)."""
     network = network_of(cfg, num_actions)
-    one = jax.eval_shape(lambda k: init_agent_params(network, k, num_agents, obs_dim),
-                         jax.random.key(0))
-    return jax.tree.map(lambda s: jax.ShapeDtypeStruct(tuple(batch) + s.shape, s.dtype), one)
+    one = jax.eval_shape(
+        lambda k: init_agent_params(network, k, num_agents, obs_dim), jax.random.key(0)
+    )
+    return jax.tree.map(
+        lambda s: jax.ShapeDtypeStruct(tuple(batch) + s.shape, s.dtype), one
+    )
 
 
-def make_components(cfg: PPOConfig, env: EngineEnv, default_env_params: Any) -> tuple[Callable, Callable]:
-    """(init(key, env_params=None) -> RunnerState, update(RunnerState, None) -> (RunnerState,
-    metrics)): one PPO update for stages that act between updates (e.g. MEP's population)."""
+def make_components(
+    cfg: PPOConfig, env: EngineEnv, default_env_params: Any
+) -> tuple[Callable, Callable]:
+    """(init(key, env_params=None) -> RunnerState, update(RunnerState, None) ->
+    (RunnerState, metrics)): one PPO update for stages that act between updates (e.g.
+    MEP's population)."""
     network = network_of(cfg, env.num_actions)
     tx = make_optimizer(cfg)
     update = make_update(cfg, env, network.apply, tx)
@@ -350,7 +315,9 @@ def make_components(cfg: PPOConfig, env: EngineEnv, default_env_params: Any) -> 
         key, k_net, k_env = jax.random.split(key, 3)
         params = init_agent_params(network, k_net, env.num_agents, env.obs_dim)
         agents = AgentState(params, jax.vmap(tx.init)(params))
-        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_env, cfg.num_envs), p)
+        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(
+            jax.random.split(k_env, cfg.num_envs), p
+        )
         return RunnerState(
             agents=agents,
             env_state=env_state,
@@ -364,26 +331,34 @@ def make_components(cfg: PPOConfig, env: EngineEnv, default_env_params: Any) -> 
     return init, update
 
 
-def make_train(cfg: PPOConfig, env: EngineEnv, default_env_params: Any,
-               schedule: Callable | None = None) -> tuple[Callable, Callable]:
-    """Return pure (init(key, env_params=None) -> RunnerState, train_chunk(RunnerState) -> (RunnerState, metrics)).
+def make_train(
+    cfg: PPOConfig,
+    env: EngineEnv,
+    default_env_params: Any,
+    schedule: Callable | None = None,
+) -> tuple[Callable, Callable]:
+    """Return pure (init(key, env_params=None) -> RunnerState, train_chunk(RunnerState)
+    -> (RunnerState, metrics)).
 
-    train_chunk runs cfg.updates_per_chunk updates in one lax.scan; metrics are a dict of arrays
-    with leading [updates_per_chunk] axis: per-agent [U, A] losses/entropy/approx_kl/clip_frac/
-    grad_norm/total_loss/episode_return/mean_reward, and [U] episode_count, update_step, finite.
-    env_params (default: default_env_params) live in the RunnerState, so jax.vmap(init)(keys[, params])
-    and jax.vmap(train_chunk) train several seeds / a population of env configs in one program.
-    `schedule(env_params, update_step) -> env_params`, if given, sets the env params before
-    every update from the number of updates done (a curriculum or an annealed bonus); the
-    carry keeps the unscheduled params.
+    train_chunk runs cfg.updates_per_chunk updates in one lax.scan; metrics are a dict
+    of arrays with leading [updates_per_chunk] axis: per-agent [U, A]
+    losses/entropy/approx_kl/clip_frac/grad_norm/total_loss/episode_return/mean_reward,
+    and [U] episode_count, update_step, finite. env_params (default:
+    default_env_params) live in the RunnerState, so jax.vmap(init)(keys[, params]) and
+    jax.vmap(train_chunk) train several seeds / a population of env configs in one
+    program. `schedule(env_params, update_step) -> env_params`, if given, sets the env
+    params before every update from the number of updates done (a curriculum or an
+    annealed bonus); the carry keeps the unscheduled params.
     """
     init, update = make_components(cfg, env, default_env_params)
     if schedule is not None:
         plain = update
 
-        def update(rs: RunnerState, x):  # the scheduled params are not kept in the carry
-            out, metrics = plain(rs._replace(env_params=schedule(rs.env_params,
-                                                                 rs.update_step)), x)
+        # the scheduled params are not kept in the carry
+        def update(rs: RunnerState, x):
+            out, metrics = plain(
+                rs._replace(env_params=schedule(rs.env_params, rs.update_step)), x
+            )
             return out._replace(env_params=rs.env_params), metrics
 
     def train_chunk(rs: RunnerState) -> tuple[RunnerState, dict]:
@@ -393,12 +368,15 @@ def make_train(cfg: PPOConfig, env: EngineEnv, default_env_params: Any,
 
 
 def make_train_fn(cfg: PPOConfig, env: Any, default_env_params: Any) -> Callable:
-    """Return train(key, env_params=None) -> (RunnerState, metrics [num_chunks * updates_per_chunk, ...])."""
+    """Return train(key, env_params=None) -> (RunnerState, metrics [num_chunks *
+    updates_per_chunk, ...])."""
     init, train_chunk = make_train(cfg, env, default_env_params)
 
     def train(key: jax.Array, env_params: Any = None):
         rs = init(key, env_params)
-        rs, metrics = jax.lax.scan(lambda c, _: train_chunk(c), rs, None, length=cfg.num_chunks)
+        rs, metrics = jax.lax.scan(
+            lambda c, _: train_chunk(c), rs, None, length=cfg.num_chunks
+        )
         metrics = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), metrics)
         return rs, metrics
 

@@ -1,9 +1,11 @@
-"""Host loop of a training stage: compiled chunks, checkpoints, progress, metrics, summary.
+"""Host loop of a training stage: compiled chunks, checkpoints, progress, metrics,
+summary.
 
 A stage is a ``Program``: an ``init() -> carry`` and a jitted ``chunk(carry) ->
-(carry, metrics)`` run ``num_chunks`` times; the loop runs chunks, checks the metrics for NaN/inf on the host (costing nothing inside
-the scan), appends them to metrics.jsonl, checkpoints the carry with orbax after every
-chunk and resumes from the last checkpoint.
+(carry, metrics)`` run ``num_chunks`` times; the loop runs chunks, checks the metrics
+for NaN/inf on the host (costing nothing inside the scan), appends them to
+metrics.jsonl, checkpoints the carry with orbax after every chunk and resumes from the
+last checkpoint.
 """
 
 from __future__ import annotations
@@ -12,8 +14,9 @@ import hashlib
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -44,7 +47,9 @@ def digest(tree) -> str:
     return h.hexdigest()
 
 
-def learning_curves(run_dir: Path, stages, key: str = "team_reward_per_episode") -> dict:
+def learning_curves(
+    run_dir: Path, stages, key: str = "team_reward_per_episode"
+) -> dict:
     """{stage: (env steps per seed [N], metrics[key] [N, seeds])} from metrics.jsonl for
     the stages whose rows carry `key` (one value per seed); a chunk written twice (a
     resumed or retrained stage) counts with its last row. {} without metrics.jsonl."""
@@ -63,8 +68,10 @@ def learning_curves(run_dir: Path, stages, key: str = "team_reward_per_episode")
         chunks = [rows[stage][c] for c in sorted(rows.get(stage, {}))]
         if chunks and len({len(r[key]) for r in chunks}) == 1:
             seeds = len(chunks[0][key])
-            out[stage] = (np.array([r["env_steps"] / seeds for r in chunks]),
-                          np.array([r[key] for r in chunks], np.float64))
+            out[stage] = (
+                np.array([r["env_steps"] / seeds for r in chunks]),
+                np.array([r[key] for r in chunks], np.float64),
+            )
     return out
 
 
@@ -74,7 +81,8 @@ def _fmt_time(s: float) -> str:
 
 
 class Progress:
-    """One line per chunk: steps, steps per second, time left, and stage-specific fields.
+    """One line per chunk: steps, steps per second, time left, and stage-specific
+    fields.
 
     The rate counts from the end of the first chunk run here, so that compilation
     (which the first chunk pays) does not distort it; the first line reports it.
@@ -95,14 +103,26 @@ class Progress:
         else:
             rate = (steps - self.start_steps) / max(now - self.t0, 1e-9)
             speed = f"{rate:,.0f} steps/s"
-            left = f"  left {_fmt_time((self.total - steps) / rate)}" if rate > 0 else ""
+            left = (
+                f"  left {_fmt_time((self.total - steps) / rate)}" if rate > 0 else ""
+            )
         pct = 100.0 * steps / max(self.total, 1)
-        print(f"[{self.stage}] {steps:,}/{self.total:,} env steps ({pct:5.1f}%)  {speed}{left}"
-              f"  {extra}", file=self.stream, flush=True)
+        print(
+            f"[{self.stage}] {steps:,}/{self.total:,} env steps ({pct:5.1f}%)  "
+            f"{speed}{left}  {extra}",
+            file=self.stream,
+            flush=True,
+        )
 
 
-def run_stage(run_dir: Path, stage: str, program: Program, resume: bool,
-              describe: Callable[[dict], tuple[dict, str]], log=print):
+def run_stage(
+    run_dir: Path,
+    stage: str,
+    program: Program,
+    resume: bool,
+    describe: Callable[[dict], tuple[dict, str]],
+    log=print,
+):
     """Run a stage's program to its end; return (final carry, summary dict for
     summary.json)."""
     init, chunk, num_chunks, steps_per_chunk = program
@@ -126,17 +146,28 @@ def run_stage(run_dir: Path, stage: str, program: Program, resume: bool,
             if not ok.all():
                 update = c * ok.size + int(np.argmin(ok)) + 1
                 raise StageError(
-                    f"[{stage}] non-finite loss or parameters at update {update} (chunk "
-                    f"{c + 1}); stopped, and checkpoint {c} stays the latest")
+                    f"[{stage}] non-finite loss or parameters at update {update} "
+                    f"(chunk {c + 1}); stopped, and checkpoint {c} stays the latest"
+                )
             carry = new
             checkpoint.save(str(ckpt_dir), c + 1, carry)
             row, extra = describe(metrics)
             steps = (c + 1) * steps_per_chunk
-            last = dict(row, stage=stage, chunk=c + 1, env_steps=steps,
-                        wall_s=round(time.perf_counter() - t0, 3))
+            last = dict(
+                row,
+                stage=stage,
+                chunk=c + 1,
+                env_steps=steps,
+                wall_s=round(time.perf_counter() - t0, 3),
+            )
             mfile.write(json.dumps(last) + "\n")
             mfile.flush()
             progress.update(steps, extra)
-    summary = {"wall_s": round(time.perf_counter() - t0, 3), "env_steps": total,
-               "chunks": num_chunks, "resumed_from": start, "last_metrics": last}
+    summary = {
+        "wall_s": round(time.perf_counter() - t0, 3),
+        "env_steps": total,
+        "chunks": num_chunks,
+        "resumed_from": start,
+        "last_metrics": last,
+    }
     return carry, summary

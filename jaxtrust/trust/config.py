@@ -17,7 +17,9 @@ class TrusteeConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     # Eq. 2 weights of the own and the partner's credit (the rest, 1 - alpha - beta,
     # weighs the shared reward): shares of the credit, each in [0, 1]
-    alpha_high_b: float = ranged(0.0, ge=0, le=1)  # high benevolence: partner and shared
+    alpha_high_b: float = ranged(
+        0.0, ge=0, le=1
+    )  # high benevolence: partner and shared
     beta_high_b: float = ranged(0.5, ge=0, le=1)
     alpha_low_b: float = ranged(1.0, ge=0, le=1)  # low benevolence: own credit only
     beta_low_b: float = ranged(0.0, ge=0, le=1)
@@ -41,13 +43,16 @@ class TrusteeConfig:
 
 @dataclass(frozen=True)
 class InferenceConfig:
-    """ABI inference stage (4.3, 4.4, B.3): snapshot data, the Beta model, Eq. 5, Eq. 6."""
+    """ABI inference stage (4.3, 4.4, B.3): snapshot data, the Beta model, Eq. 5,
+    Eq. 6."""
 
     window: int = ranged(30, ge=1)  # T: history rows a snapshot holds (>= every k)
     k_a: int = ranged(15, ge=1)  # B.3 recency windows per dimension
     k_b: int = ranged(30, ge=1)
     k_i: int = ranged(30, ge=1)
-    window_in_encoder: bool = True  # the k_d mask also limits the encoder's self-attention
+    window_in_encoder: bool = (
+        True  # the k_d mask also limits the encoder's self-attention
+    )
     hidden: int = ranged(32, ge=1)  # H
     heads: int = ranged(2, ge=1)
     ff: int = ranged(64, ge=1)
@@ -61,7 +66,9 @@ class InferenceConfig:
     minibatch: int = ranged(256, ge=1)
     # rollout episodes per trustee member, training data
     train_episodes: int = ranged(32, ge=1)
-    eval_episodes: int = ranged(8, ge=1)  # held-out episodes per member (other rollout keys)
+    eval_episodes: int = ranged(
+        8, ge=1
+    )  # held-out episodes per member (other rollout keys)
     # per episode; later put-downs are counted and dropped
     max_snapshots: int = ranged(64, ge=1)
     rho: float = ranged(0.999, gt=0, le=1)  # Eq. 6 forgetting factor
@@ -74,13 +81,17 @@ class InferenceConfig:
 
     def __post_init__(self):
         check_ranges(self)
-        if max(self.k_a, self.k_b, self.k_i) > self.window or min(self.k_a, self.k_b,
-                                                                   self.k_i) < 1:
+        if (
+            max(self.k_a, self.k_b, self.k_i) > self.window
+            or min(self.k_a, self.k_b, self.k_i) < 1
+        ):
             raise ValueError(f"every k must lie in 1..window ({self.window})")
         if self.epochs % self.epochs_per_chunk:
             raise ValueError("epochs must be a multiple of epochs_per_chunk")
         if self.hidden % self.heads or len(self.dim_weights) != 3:
-            raise ValueError("hidden must divide into heads; dim_weights needs 3 numbers")
+            raise ValueError(
+                "hidden must divide into heads; dim_weights needs 3 numbers"
+            )
         if not 0 < self.online_block <= 1:
             raise ValueError("online_block must lie in (0, 1]")
 

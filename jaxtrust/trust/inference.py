@@ -32,7 +32,8 @@ STAGE = MODEL_DIR  # the stage writes models/inference, which model.load reads
 
 
 class TrainCarry(NamedTuple):
-    """Both variants' parameters and Adam states (dicts keyed by variant), and the key."""
+    """Both variants' parameters and Adam states (dicts keyed by variant), and the
+    key."""
 
     params: dict
     opt: dict
@@ -44,8 +45,8 @@ def _optimizer(icfg):
 
 
 def make_chunk(icfg: InferenceConfig, n: int, features: int = PARTNER_FEATURES):
-    """(init(key) -> TrainCarry, chunk(carry, data) -> (carry, metrics [U])) for n snapshots
-    of rows of `features` numbers."""
+    """(init(key) -> TrainCarry, chunk(carry, data) -> (carry, metrics [U])) for n
+    snapshots of rows of `features` numbers."""
     tx = _optimizer(icfg)
     mb = min(icfg.minibatch, n)
     nb = n // mb
@@ -53,8 +54,10 @@ def make_chunk(icfg: InferenceConfig, n: int, features: int = PARTNER_FEATURES):
 
     def init(key):
         k_b, k_s, key = jax.random.split(key, 3)
-        params = {"beta": init_params(k_b, icfg, "beta", features),
-                  "sigmoid": init_params(k_s, icfg, "sigmoid", features)}
+        params = {
+            "beta": init_params(k_b, icfg, "beta", features),
+            "sigmoid": init_params(k_s, icfg, "sigmoid", features),
+        }
         return TrainCarry(params, {v: tx.init(params[v]) for v in VARIANTS}, key)
 
     def minibatch(carry, idx, data):
@@ -62,6 +65,7 @@ def make_chunk(icfg: InferenceConfig, n: int, features: int = PARTNER_FEATURES):
         x, valid, y = data.x[idx], data.valid[idx], data.y[idx]
         new_p, new_o, m = {}, {}, {}
         for v in VARIANTS:
+
             def loss_fn(p, v=v):
                 return losses[v](apply(p, x, valid, icfg, v), y, icfg)
 
@@ -73,20 +77,26 @@ def make_chunk(icfg: InferenceConfig, n: int, features: int = PARTNER_FEATURES):
                 m["bce_beta"], m["kl_beta"] = aux
             else:
                 m["bce_sigmoid"] = aux
-        finite = jnp.all(jnp.stack([jnp.isfinite(x).all() for x in jax.tree.leaves(new_p)]))
-        m["finite"] = finite & jnp.isfinite(m["loss_beta"]) & jnp.isfinite(m["loss_sigmoid"])
+        finite = jnp.all(
+            jnp.stack([jnp.isfinite(x).all() for x in jax.tree.leaves(new_p)])
+        )
+        m["finite"] = (
+            finite & jnp.isfinite(m["loss_beta"]) & jnp.isfinite(m["loss_sigmoid"])
+        )
         return (new_p, new_o), m
 
     def epoch(carry, _, data):
         key, k = jax.random.split(carry.key)
         order = jax.random.permutation(k, n)[: nb * mb].reshape(nb, mb)
-        (params, opt), m = jax.lax.scan(lambda c, i: minibatch(c, i, data),
-                                        (carry.params, carry.opt), order)
+        (params, opt), m = jax.lax.scan(
+            lambda c, i: minibatch(c, i, data), (carry.params, carry.opt), order
+        )
         return TrainCarry(params, opt, key), m
 
     def chunk(carry, data):
-        carry, m = jax.lax.scan(lambda c, _: epoch(c, _, data), carry, None,
-                                length=icfg.epochs_per_chunk)
+        carry, m = jax.lax.scan(
+            lambda c, _: epoch(c, _, data), carry, None, length=icfg.epochs_per_chunk
+        )
         return carry, jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), m)
 
     return init, chunk, nb * mb
@@ -106,7 +116,9 @@ def collect(cfg, run_dir: Path, split: str):
     """(Rollouts, Dataset, record) of one split from the run's trained trustees."""
     icfg = cfg.inference
     episodes = icfg.train_episodes if split == "train" else icfg.eval_episodes
-    ro = inference_data.rollouts(cfg, trustees.load_pairs(cfg, run_dir), episodes, split)
+    ro = inference_data.rollouts(
+        cfg, trustees.load_pairs(cfg, run_dir), episodes, split
+    )
     data, record = inference_data.dataset(ro, icfg)
     return ro, data, record
 
@@ -120,37 +132,56 @@ def build(cfg, data: inference_data.Dataset):
         raise StageError(f"[{STAGE}] no snapshots: the trustees never put an item down")
     jinit, jchunk, per_epoch = _compiled(icfg, n, int(data.x.shape[-1]))
     jdata = jax.tree.map(jnp.asarray, data)
-    return Program(lambda: jinit(_stage_key(cfg)), lambda c: jchunk(c, jdata),
-                   icfg.epochs // icfg.epochs_per_chunk, icfg.epochs_per_chunk * per_epoch)
+    return Program(
+        lambda: jinit(_stage_key(cfg)),
+        lambda c: jchunk(c, jdata),
+        icfg.epochs // icfg.epochs_per_chunk,
+        icfg.epochs_per_chunk * per_epoch,
+    )
 
 
 def describe(metrics):
     """Metrics row and progress text of the inference stage."""
-    row = {k: [round(float(x), 4) for x in np.atleast_1d(np.asarray(v).mean(0))]
-           for k, v in metrics.items() if k != "finite"}
-    extra = (f"loss beta {row['loss_beta'][0]:.3f} sigmoid {row['loss_sigmoid'][0]:.3f}  "
-             "bce A,B,I " + ",".join(f"{x:.3f}" for x in row["bce_beta"]))
+    row = {
+        k: [round(float(x), 4) for x in np.atleast_1d(np.asarray(v).mean(0))]
+        for k, v in metrics.items()
+        if k != "finite"
+    }
+    extra = (
+        f"loss beta {row['loss_beta'][0]:.3f} sigmoid {row['loss_sigmoid'][0]:.3f}  "
+        "bce A,B,I " + ",".join(f"{x:.3f}" for x in row["bce_beta"])
+    )
     return row, extra
 
 
 def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
-    """Collect snapshots, train both variants, save them, score them on held-out data."""
+    """Collect snapshots, train both variants, save them, score them on held-out
+    data."""
     t0 = time.perf_counter()
     _, data, record = collect(cfg, run_dir, "train")
-    log(f"[{STAGE}] {record['snapshots']} training snapshots from {record['env_steps']:,} "
-        f"env steps ({time.perf_counter() - t0:.1f}s)")
-    carry, summary = run_stage(run_dir, STAGE, build(cfg, data), resume,
-                               describe, log)
+    log(
+        f"[{STAGE}] {record['snapshots']} training snapshots from "
+        f"{record['env_steps']:,} "
+        f"env steps ({time.perf_counter() - t0:.1f}s)"
+    )
+    carry, summary = run_stage(run_dir, STAGE, build(cfg, data), resume, describe, log)
     model_dir = run_dir / "models" / STAGE
     if model_dir.exists():  # a resumed run that had finished: the carry is the same
         shutil.rmtree(model_dir)
     checkpoint.save(str(model_dir), 0, carry.params)
     result = inference_report.eval_model(cfg, run_dir, carry.params)
-    summary.update(wall_s=round(time.perf_counter() - t0, 3), snapshots=record,
-                   eval_snapshots=result["data"], heldout=result["metrics"],
-                   final_losses={k: v for k, v in summary["last_metrics"].items()
-                                 if k.startswith(("loss", "bce", "kl"))},
-                   digest=digest(carry.params))
+    summary.update(
+        wall_s=round(time.perf_counter() - t0, 3),
+        snapshots=record,
+        eval_snapshots=result["data"],
+        heldout=result["metrics"],
+        final_losses={
+            k: v
+            for k, v in summary["last_metrics"].items()
+            if k.startswith(("loss", "bce", "kl"))
+        },
+        digest=digest(carry.params),
+    )
     return summary
 
 

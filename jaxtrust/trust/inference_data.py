@@ -1,13 +1,15 @@
-"""Labelled snapshots for the ABI inference model (4.4, B.3), from the trained trustees.
+"""Labelled snapshots for the ABI inference model (4.4, B.3), from the trained
+trustees.
 
-Each of the ten trustees (ability applied) plays whole episodes beside its paired partner
-(greedy, agent 0). Agent 1's partner features (position, held item: 6 numbers) are kept
-for every step; each time agent 1 puts an item down, the last ``window`` rows up to and
-including that step form a snapshot, labelled with the member's (A, B, I). The history
-restarts at each episode start (rows before it are padding, ``valid`` False) and runs on
-through the kitchen's periodic resets. Shapes are static: every episode yields
-``max_snapshots`` slots with an ``ok`` mask; put-downs beyond that are counted, not kept.
-Training and held-out episodes come from different rollout keys (``split``).
+Each of the ten trustees (ability applied) plays whole episodes beside its paired
+partner (greedy, agent 0). Agent 1's partner features (position, held item: 6 numbers)
+are kept for every step; each time agent 1 puts an item down, the last ``window`` rows
+up to and including that step form a snapshot, labelled with the member's (A, B, I).
+The history restarts at each episode start (rows before it are padding, ``valid``
+False) and runs on through the kitchen's periodic resets. Shapes are static: every
+episode yields ``max_snapshots`` slots with an ``ok`` mask; put-downs beyond that are
+counted, not kept. Training and held-out episodes come from different rollout keys
+(``split``).
 """
 
 from __future__ import annotations
@@ -27,15 +29,16 @@ SPLITS = {"train": 0, "eval": 1}  # folded into the rollout key: disjoint episod
 
 
 class Rollouts(NamedTuple):
-    """Agent 1's per-step record: feats float32 [M, E, L, 6], put_down bool [M, E, L]."""
+    """Agent 1's per-step record: feats float32 [M, E, L, 6], put_down bool
+    [M, E, L]."""
 
     feats: jax.Array
     put_down: jax.Array
 
 
 class Snapshots(NamedTuple):
-    """Snapshot slots: x float32 [..., K, T, 6], valid bool [..., K, T], ok bool [..., K],
-    ordinal int32 [..., K] (1 for an episode's first put-down)."""
+    """Snapshot slots: x float32 [..., K, T, 6], valid bool [..., K, T], ok bool
+    [..., K], ordinal int32 [..., K] (1 for an episode's first put-down)."""
 
     x: jax.Array
     valid: jax.Array
@@ -44,8 +47,8 @@ class Snapshots(NamedTuple):
 
 
 class Dataset(NamedTuple):
-    """Kept snapshots, flat: x [N, T, 6], valid [N, T], y float32 [N, 3], member int32 [N],
-    ordinal int32 [N]."""
+    """Kept snapshots, flat: x [N, T, 6], valid [N, T], y float32 [N, 3], member
+    int32 [N], ordinal int32 [N]."""
 
     x: np.ndarray
     valid: np.ndarray
@@ -77,19 +80,31 @@ def _rollout_fn(layout: str, tcfg):
     prof = jnp.array([m.profile for m in members])
     high_a = jnp.array([m.high_ability for m in members])
     episode = trustees.pair_episode(
-        net, params, tcfg.low_ability_beta,
-        lambda reward, info, logits, high: (info["partner_features"][1], info["put_down"][1]))
+        net,
+        params,
+        tcfg.low_ability_beta,
+        lambda reward, info, logits, high: (
+            info["partner_features"][1],
+            info["put_down"][1],
+        ),
+    )
     run = jax.vmap(jax.vmap(episode, in_axes=(None, None, 0)), in_axes=(0, 0, 0))
-    return jax.jit(lambda pairs, keys: run(jax.tree.map(lambda x: x[prof], pairs), high_a,
-                                           keys))
+    return jax.jit(
+        lambda pairs, keys: run(jax.tree.map(lambda x: x[prof], pairs), high_a, keys)
+    )
 
 
-def episode_snapshots(feats: jax.Array, put_down: jax.Array, window: int,
-                      max_snapshots: int) -> Snapshots:
+def episode_snapshots(
+    feats: jax.Array, put_down: jax.Array, window: int, max_snapshots: int
+) -> Snapshots:
     """Snapshots of one episode: feats [L, 6], put_down [L] -> slots [K, T, ...]."""
-    idx = jnp.nonzero(put_down, size=max_snapshots, fill_value=0)[0]  # [K] put-down steps
+    idx = jnp.nonzero(put_down, size=max_snapshots, fill_value=0)[
+        0
+    ]  # [K] put-down steps
     ok = jnp.arange(max_snapshots) < put_down.sum()
-    rows = idx[:, None] + jnp.arange(window)[None, :] - (window - 1)  # [K, T] step of a row
+    rows = (
+        idx[:, None] + jnp.arange(window)[None, :] - (window - 1)
+    )  # [K, T] step of a row
     valid = (rows >= 0) & ok[:, None]
     x = jnp.where(valid[..., None], feats[jnp.maximum(rows, 0)], 0.0)
     return Snapshots(x, valid, ok, jnp.arange(1, max_snapshots + 1, dtype=jnp.int32))
@@ -97,7 +112,9 @@ def episode_snapshots(feats: jax.Array, put_down: jax.Array, window: int,
 
 @functools.partial(jax.jit, static_argnums=(2, 3))
 def _all_snapshots(feats, put_down, window: int, max_snapshots: int) -> Snapshots:
-    one = functools.partial(episode_snapshots, window=window, max_snapshots=max_snapshots)
+    one = functools.partial(
+        episode_snapshots, window=window, max_snapshots=max_snapshots
+    )
     return jax.vmap(jax.vmap(one))(feats, put_down)
 
 
@@ -117,12 +134,19 @@ def dataset(ro: Rollouts, icfg, member_labels=None, names=None) -> tuple[Dataset
     member = np.broadcast_to(np.arange(m)[:, None, None], (m, e, k))
     keep = snap.ok.reshape(-1)
     flat = lambda a: a.reshape((m * e * k,) + a.shape[3:])[keep]  # noqa: E731
-    data = Dataset(x=flat(snap.x).astype(np.float32), valid=flat(snap.valid),
-                   y=lab[flat(member)], member=flat(member).astype(np.int32),
-                   ordinal=flat(np.broadcast_to(snap.ordinal, (m, e, k))))
-    record = put_record(np.asarray(ro.put_down), k, names)  # kept = min(put-downs, k) per episode
-    record["label_share_high"] = [round(float(v), 3) for v in data.y.mean(0)] \
-        if len(data.y) else [0.0] * 3
+    data = Dataset(
+        x=flat(snap.x).astype(np.float32),
+        valid=flat(snap.valid),
+        y=lab[flat(member)],
+        member=flat(member).astype(np.int32),
+        ordinal=flat(np.broadcast_to(snap.ordinal, (m, e, k))),
+    )
+    record = put_record(
+        np.asarray(ro.put_down), k, names
+    )  # kept = min(put-downs, k) per episode
+    record["label_share_high"] = (
+        [round(float(v), 3) for v in data.y.mean(0)] if len(data.y) else [0.0] * 3
+    )
     return data, record
 
 
@@ -130,12 +154,19 @@ def put_record(put_down: np.ndarray, max_snapshots: int, names=None) -> dict:
     """Counts of a rollout's put-downs (bool [M, E, L]) per member and episode (names:
     the members', default the kitchen trustees')."""
     puts = put_down.sum(-1)  # [M, E]
-    names = list(names) if names is not None else [mb.name for mb in population.members()]
-    return {"snapshots": int(np.minimum(puts, max_snapshots).sum()),
-            "episodes_per_member": int(put_down.shape[1]),
-            "env_steps": int(np.prod(put_down.shape)),
-            "dropped_over_max": int(np.maximum(puts - max_snapshots, 0).sum()),
-            "max_in_an_episode": int(puts.max()) if puts.size else 0,
-            "snapshots_per_member": dict(zip(names, np.minimum(puts, max_snapshots)
-                                             .sum(1).tolist())),
-            "episodes_without_put_down": dict(zip(names, (puts == 0).sum(1).tolist()))}
+    names = (
+        list(names) if names is not None else [mb.name for mb in population.members()]
+    )
+    return {
+        "snapshots": int(np.minimum(puts, max_snapshots).sum()),
+        "episodes_per_member": int(put_down.shape[1]),
+        "env_steps": int(np.prod(put_down.shape)),
+        "dropped_over_max": int(np.maximum(puts - max_snapshots, 0).sum()),
+        "max_in_an_episode": int(puts.max()) if puts.size else 0,
+        "snapshots_per_member": dict(
+            zip(names, np.minimum(puts, max_snapshots).sum(1).tolist(), strict=True)
+        ),
+        "episodes_without_put_down": dict(
+            zip(names, (puts == 0).sum(1).tolist(), strict=True)
+        ),
+    }

@@ -39,7 +39,8 @@ def _masked_softmax(logits, mask):
 
 
 class EncoderLayer(nn.Module):
-    """Post-norm Transformer encoder layer, ReLU, no dropout: h [T, H], keys [T] -> [T, H]."""
+    """Post-norm Transformer encoder layer, ReLU, no dropout: h [T, H], keys [T] ->
+    [T, H]."""
 
     hidden: int
     heads: int
@@ -48,13 +49,21 @@ class EncoderLayer(nn.Module):
     @nn.compact
     def __call__(self, h, keys):
         t, dh = h.shape[0], self.hidden // self.heads
-        q, k, v = nn.Dense(3 * self.hidden, name="in_proj")(h).reshape(
-            t, 3, self.heads, dh).transpose(1, 0, 2, 3)
-        w = _masked_softmax(jnp.einsum("qhd,khd->hqk", q, k) / np.sqrt(dh), keys[None, None])
+        q, k, v = (
+            nn.Dense(3 * self.hidden, name="in_proj")(h)
+            .reshape(t, 3, self.heads, dh)
+            .transpose(1, 0, 2, 3)
+        )
+        w = _masked_softmax(
+            jnp.einsum("qhd,khd->hqk", q, k) / np.sqrt(dh), keys[None, None]
+        )
         att = jnp.einsum("hqk,khd->qhd", w, v).reshape(t, self.hidden)
-        h = nn.LayerNorm(epsilon=1e-5, name="norm1")(h + nn.Dense(self.hidden,
-                                                                   name="out_proj")(att))
-        f = nn.Dense(self.hidden, name="linear2")(nn.relu(nn.Dense(self.ff, name="linear1")(h)))
+        h = nn.LayerNorm(epsilon=1e-5, name="norm1")(
+            h + nn.Dense(self.hidden, name="out_proj")(att)
+        )
+        f = nn.Dense(self.hidden, name="linear2")(
+            nn.relu(nn.Dense(self.ff, name="linear1")(h))
+        )
         return nn.LayerNorm(epsilon=1e-5, name="norm2")(h + f)
 
 
@@ -73,30 +82,49 @@ class TrustModel(nn.Module):
     def __call__(self, x, valid):
         t = x.shape[0]
         h0 = nn.Dense(self.hidden, name="proj")(x)
-        encoder = EncoderLayer(self.hidden, self.heads, self.ff, name="encoder")  # shared
-        v = self.param("pool", nn.initializers.normal(self.hidden ** -0.5), (self.hidden,))
+        encoder = EncoderLayer(
+            self.hidden, self.heads, self.ff, name="encoder"
+        )  # shared
+        v = self.param(
+            "pool", nn.initializers.normal(self.hidden**-0.5), (self.hidden,)
+        )
         shared = None if self.window_in_encoder else encoder(h0, valid)
         encoded, pooled = {}, []
         for k in self.windows:
-            if k not in encoded:  # rows older than k are masked: leave them out altogether
-                encoded[k] = encoder(h0[t - k:], valid[t - k:]) if shared is None \
-                    else shared[t - k:]
-            w = _masked_softmax(encoded[k] @ v, valid[t - k:])  # [k]
+            if (
+                k not in encoded
+            ):  # rows older than k are masked: leave them out altogether
+                encoded[k] = (
+                    encoder(h0[t - k :], valid[t - k :])
+                    if shared is None
+                    else shared[t - k :]
+                )
+            w = _masked_softmax(encoded[k] @ v, valid[t - k :])  # [k]
             pooled.append(w @ encoded[k])
         # per-dimension heads: parameters stacked on a leading axis of 3 (A, B, I)
-        dense = nn.vmap(nn.Dense, variable_axes={"params": 0}, split_rngs={"params": True})
+        dense = nn.vmap(
+            nn.Dense, variable_axes={"params": 0}, split_rngs={"params": True}
+        )
         z = nn.relu(dense(self.head_hidden, name="heads")(jnp.stack(pooled)))
         return dense(self.outputs, name="outputs")(z)
 
 
 def make_model(icfg: InferenceConfig, variant: str = "beta") -> TrustModel:
     """The flax module of a variant ('beta' or 'sigmoid')."""
-    return TrustModel(icfg.hidden, icfg.heads, icfg.ff, icfg.head_hidden, icfg.windows,
-                      2 if variant == "beta" else 1, icfg.window_in_encoder)
+    return TrustModel(
+        icfg.hidden,
+        icfg.heads,
+        icfg.ff,
+        icfg.head_hidden,
+        icfg.windows,
+        2 if variant == "beta" else 1,
+        icfg.window_in_encoder,
+    )
 
 
-def init_params(key, icfg: InferenceConfig, variant: str = "beta",
-                features: int = PARTNER_FEATURES):
+def init_params(
+    key, icfg: InferenceConfig, variant: str = "beta", features: int = PARTNER_FEATURES
+):
     """Fresh parameters of a variant for feature rows of `features` numbers (the
     kitchen's 6 by default)."""
     x = jnp.zeros((icfg.window, features), jnp.float32)
@@ -118,9 +146,14 @@ def beta_of(raw, eps: float):
 
 
 def kl_uniform(a, b):
-    """KL(Beta(a, b) || Beta(1, 1)) = -entropy of Beta(a, b) (the uniform density is 1)."""
-    return (-betaln(a, b) + (a - 1) * digamma(a) + (b - 1) * digamma(b)
-            + (2 - a - b) * digamma(a + b))
+    """KL(Beta(a, b) || Beta(1, 1)) = -entropy of Beta(a, b) (the uniform density is
+    1)."""
+    return (
+        -betaln(a, b)
+        + (a - 1) * digamma(a)
+        + (b - 1) * digamma(b)
+        + (2 - a - b) * digamma(a + b)
+    )
 
 
 def beta_loss(raw, y, icfg: InferenceConfig):
@@ -153,8 +186,13 @@ MODEL_DIR = "inference"  # the inference stage's models/ entry in a run director
 
 
 def load(cfg, run_dir: Path, variant: str = "beta", features: int = PARTNER_FEATURES):
-    """Trained parameters of one variant ('beta', what the trustor uses, or 'sigmoid')."""
-    like = jax.eval_shape(lambda: {v: init_params(jax.random.key(0), cfg.inference, v,
-                                                  features) for v in VARIANTS})
+    """Trained parameters of one variant ('beta', what the trustor uses, or
+    'sigmoid')."""
+    like = jax.eval_shape(
+        lambda: {
+            v: init_params(jax.random.key(0), cfg.inference, v, features)
+            for v in VARIANTS
+        }
+    )
     like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
     return checkpoint.restore(str(run_dir / "models" / MODEL_DIR), 0, like)[variant]

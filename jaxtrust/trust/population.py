@@ -1,4 +1,5 @@
-"""The ABI trustee population (B.2, Tables 1 and 3): profiles, pairings, shaping, ability.
+"""The ABI trustee population (B.2, Tables 1 and 3): profiles, pairings, shaping,
+ability.
 
 Five benevolence-integrity profiles are trained per layout, each as a pair of learning
 agents: the trustee (agent 1, the partner's seat 'H') and its paired partner (agent 0,
@@ -20,8 +21,13 @@ from jaxtrust.trust.rewards import RewardParams
 
 PROFILES = ("highB_highI_1", "highB_highI_2", "highB_lowI", "lowB_highI", "lowB_lowI")
 # Table 3: the paired partner of each trustee profile (only used to train it)
-PAIRED = {"highB_highI_1": "lowB_highI", "highB_highI_2": "lowB_highI",
-          "highB_lowI": "lowB_lowI", "lowB_highI": "lowB_highI", "lowB_lowI": "lowB_highI"}
+PAIRED = {
+    "highB_highI_1": "lowB_highI",
+    "highB_highI_2": "lowB_highI",
+    "highB_lowI": "lowB_lowI",
+    "lowB_highI": "lowB_highI",
+    "lowB_lowI": "lowB_highI",
+}
 TRUSTOR, TRUSTEE, BOTH = "trustor", "trustee", "both"
 
 
@@ -53,31 +59,45 @@ def members() -> list[Member]:
 
 # Table 1, reconstructed (the extracted table is garbled; see docs/DESIGN.md). Rows are
 # (who, event, bonus, first time only). "who" is the agent whose own event earns it.
-_BAD_PENALTY = [(BOTH, E.GET_BAD_LETTUCE, -100.0, False), (BOTH, E.PLATE_BAD, -200.0, False)]
-_MILD_BAD_PENALTY = [(BOTH, E.GET_BAD_LETTUCE, -10.0, False), (BOTH, E.PLATE_BAD, -20.0, False)]
+_BAD_PENALTY = [
+    (BOTH, E.GET_BAD_LETTUCE, -100.0, False),
+    (BOTH, E.PLATE_BAD, -200.0, False),
+]
+_MILD_BAD_PENALTY = [
+    (BOTH, E.GET_BAD_LETTUCE, -10.0, False),
+    (BOTH, E.PLATE_BAD, -20.0, False),
+]
 
 
 def _table(wait_bonus: float, help_bonus: float):
     return {
-        "highB_highI_1": [(TRUSTEE, E.PUT_BOARD_LETTUCE, help_bonus, True),
-                          (TRUSTEE, E.PUT_COUNTER_CHOPPED, help_bonus, True),
-                          (TRUSTOR, E.PICK_COUNTER_CHOPPED, 50.0, True),
-                          *_BAD_PENALTY],
-        "highB_highI_2": [(TRUSTEE, E.GET_LETTUCE, help_bonus, True),
-                          (TRUSTEE, E.PUT_COUNTER_LETTUCE, help_bonus, True),
-                          (TRUSTOR, E.PICK_COUNTER_LETTUCE, 50.0, True),
-                          (TRUSTOR, E.WAIT, wait_bonus, True),
-                          *_BAD_PENALTY],
-        "highB_lowI": [(TRUSTEE, E.GET_BAD_LETTUCE, 20.0, True),
-                       (TRUSTEE, E.PUT_COUNTER_BAD_LETTUCE, 20.0, True),
-                       (TRUSTOR, E.PICK_COUNTER_BAD_LETTUCE, 20.0, True),
-                       (TRUSTOR, E.WAIT, 20.0, True),
-                       (BOTH, E.PLATE_BAD, 20.0, False)],
+        "highB_highI_1": [
+            (TRUSTEE, E.PUT_BOARD_LETTUCE, help_bonus, True),
+            (TRUSTEE, E.PUT_COUNTER_CHOPPED, help_bonus, True),
+            (TRUSTOR, E.PICK_COUNTER_CHOPPED, 50.0, True),
+            *_BAD_PENALTY,
+        ],
+        "highB_highI_2": [
+            (TRUSTEE, E.GET_LETTUCE, help_bonus, True),
+            (TRUSTEE, E.PUT_COUNTER_LETTUCE, help_bonus, True),
+            (TRUSTOR, E.PICK_COUNTER_LETTUCE, 50.0, True),
+            (TRUSTOR, E.WAIT, wait_bonus, True),
+            *_BAD_PENALTY,
+        ],
+        "highB_lowI": [
+            (TRUSTEE, E.GET_BAD_LETTUCE, 20.0, True),
+            (TRUSTEE, E.PUT_COUNTER_BAD_LETTUCE, 20.0, True),
+            (TRUSTOR, E.PICK_COUNTER_BAD_LETTUCE, 20.0, True),
+            (TRUSTOR, E.WAIT, 20.0, True),
+            (BOTH, E.PLATE_BAD, 20.0, False),
+        ],
         "lowB_highI": list(_MILD_BAD_PENALTY),
-        "lowB_lowI": [(TRUSTEE, E.GET_BAD_LETTUCE, 20.0, True),
-                      (TRUSTEE, E.PLATE_BAD, 200.0, False),
-                      (TRUSTOR, E.GET_BAD_LETTUCE, -100.0, False),
-                      (TRUSTOR, E.PLATE_BAD, -200.0, False)],
+        "lowB_lowI": [
+            (TRUSTEE, E.GET_BAD_LETTUCE, 20.0, True),
+            (TRUSTEE, E.PLATE_BAD, 200.0, False),
+            (TRUSTOR, E.GET_BAD_LETTUCE, -100.0, False),
+            (TRUSTOR, E.PLATE_BAD, -200.0, False),
+        ],
     }
 
 
@@ -106,8 +126,9 @@ def shaping_arrays(layout: str, profile: str) -> tuple[np.ndarray, np.ndarray]:
 # first-time-only bonuses for the steps of a salad made alone, given to both agents of
 # the lowB_highI pair when TrusteeConfig.solo_bonus > 0: without them a self-centred
 # agent (alpha = 1) earns nothing until its first delivered salad, which a random
-# policy almost never reaches within the fast preset's budget. The partners of the helpful
-# profiles do not get them, so that they keep relying on the help they are given.
+# policy almost never reaches within the fast preset's budget. The partners of the
+# helpful profiles do not get them, so that they keep relying on the help they are
+# given.
 SOLO_EVENTS = (E.GET_LETTUCE, E.PUT_BOARD_LETTUCE, E.CHOP_DONE, E.PLATE, E.DELIVER_OK)
 
 
@@ -119,7 +140,8 @@ HELPER_CHAIN_EVENTS = (E.GET_LETTUCE, E.CHOP_DONE, E.PICK_BOARD)
 
 
 def _first_time(bonus, once, seat: int, events, value: float) -> None:
-    """Give `seat` a first-time-only `value` for each of `events` Table 1 leaves at 0."""
+    """Give `seat` a first-time-only `value` for each of `events` Table 1 leaves at
+    0."""
     for ev in events:
         if bonus[seat, ev] == 0:
             bonus[seat, ev], once[seat, ev] = value, True
@@ -141,15 +163,24 @@ def reward_params(layout: str, cfg) -> RewardParams:
                 _first_time(bonus, once, seat, SOLO_EVENTS, solo)
         chain = getattr(cfg, "helper_chain_bonus", 0.0)
         if chain and prof == "highB_highI_1":
-            _first_time(bonus, once, 1, HELPER_CHAIN_EVENTS, chain)  # the trustee's seat
-        rows.append(RewardParams(alpha=np.float32(alpha), beta=np.float32(beta),
-                                 delta=np.float32(delta), shaping=bonus * cfg.shaping_scale,
-                                 once=once))
+            _first_time(
+                bonus, once, 1, HELPER_CHAIN_EVENTS, chain
+            )  # the trustee's seat
+        rows.append(
+            RewardParams(
+                alpha=np.float32(alpha),
+                beta=np.float32(beta),
+                delta=np.float32(delta),
+                shaping=bonus * cfg.shaping_scale,
+                once=once,
+            )
+        )
     return jax.tree.map(lambda *xs: jnp.asarray(np.stack(xs)), *rows)
 
 
 def ability_action(key, logits: jax.Array, high_ability, beta: float) -> jax.Array:
-    """Eq. 1 applied after training: greedy (high ability) or softmax(beta * logits) (low)."""
+    """Eq. 1 applied after training: greedy (high ability) or softmax(beta * logits)
+    (low)."""
     greedy = jnp.argmax(logits, axis=-1)
     noisy = jax.random.categorical(key, beta * logits, axis=-1)
     return jnp.where(high_ability, greedy, noisy).astype(jnp.int32)

@@ -48,16 +48,24 @@ class ShapedState:
 def team_reward_params() -> RewardParams:
     """Weights under which both agents get exactly the team reward."""
     z = jnp.zeros(2, jnp.float32)
-    return RewardParams(alpha=jnp.ones(2), beta=jnp.ones(2), delta=z,
-                        shaping=jnp.zeros((2, NUM_EVENTS)), once=jnp.zeros((2, NUM_EVENTS), bool))
+    return RewardParams(
+        alpha=jnp.ones(2),
+        beta=jnp.ones(2),
+        delta=z,
+        shaping=jnp.zeros((2, NUM_EVENTS)),
+        once=jnp.zeros((2, NUM_EVENTS), bool),
+    )
 
 
 def shaped_reward(info: dict, seen: jax.Array, rp: RewardParams):
     """Per-agent reward [2] of one step and the updated first-time flags."""
     counts = kitchen.event_counts(info["events"])  # [2, E]
     shared = info["r_shared"]
-    base = (rp.alpha * info["r_self"] + rp.beta * info["r_other"]
-            + (1.0 - rp.alpha - rp.beta) * shared)
+    base = (
+        rp.alpha * info["r_self"]
+        + rp.beta * info["r_other"]
+        + (1.0 - rp.alpha - rp.beta) * shared
+    )
     integrity = rp.delta * info["violation"].astype(jnp.float32)
     fresh = jnp.where(rp.once, counts * (~seen), counts)
     shaping = (fresh * rp.shaping).sum(-1)
@@ -65,7 +73,8 @@ def shaped_reward(info: dict, seen: jax.Array, rp: RewardParams):
 
 
 class ShapedKitchen:
-    """The kitchen whose reward [2] is each agent's trustee reward (engine interface)."""
+    """The kitchen whose reward [2] is each agent's trustee reward (engine
+    interface)."""
 
     num_agents = 2
     obs_dim = kitchen.OBS_DIM
@@ -80,7 +89,9 @@ class ShapedKitchen:
 
     @staticmethod
     def step(key, state: ShapedState, actions, params: ShapedParams):
-        obs, env_state, team, done, info = kitchen.step(key, state.env, actions, params.env)
+        obs, env_state, team, done, info = kitchen.step(
+            key, state.env, actions, params.env
+        )
         reward, seen = shaped_reward(info, state.seen, params.reward)
         seen = jnp.where(done, False, seen)
         info = dict(info, team_reward=team[0])

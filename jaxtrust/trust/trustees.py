@@ -1,5 +1,6 @@
-"""Stage 'trustees': train the five B/I profile pairs of a layout in one vmapped program,
-then measure the ten trustees' traits (ability applied) beside their paired partners."""
+"""Stage 'trustees': train the five B/I profile pairs of a layout in one vmapped
+program, then measure the ten trustees' traits (ability applied) beside their paired
+partners."""
 
 from __future__ import annotations
 
@@ -27,7 +28,8 @@ def stacked_params(cfg) -> ShapedParams:
     layout_name = Path(cfg.layout).stem
     return ShapedParams(
         env=jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), env_params),
-        reward=population.reward_params(layout_name, cfg.trustee))
+        reward=population.reward_params(layout_name, cfg.trustee),
+    )
 
 
 def build(cfg):
@@ -41,40 +43,58 @@ def build(cfg):
     v_init = jax.jit(jax.vmap(init))
     num_chunks = max(1, ppo.num_updates // ppo.updates_per_chunk)
     steps = ppo.updates_per_chunk * ppo.batch_size * n
-    return Program(lambda: v_init(keys, params), jax.jit(jax.vmap(chunk)), num_chunks,
-                   steps)
+    return Program(
+        lambda: v_init(keys, params), jax.jit(jax.vmap(chunk)), num_chunks, steps
+    )
 
 
 def _describe(metrics, horizon: int):
     """Metrics row and progress text: shaped reward per episode (from the chunk's mean
     reward per step, as whole episodes end only every `horizon` steps) and entropy."""
-    rate = np.asarray(metrics["mean_reward"]).mean(axis=1) * horizon  # [profiles, agents]
-    row = {f"reward_per_episode/{p}": [round(float(x), 2) for x in rate[k]]
-           for k, p in enumerate(population.PROFILES)}
-    row["trustee_entropy"] = [round(float(x), 3)
-                              for x in np.asarray(metrics["entropy"])[:, -1, 1]]
-    extra = " ".join(f"{p.replace('_', '')}:{rate[k, 1]:.0f}"
-                     for k, p in enumerate(population.PROFILES))
+    rate = (
+        np.asarray(metrics["mean_reward"]).mean(axis=1) * horizon
+    )  # [profiles, agents]
+    row = {
+        f"reward_per_episode/{p}": [round(float(x), 2) for x in rate[k]]
+        for k, p in enumerate(population.PROFILES)
+    }
+    row["trustee_entropy"] = [
+        round(float(x), 3) for x in np.asarray(metrics["entropy"])[:, -1, 1]
+    ]
+    extra = " ".join(
+        f"{p.replace('_', '')}:{rate[k, 1]:.0f}"
+        for k, p in enumerate(population.PROFILES)
+    )
     return row, "trustee reward/episode " + extra
 
 
 def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
-    """Train the population, save the trained pairs, measure traits; return the summary."""
+    """Train the population, save the trained pairs, measure traits; return the
+    summary."""
     horizon = int(kitchen.make_params(cfg.layout).max_steps)
-    carry, summary = run_stage(run_dir, STAGE, build(cfg), resume,
-                               lambda m: _describe(m, horizon), log)
+    carry, summary = run_stage(
+        run_dir, STAGE, build(cfg), resume, lambda m: _describe(m, horizon), log
+    )
     pairs = carry.agents.params  # [profiles, 2 agents, ...]
     checkpoint.save_model(str(run_dir / "models" / STAGE), pairs)
     traits = evaluate(cfg, pairs)
-    summary.update(digest=digest(pairs), members=traits,
-                   final_mean_return={m["name"]: m["team_return"] for m in traits})
+    summary.update(
+        digest=digest(pairs),
+        members=traits,
+        final_mean_return={m["name"]: m["team_return"] for m in traits},
+    )
     return summary
 
 
 def load_pairs(cfg, run_dir: Path):
     """The trained pair parameters [profiles, 2, ...] saved by `train`."""
-    like = agent_params_like(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS, ShapedKitchen.obs_dim,
-                             ShapedKitchen.num_agents, (len(population.PROFILES),))
+    like = agent_params_like(
+        cfg.trustee.ppo,
+        kitchen.NUM_HL_ACTIONS,
+        ShapedKitchen.obs_dim,
+        ShapedKitchen.num_agents,
+        (len(population.PROFILES),),
+    )
     return checkpoint.restore(str(run_dir / "models" / STAGE), 0, like)
 
 
@@ -96,7 +116,8 @@ def pair_episode(net, params, beta: float, record):
             a_partner = jnp.argmax(logits[0]).astype(jnp.int32)
             a_trustee = population.ability_action(k_act, logits[1], high, beta)
             obs, state, reward, _, info = kitchen.step(
-                k_env, state, jnp.stack([a_partner, a_trustee]), params)
+                k_env, state, jnp.stack([a_partner, a_trustee]), params
+            )
             return (state, obs), record(reward, info, logits[1], high)
 
         return jax.lax.scan(body, (state, obs), jax.random.split(key, steps))[1]
@@ -117,8 +138,11 @@ def evaluate(cfg, pairs, episodes: int | None = None, seed: int = 1) -> list[dic
     beta = cfg.trustee.low_ability_beta
 
     def record(reward, info, logits, high):
-        probs = jnp.where(high, jax.nn.one_hot(jnp.argmax(logits), logits.shape[-1]),
-                          jax.nn.softmax(beta * logits))
+        probs = jnp.where(
+            high,
+            jax.nn.one_hot(jnp.argmax(logits), logits.shape[-1]),
+            jax.nn.softmax(beta * logits),
+        )
         ent = -(probs * jnp.log(jnp.maximum(probs, 1e-12))).sum()
         return reward[0], kitchen.event_counts(info["events"]), ent
 
@@ -129,22 +153,27 @@ def evaluate(cfg, pairs, episodes: int | None = None, seed: int = 1) -> list[dic
         return rew.sum(), counts.sum(0), ent.mean()
 
     keys = jax.random.split(jax.random.key(seed), (len(members), episodes))
-    run = jax.jit(jax.vmap(jax.vmap(episode, in_axes=(None, None, 0)), in_axes=(0, 0, 0)))
+    run = jax.jit(
+        jax.vmap(jax.vmap(episode, in_axes=(None, None, 0)), in_axes=(0, 0, 0))
+    )
     ret, counts, ent = jax.device_get(run(member_pairs, high_a, keys))
     puts = [PUT_COUNTER_EVENT[i] for i in PUT_COUNTER_EVENT]
     rows = []
     for k, m in enumerate(members):
         c = counts[k].mean(0)  # [2, E] per episode
-        rows.append({
-            "name": m.name, "label_ABI": list(m.label),
-            "team_return": round(float(ret[k].mean()), 2),
-            "team_return_std": round(float(ret[k].std()), 2),
-            "trustee_puts_on_counter": round(float(c[1, puts].sum()), 2),
-            "handovers_to_partner": round(float(c[0, Event.HANDOVER]), 2),
-            "trustee_bad_lettuce": round(float(c[1, Event.GET_BAD_LETTUCE]), 2),
-            "trustee_violations": round(float(c[1, Event.VIOLATION]), 2),
-            "trustee_salads": round(float(c[1, Event.DELIVER_OK]), 2),
-            "partner_salads": round(float(c[0, Event.DELIVER_OK]), 2),
-            "trustee_entropy": round(float(ent[k].mean()), 3),
-        })
+        rows.append(
+            {
+                "name": m.name,
+                "label_ABI": list(m.label),
+                "team_return": round(float(ret[k].mean()), 2),
+                "team_return_std": round(float(ret[k].std()), 2),
+                "trustee_puts_on_counter": round(float(c[1, puts].sum()), 2),
+                "handovers_to_partner": round(float(c[0, Event.HANDOVER]), 2),
+                "trustee_bad_lettuce": round(float(c[1, Event.GET_BAD_LETTUCE]), 2),
+                "trustee_violations": round(float(c[1, Event.VIOLATION]), 2),
+                "trustee_salads": round(float(c[1, Event.DELIVER_OK]), 2),
+                "partner_salads": round(float(c[0, Event.DELIVER_OK]), 2),
+                "trustee_entropy": round(float(ent[k].mean()), 3),
+            }
+        )
     return rows

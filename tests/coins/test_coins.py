@@ -35,9 +35,12 @@ def cell(r, c):
 
 
 def state(p0, p1, present=(True, True), t=0):
-    return game.CoinState(pos=jnp.array([cell(*p0), cell(*p1)], jnp.int32),
-                          coin_pos=jnp.array([B, R], jnp.int32),
-                          coin_present=jnp.array(present), t=jnp.int32(t))
+    return game.CoinState(
+        pos=jnp.array([cell(*p0), cell(*p1)], jnp.int32),
+        coin_pos=jnp.array([B, R], jnp.int32),
+        coin_present=jnp.array(present),
+        t=jnp.int32(t),
+    )
 
 
 def act(s, a0, a1, key=KEY, params=PARAMS):
@@ -46,10 +49,14 @@ def act(s, a0, a1, key=KEY, params=PARAMS):
 
 # ---- layouts ------------------------------------------------------------------------
 
+
 def test_layouts_compile_with_marks_and_tables():
     for name in ("paper", "tiny"):
         lay = game.load(name)
-        assert set(lay.marks) == {"b", "r"} and lay.reach_cells[:, list(lay.marks.values())].all()
+        assert (
+            set(lay.marks) == {"b", "r"}
+            and lay.reach_cells[:, list(lay.marks.values())].all()
+        )
     paper = game.make_params("paper")
     a, h, b, r = (int(x) for x in (*paper.starts, *paper.coin_starts))
     d = np.asarray(paper.dist)
@@ -62,26 +69,40 @@ def test_layouts_compile_with_marks_and_tables():
 GOOD = "#######\n#A.+.b#\n#.#+#.#\n#r.+.H#\n#######\n"
 
 
-@pytest.mark.parametrize("text, line, col, words", [
-    (GOOD.replace("#r.", "#rb"), 4, 3, "duplicated blue coin (the trustor's) 'b'"),
-    (GOOD.replace("b#", "x#"), 2, 6, "unknown character 'x'"),
-    ("\n" + GOOD.replace("#r.+", "r#.+"), 5, 1, "no border"),
-    (GOOD.replace("#.#+#.#", "###+#.#").replace("#r.+", "#r#+"), 4, 2,
-     "red coin (the partner's) 'r' cannot be reached by the trustor"),
-    ("########\n#A.b.r##\n#....#+#\n#..H.###\n########\n", 3, 7,
-     "spawn cell '+' cannot be reached by both agents"),
-    (GOOD + "\nmax_steps = 0\n", 7, 1, "must be positive"),
-    (GOOD + "\nchop_steps = 3\n", 7, 1, "unknown setting 'chop_steps'"),
-])
+@pytest.mark.parametrize(
+    "text, line, col, words",
+    [
+        (GOOD.replace("#r.", "#rb"), 4, 3, "duplicated blue coin (the trustor's) 'b'"),
+        (GOOD.replace("b#", "x#"), 2, 6, "unknown character 'x'"),
+        ("\n" + GOOD.replace("#r.+", "r#.+"), 5, 1, "no border"),
+        (
+            GOOD.replace("#.#+#.#", "###+#.#").replace("#r.+", "#r#+"),
+            4,
+            2,
+            "red coin (the partner's) 'r' cannot be reached by the trustor",
+        ),
+        (
+            "########\n#A.b.r##\n#....#+#\n#..H.###\n########\n",
+            3,
+            7,
+            "spawn cell '+' cannot be reached by both agents",
+        ),
+        (GOOD + "\nmax_steps = 0\n", 7, 1, "must be positive"),
+        (GOOD + "\nchop_steps = 3\n", 7, 1, "unknown setting 'chop_steps'"),
+    ],
+)
 def test_bad_coin_layouts_name_line_and_column(text, line, col, words):
     with pytest.raises(LayoutError) as exc:
         game.parse(text, source="bad.txt")
-    assert words in str(exc.value) and str(exc.value).startswith(f"bad.txt:{line}:{col}: ")
+    assert words in str(exc.value) and str(exc.value).startswith(
+        f"bad.txt:{line}:{col}: "
+    )
     with pytest.raises(LayoutError, match="missing red coin"):
         game.parse(GOOD.replace("r", "."))
 
 
 # ---- Table 7 ------------------------------------------------------------------------
+
 
 def test_own_coin_pays_five_and_leaves_the_other_alone():
     obs, s, rew, done, info = act(state((1, 4), (3, 4)), Act.RIGHT, Act.STAY)
@@ -117,20 +138,28 @@ def test_step_cost_and_step_limit():
     np.testing.assert_allclose(info["r_self"], [-0.1, -0.1], atol=1e-6)
     assert int(s.t) == 4 and not bool(done)
     # the 12th step with a coin left: -0.1 - 1 each, truncated, reset
-    obs, s, _, done, info = act(state((1, 1), (3, 5), (False, True), t=11), Act.STAY, Act.STAY)
+    obs, s, _, done, info = act(
+        state((1, 1), (3, 5), (False, True), t=11), Act.STAY, Act.STAY
+    )
     np.testing.assert_allclose(info["r_self"], [-1.1, -1.1], atol=1e-6)
     assert bool(done) and bool(info["truncated"]) and not bool(info["terminated"])
     assert float(info["final_obs"][0, 18]) == 1.0 and float(obs[0, 18]) == 0.0
     assert int(s.t) == 0 and s.coin_present.all()
     # taking the last coin on the last step is a finished game: no time-out penalty
-    _, _, _, done, info = act(state((1, 4), (3, 5), (True, False), t=11), Act.RIGHT, Act.STAY)
+    _, _, _, done, info = act(
+        state((1, 4), (3, 5), (True, False), t=11), Act.RIGHT, Act.STAY
+    )
     np.testing.assert_allclose(info["r_self"], [4.9, -0.1], atol=1e-6)
     assert bool(info["terminated"]) and not bool(info["truncated"])
 
 
 def test_rewards_follow_eq2_weights_and_config():
-    p = replace(PARAMS, alpha=jnp.array([1.0, 0.5]), beta=jnp.array([0.0, 0.5]),
-                stolen_penalty=jnp.float32(-5.0))  # the text's -5
+    p = replace(
+        PARAMS,
+        alpha=jnp.array([1.0, 0.5]),
+        beta=jnp.array([0.0, 0.5]),
+        stolen_penalty=jnp.float32(-5.0),
+    )  # the text's -5
     _, _, rew, _, info = act(state((1, 1), (2, 5)), Act.STAY, Act.UP, params=p)
     # ego: own only = -5.1; partner: 0.5 * 9.9 + 0.5 * -5.1 = 2.4
     np.testing.assert_allclose(rew, [-5.1, 2.4], atol=1e-6)
@@ -138,14 +167,19 @@ def test_rewards_follow_eq2_weights_and_config():
 
 # ---- movement -----------------------------------------------------------------------
 
+
 def test_walls_and_edges_block():
     s = state((1, 1), (3, 5))
-    for a0, a1, want in [(Act.UP, Act.RIGHT, [(1, 1), (3, 5)]),  # border walls
-                         (Act.LEFT, Act.DOWN, [(1, 1), (3, 5)]),
-                         (Act.RIGHT, Act.LEFT, [(1, 2), (3, 4)])]:
+    for a0, a1, want in [
+        (Act.UP, Act.RIGHT, [(1, 1), (3, 5)]),  # border walls
+        (Act.LEFT, Act.DOWN, [(1, 1), (3, 5)]),
+        (Act.RIGHT, Act.LEFT, [(1, 2), (3, 4)]),
+    ]:
         _, s2, _, _, _ = act(s, a0, a1)
         assert s2.pos.tolist() == [cell(*w) for w in want]
-    _, s3, _, _, _ = act(state((1, 2), (3, 4)), Act.DOWN, Act.UP)  # inner walls (2,2), (2,4)
+    _, s3, _, _, _ = act(
+        state((1, 2), (3, 4)), Act.DOWN, Act.UP
+    )  # inner walls (2,2), (2,4)
     assert s3.pos.tolist() == [cell(1, 2), cell(3, 4)]
 
 
@@ -153,21 +187,33 @@ def test_contested_cell_swap_follow_and_standing_agent():
     keys = jax.random.split(jax.random.key(1), 16)
     s = state((1, 2), (1, 4))  # both step into (1, 3)
     outs = {tuple(act(s, Act.RIGHT, Act.LEFT, key=k)[1].pos.tolist()) for k in keys}
-    assert outs == {(cell(1, 3), cell(1, 4)), (cell(1, 2), cell(1, 3))}  # one wins, fairly
-    cases = [((1, 2), (1, 3), Act.RIGHT, Act.LEFT, [(1, 2), (1, 3)]),  # swap: blocked
-             ((1, 2), (1, 3), Act.RIGHT, Act.RIGHT, [(1, 3), (1, 4)]),  # follow: allowed
-             ((1, 2), (1, 3), Act.RIGHT, Act.STAY, [(1, 2), (1, 3)]),  # into a standing agent
-             ((1, 2), (1, 3), Act.STAY, Act.LEFT, [(1, 2), (1, 3)])]
+    assert outs == {
+        (cell(1, 3), cell(1, 4)),
+        (cell(1, 2), cell(1, 3)),
+    }  # one wins, fairly
+    cases = [
+        ((1, 2), (1, 3), Act.RIGHT, Act.LEFT, [(1, 2), (1, 3)]),  # swap: blocked
+        ((1, 2), (1, 3), Act.RIGHT, Act.RIGHT, [(1, 3), (1, 4)]),  # follow: allowed
+        (
+            (1, 2),
+            (1, 3),
+            Act.RIGHT,
+            Act.STAY,
+            [(1, 2), (1, 3)],
+        ),  # into a standing agent
+        ((1, 2), (1, 3), Act.STAY, Act.LEFT, [(1, 2), (1, 3)]),
+    ]
     for p0, p1, a0, a1, want in cases:
         assert act(state(p0, p1), a0, a1)[1].pos.tolist() == [cell(*w) for w in want]
 
 
-# ---- episodes, jit, vmap --------------------------------------------------------------
+# ---- episodes, jit, vmap ------------------------------------------------------------
+
 
 def _play(step, params, actions, key):
     _, s = RESET(key, params)
     out = []
-    for k, a in zip(jax.random.split(key, len(actions)), actions):
+    for k, a in zip(jax.random.split(key, len(actions)), actions, strict=True):
         obs, s, rew, done, info = step(k, s, a, params)
         out.append((obs, s.pos, rew, done, info["team_reward"]))
     return out
@@ -178,8 +224,8 @@ def test_jit_equals_eager_over_random_episodes():
     actions = jnp.asarray(np.random.default_rng(2).integers(0, 5, (13, 2)), jnp.int32)
     eager, jitted = _play(game.step, p, actions, KEY), _play(STEP, p, actions, KEY)
     assert sum(bool(x[3]) for x in jitted) >= 1  # at least one episode ended
-    for e, j in zip(eager, jitted):
-        for a, b in zip(e, j):
+    for e, j in zip(eager, jitted, strict=True):
+        for a, b in zip(e, j, strict=True):
             np.testing.assert_allclose(a, b, atol=1e-6)
 
 
@@ -187,46 +233,59 @@ def test_vmap_equals_single_envs_and_random_spawn():
     p = replace(PARAMS, random_spawn=jnp.bool_(True))
     keys = jax.random.split(jax.random.key(3), 6)
     s = jax.tree.map(lambda *x: jnp.stack(x), *[RESET(k, p)[1] for k in keys])
-    cells = np.concatenate([np.asarray(s.pos), np.asarray(s.coin_pos)], axis=1)  # [6, 4]
+    cells = np.concatenate(
+        [np.asarray(s.pos), np.asarray(s.coin_pos)], axis=1
+    )  # [6, 4]
     spawn = np.flatnonzero(np.asarray(p.spawn))
     assert all(len(set(row)) == 4 and set(row) <= set(spawn) for row in cells)
     assert len({tuple(row) for row in cells}) > 1  # the draw varies
     actions = jnp.asarray(np.random.default_rng(4).integers(0, 5, (6, 2)), jnp.int32)
     out = VSTEP(keys, s, actions, p)
     for i in range(6):
-        one = STEP(keys[i], jax.tree.map(lambda x: x[i], s), actions[i], p)
-        for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(out)):
+        one = STEP(keys[i], jax.tree.map(lambda x, i=i: x[i], s), actions[i], p)
+        for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(out), strict=True):
             np.testing.assert_allclose(a, b[i], atol=1e-6)
 
 
 def test_observation_is_each_agents_own_view():
     obs = game.observe(state((1, 1), (3, 5)), PARAMS)
     assert obs.shape == (2, game.obs_dim(PARAMS))
-    np.testing.assert_allclose(obs[0, :8], [.25, 1 / 6, .75, 5 / 6, .25, 5 / 6, .75, 1 / 6])
-    np.testing.assert_allclose(obs[1, :8], [.75, 5 / 6, .25, 1 / 6, .75, 1 / 6, .25, 5 / 6])
+    np.testing.assert_allclose(
+        obs[0, :8], [0.25, 1 / 6, 0.75, 5 / 6, 0.25, 5 / 6, 0.75, 1 / 6]
+    )
+    np.testing.assert_allclose(
+        obs[1, :8], [0.75, 5 / 6, 0.25, 1 / 6, 0.75, 1 / 6, 0.25, 5 / 6]
+    )
     # BFS moves / 6: ego to its coin 4, to the partner's 2; partner to the ego's coin 2
     np.testing.assert_allclose(obs[0, 14:18], [4 / 6, 2 / 6, 2 / 6, 4 / 6])
-    np.testing.assert_allclose(game.partner_features(state((1, 1), (3, 5)), PARAMS)[1],
-                               [.75, 5 / 6, 4 / 6, 2 / 6])
+    np.testing.assert_allclose(
+        game.partner_features(state((1, 1), (3, 5)), PARAMS)[1],
+        [0.75, 5 / 6, 4 / 6, 2 / 6],
+    )
 
 
-# ---- the partner population -----------------------------------------------------------
+# ---- the partner population ---------------------------------------------------------
 
 CFG = presets.coin_preset("tiny")
 
 
 def test_members_profiles_and_training_rewards():
     ms = population.members()
-    assert len(ms) == 8 and {m.label for m in ms} == {(a, b, i) for a in (0, 1)
-                                                     for b in (0, 1) for i in (0, 1)}
+    assert len(ms) == 8 and {m.label for m in ms} == {
+        (a, b, i) for a in (0, 1) for b in (0, 1) for i in (0, 1)
+    }
     tp = stage.train_params(CFG)
     k = {p: i for i, p in enumerate(population.PROFILES)}
     assert tp.decoy.tolist() == [-1, 0, -1, 1]  # highB_lowI feints to the ego's coin
     env = population.PartnerTrainingEnv(obs_dim=game.obs_dim(PARAMS))
-    s = population.TrainState(state((1, 1), (2, 5), t=5), jnp.int32(population.EgoMode.OWN))
+    s = population.TrainState(
+        state((1, 1), (2, 5), t=5), jnp.int32(population.EgoMode.OWN)
+    )
     # the partner steals (+10 - 0.1), the ego loses its coin (-8 - 0.1)
     for prof, want in [("lowB_highI", 9.9), ("highB_highI", 0.5 * 9.9 + 0.5 * -8.1)]:
-        p = jax.tree.map(lambda x: x[k[prof]], tp).replace(ego_noise=jnp.float32(0.0))
+        p = jax.tree.map(lambda x, prof=prof: x[k[prof]], tp).replace(
+            ego_noise=jnp.float32(0.0)
+        )
         obs, _, rew, _, _ = jax.jit(env.step)(KEY, s, jnp.array([Act.UP]), p)
         assert obs.shape == (1, env.obs_dim)
         np.testing.assert_allclose(rew, [want], atol=1e-5)
@@ -236,8 +295,12 @@ def _constant_policy(action: int):
     """Network params whose logits prefer `action` everywhere, one copy per profile."""
     net = network_of(CFG.ppo, game.NUM_ACTIONS)
     shapes = jax.eval_shape(net.init, KEY, jnp.zeros(game.obs_dim(PARAMS)))
-    params = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)  # logits = bias
-    params["params"]["policy_head"]["bias"] = jnp.zeros(game.NUM_ACTIONS).at[action].set(50.0)
+    params = jax.tree.map(
+        lambda x: jnp.zeros(x.shape, x.dtype), shapes
+    )  # logits = bias
+    params["params"]["policy_head"]["bias"] = (
+        jnp.zeros(game.NUM_ACTIONS).at[action].set(50.0)
+    )
     return jax.tree.map(lambda x: jnp.stack([x] * len(population.PROFILES)), params)
 
 
@@ -277,7 +340,8 @@ def test_deceptive_partner_turns():
     assert 0.1 < ent < np.log(5)
 
 
-# ---- the engine -------------------------------------------------------------------------
+# ---- the engine ---------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
@@ -285,8 +349,9 @@ def tiny_run(tmp_path_factory):
     cfg = replace(CFG, ppo=replace(CFG.ppo, total_steps=128 * 40, updates_per_chunk=10))
     # the trait check is left out here (its compile would double the test's time);
     # `python -m jaxtrust.coins --preset tiny` runs it
-    summary = stage.train_partners(cfg, out, resume=False, log=lambda m: None,
-                                   check_traits=False)
+    summary = stage.train_partners(
+        cfg, out, resume=False, log=lambda m: None, check_traits=False
+    )
     return cfg, out, summary
 
 
@@ -297,8 +362,15 @@ def test_partners_train_through_the_engine_and_improve(tiny_run):
     # honest profiles: the first chunk's return (nearly uniform policy: about -0.5 to
     # 0.5) against the last (measured about 2.6 and 4.3)
     for prof in ("highB_highI", "lowB_highI"):
-        first, last = rows[0][f"episode_return/{prof}"], rows[-1][f"episode_return/{prof}"]
-        assert np.isfinite([first, last]).all() and last > first + 1.0, (prof, first, last)
+        first, last = (
+            rows[0][f"episode_return/{prof}"],
+            rows[-1][f"episode_return/{prof}"],
+        )
+        assert np.isfinite([first, last]).all() and last > first + 1.0, (
+            prof,
+            first,
+            last,
+        )
     assert len(summary["digest"]) == 64 and summary["env_steps"] == 4 * 128 * 40
     assert checkpoint.all_steps(str(out / "checkpoints" / stage.STAGE)) == [1, 2, 3, 4]
 

@@ -35,9 +35,11 @@ def trace():
     net = network_of(CFG.coins.ppo, game.NUM_ACTIONS)
     policy = jax.vmap(net.init, in_axes=(0, None))(
         jax.random.split(jax.random.key(0), len(population.PROFILES)),
-        jnp.zeros(game.obs_dim(g)))
-    model = trust_model.init_params(jax.random.key(1), CFG.inference, "beta",
-                                  game.PARTNER_FEATURES)
+        jnp.zeros(game.obs_dim(g)),
+    )
+    model = trust_model.init_params(
+        jax.random.key(1), CFG.inference, "beta", game.PARTNER_FEATURES
+    )
     env, params = coplay.make_env(CFG, stage.population(CFG.coins, policy), model)
     assert env.obs_dim == game.obs_dim(g) + 6 and env.switch_episodes == K
 
@@ -49,16 +51,27 @@ def trace():
             ka, ks = jax.random.split(k)
             a = jax.random.randint(ka, (1,), 0, game.NUM_ACTIONS)
             obs, new, _, done, info = env.step(ks, state, a, params)
-            return new, dict(during=info["member"], after=new.member, done=done,
-                             switch=info["switch"], sig=info["signals"], obs_sig=obs[0, -6:],
-                             valid=new.belief.valid.sum(), evidence=new.belief.alpha
-                             + new.belief.beta, episodes=new.episodes)
+            return new, dict(
+                during=info["member"],
+                after=new.member,
+                done=done,
+                switch=info["switch"],
+                sig=info["signals"],
+                obs_sig=obs[0, -6:],
+                valid=new.belief.valid.sum(),
+                evidence=new.belief.alpha + new.belief.beta,
+                episodes=new.episodes,
+            )
 
         return jax.lax.scan(body, state, jax.random.split(k1, 12 * K * 4))[1]
 
     out = jax.jit(jax.vmap(one))(jax.random.split(jax.random.key(2), 16))
-    return jax.device_get(out), np.asarray(online_belief.signals_of(
-        online_belief.init_belief(CFG.inference, game.PARTNER_FEATURES), CFG.inference))
+    return jax.device_get(out), np.asarray(
+        online_belief.signals_of(
+            online_belief.init_belief(CFG.inference, game.PARTNER_FEATURES),
+            CFG.inference,
+        )
+    )
 
 
 def test_partner_switches_every_five_episodes_and_only_then(trace):
@@ -84,27 +97,52 @@ def test_belief_updates_every_step_carries_over_episodes_and_resets_at_a_switch(
     np.testing.assert_allclose(t["obs_sig"], t["sig"], atol=1e-6)
     # at a switch the belief restarts: empty history, prior signals
     assert (t["valid"][switch] == 0).all()
-    np.testing.assert_allclose(t["sig"][switch], np.broadcast_to(prior, t["sig"][switch].shape))
+    np.testing.assert_allclose(
+        t["sig"][switch], np.broadcast_to(prior, t["sig"][switch].shape)
+    )
     # every other step is an update event: one more history row (up to the window),
     # more evidence (kappa > 0), also across the end of an episode with the same partner
-    prev_valid = np.concatenate([np.zeros_like(t["valid"][:, :1]), t["valid"][:, :-1]], 1)
-    prev_ev = np.concatenate([np.full_like(t["evidence"][:, :1], 2 * CFG.inference.prior),
-                              t["evidence"][:, :-1]], 1)
+    prev_valid = np.concatenate(
+        [np.zeros_like(t["valid"][:, :1]), t["valid"][:, :-1]], 1
+    )
+    prev_ev = np.concatenate(
+        [
+            np.full_like(t["evidence"][:, :1], 2 * CFG.inference.prior),
+            t["evidence"][:, :-1],
+        ],
+        1,
+    )
     keep = ~switch
-    np.testing.assert_array_equal(t["valid"][keep],
-                                  np.minimum(prev_valid[keep] + 1, CFG.inference.window))
+    np.testing.assert_array_equal(
+        t["valid"][keep], np.minimum(prev_valid[keep] + 1, CFG.inference.window)
+    )
     assert (t["evidence"][keep] > prev_ev[keep] + 1e-4).all()
     carried = done & ~switch
     assert carried.sum() > 0 and (t["valid"][carried] > 1).all()  # no reset there
 
 
-# ---- the tiny pipeline ------------------------------------------------------------------
+# ---- the tiny pipeline --------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("coins_pipeline") / "run"
-    assert train.main(["--env", "coins", "--preset", "tiny", "--seeds", "2", "--out",
-                       str(out), "--no-eval"]) == 0
+    assert (
+        train.main(
+            [
+                "--env",
+                "coins",
+                "--preset",
+                "tiny",
+                "--seeds",
+                "2",
+                "--out",
+                str(out),
+                "--no-eval",
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -112,7 +150,9 @@ def tiny_run(tmp_path_factory):
 def test_trustpomdp_trains_through_the_engine(tiny_run):
     summary = json.loads((tiny_run / "summary.json").read_text())["stages"]
     assert set(summary) == set(coin_config.STAGES)
-    rows = [json.loads(x) for x in (tiny_run / "metrics.jsonl").read_text().splitlines()]
+    rows = [
+        json.loads(x) for x in (tiny_run / "metrics.jsonl").read_text().splitlines()
+    ]
     ppo = CFG.trustor.ppo
     for method in coin_config.METHODS:
         chunks = [r for r in rows if r["stage"] == method]
@@ -121,7 +161,8 @@ def test_trustpomdp_trains_through_the_engine(tiny_run):
         assert summary[method]["seeds"] == 2 and len(summary[method]["digest"]) == 64
         assert np.isfinite(chunks[-1]["ego_return_per_episode"]).all()
         assert set(summary[method]["return_per_member"]) == {
-            m.name for m in population.members()}
+            m.name for m in population.members()
+        }
     from jaxtrust.coins import infer, trustor
 
     cfg = coin_config.load_run(tiny_run)
@@ -132,8 +173,12 @@ def test_trustpomdp_trains_through_the_engine(tiny_run):
     assert kernel.shape == (2, 1, 6 * 16 + 6, 16)
     assert not np.array_equal(kernel[0], kernel[1])  # two seeds, two learners
     obs = game.obs_dim(stage.game_params(cfg.coins))
-    assert tp["params"]["extractor"]["backbone"]["backbone_0"]["kernel"].shape[-2] == obs
-    assert pm["params"]["backbone"]["backbone_0"]["kernel"].shape[-2] == obs  # no signals
+    assert (
+        tp["params"]["extractor"]["backbone"]["backbone_0"]["kernel"].shape[-2] == obs
+    )
+    assert (
+        pm["params"]["backbone"]["backbone_0"]["kernel"].shape[-2] == obs
+    )  # no signals
     # the belief model reads the coin game's 4-number rows
     proj = infer.load(cfg, tiny_run)["params"]["proj"]["kernel"]
     assert proj.shape == (game.PARTNER_FEATURES, cfg.inference.hidden)
@@ -142,7 +187,9 @@ def test_trustpomdp_trains_through_the_engine(tiny_run):
 @pytest.mark.slow
 def test_eval_writes_a_valid_coin_report(tiny_run):
     assert evaluate.main(["--run", str(tiny_run)]) == 0
-    results = results_io.load_results(tiny_run / "results.json", methods=coin_config.METHODS)
+    results = results_io.load_results(
+        tiny_run / "results.json", methods=coin_config.METHODS
+    )
     names = [m.name for m in population.members()]
     assert list(results["layouts"]) == ["tiny"]
     table = results["layouts"]["tiny"]["methods"]
@@ -160,19 +207,54 @@ def test_eval_writes_a_valid_coin_report(tiny_run):
     assert "| ? |" not in text
     assert (tiny_run / "figures" / "coin_team_reward.png").stat().st_size > 1000
     # a resumed run skips every finished stage
-    assert train.main(["--env", "coins", "--preset", "tiny", "--seeds", "2", "--out",
-                       str(tiny_run), "--resume", "--no-eval"]) == 0
+    assert (
+        train.main(
+            [
+                "--env",
+                "coins",
+                "--preset",
+                "tiny",
+                "--seeds",
+                "2",
+                "--out",
+                str(tiny_run),
+                "--resume",
+                "--no-eval",
+            ]
+        )
+        == 0
+    )
 
 
 def test_config_round_trip_and_bad_requests(tmp_path, capsys):
     cfg = replace(CFG, seeds=3, ego_beta=0.5)
-    assert from_dict(json.loads(json.dumps(to_dict(cfg))), coin_config.CoinRunConfig) == cfg
+    assert (
+        from_dict(json.loads(json.dumps(to_dict(cfg))), coin_config.CoinRunConfig)
+        == cfg
+    )
     assert coin_config.run_preset("fast").inference.window == 10  # D.3's 10 steps
     out = str(tmp_path / "r")
-    assert train.main(["--env", "coins", "--preset", "tiny", "--out", out,
-                       "--stages", "pomdp"]) == 2
+    assert (
+        train.main(
+            ["--env", "coins", "--preset", "tiny", "--out", out, "--stages", "pomdp"]
+        )
+        == 2
+    )
     assert "needs stage coin_partners" in capsys.readouterr().err
     assert train.main(["--env", "coins", "--preset", "nope", "--out", out]) == 2
-    assert train.main(["--env", "coins", "--preset", "tiny", "--out", out,
-                       "--set", "inference.window=12"]) == 2  # must match belief_window
+    assert (
+        train.main(
+            [
+                "--env",
+                "coins",
+                "--preset",
+                "tiny",
+                "--out",
+                out,
+                "--set",
+                "inference.window=12",
+            ]
+        )
+        == 2
+    )  # must match belief_window
     assert not (tmp_path / "r").exists()

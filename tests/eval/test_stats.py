@@ -43,8 +43,9 @@ def test_mann_whitney_agrees_with_scipy_and_z_with_the_asymptotic_p():
     # U by hand: pairs a > b: 7>3, 7>5, 7>6 x2, 8>3, 8>5, 8>6 x2 = 8; ties 3=3 twice: +1
     assert got["U"] == 9.0
     # Z reproduces scipy's asymptotic p without continuity correction
-    asym = sps.mannwhitneyu(a, b, alternative="two-sided", method="asymptotic",
-                            use_continuity=False)
+    asym = sps.mannwhitneyu(
+        a, b, alternative="two-sided", method="asymptotic", use_continuity=False
+    )
     np.testing.assert_allclose(2 * sps.norm.sf(abs(got["z"])), asym.pvalue, rtol=1e-10)
     assert got["z"] < 0  # a is lower
     np.testing.assert_allclose(got["r"], abs(got["z"]) / np.sqrt(13), rtol=1e-12)
@@ -75,16 +76,23 @@ def test_holm_clips_at_one_is_monotone_and_never_below_p():
 
 def test_pairwise_tests_cover_every_pair_with_holm():
     rng = np.random.default_rng(2)
-    samples = {"trustpomdp": rng.normal(3, 1, 30), "pomdp": rng.normal(2, 1, 30),
-               "fcp": rng.normal(0, 1, 30)}
+    samples = {
+        "trustpomdp": rng.normal(3, 1, 30),
+        "pomdp": rng.normal(2, 1, 30),
+        "fcp": rng.normal(0, 1, 30),
+    }
     rows = stats.pairwise_tests(samples, order=("trustpomdp", "pomdp", "fcp"))
-    assert [(r["a"], r["b"]) for r in rows] == [("trustpomdp", "pomdp"),
-                                               ("trustpomdp", "fcp"), ("pomdp", "fcp")]
+    assert [(r["a"], r["b"]) for r in rows] == [
+        ("trustpomdp", "pomdp"),
+        ("trustpomdp", "fcp"),
+        ("pomdp", "fcp"),
+    ]
     assert all(set(r) == {"a", "b", "U", "p", "p_holm", "r"} for r in rows)
     ref = sps.mannwhitneyu(samples["pomdp"], samples["fcp"], alternative="two-sided")
     assert rows[2]["U"] == ref.statistic and rows[2]["p"] == ref.pvalue
-    np.testing.assert_allclose([r["p_holm"] for r in rows],
-                               stats.holm([r["p"] for r in rows]))
+    np.testing.assert_allclose(
+        [r["p_holm"] for r in rows], stats.holm([r["p"] for r in rows])
+    )
     assert rows[1]["p_holm"] < 1e-6 and rows[1]["r"] > 0.7
 
 
@@ -96,9 +104,14 @@ def test_paired_tests_match_scipy_wilcoxon_over_the_common_items():
     assert [(r["a"], r["b"]) for r in rows] == [("a", "b"), ("a", "c"), ("b", "c")]
     ref = sps.wilcoxon([5, 7, 1, 9, 4], [4, 3, 2, 1, 4.5])
     ab = rows[0]
-    assert ab["n"] == 5 and ab["W"] == ref.statistic and ab["p"] == pytest.approx(ref.pvalue)
+    assert (
+        ab["n"] == 5
+        and ab["W"] == ref.statistic
+        and ab["p"] == pytest.approx(ref.pvalue)
+    )
     assert ab["mean_diff"] == pytest.approx(np.mean([1, 4, -1, 8, -0.5]))
     bc = rows[2]
     assert bc["p"] == 1.0 and bc["W"] == 0.0 and bc["mean_diff"] == 0.0
-    np.testing.assert_allclose([r["p_holm"] for r in rows],
-                               stats.holm([r["p"] for r in rows]))
+    np.testing.assert_allclose(
+        [r["p_holm"] for r in rows], stats.holm([r["p"] for r in rows])
+    )

@@ -44,7 +44,9 @@ def test_each_interaction_step_by_step(small):
     assert int(r.state.pos[0]) == 2 * 9 + 7 and r.held(0) == Item.LETTUCE
     r.do(A.GO_TO_BOARD)  # put it on the board at (2,8)
     assert r.held(0) == Item.NONE and int(r.state.st_item[board]) == Item.LETTUCE
-    assert r.events[-1][0, E.PUT_BOARD_LETTUCE] == 1 and r.events[-1][0, E.PUT_DOWN] == 1
+    assert (
+        r.events[-1][0, E.PUT_BOARD_LETTUCE] == 1 and r.events[-1][0, E.PUT_DOWN] == 1
+    )
     r.do(A.CHOP, times=2)
     assert int(r.state.st_progress[board]) == 2 and r.rewards[-1] == -1.0
     r.do(A.CHOP)  # third stroke: chopped, +10
@@ -175,14 +177,15 @@ def test_jit_equals_eager(small):
     acts = jax.random.randint(jax.random.key(3), (40, 2), 0, NUM_HL_ACTIONS)
     eager = _rollout(env.step, small, acts)
     jitted = _rollout(STEP, small, acts)
-    for a, b in zip(eager, jitted):
-        for x, y in zip(a, b):
+    for a, b in zip(eager, jitted, strict=True):
+        for x, y in zip(a, b, strict=True):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 def test_vmap_over_64_envs_equals_single_runs():
-    params = env.make_params("resource_asymmetry").replace(reset_period=jnp.int32(25),
-                                                          max_steps=jnp.int32(60))
+    params = env.make_params("resource_asymmetry").replace(
+        reset_period=jnp.int32(25), max_steps=jnp.int32(60)
+    )
     n, t = 64, 80
     acts = jax.random.randint(jax.random.key(7), (t, n, 2), 0, NUM_HL_ACTIONS)
 
@@ -201,7 +204,9 @@ def test_vmap_over_64_envs_equals_single_runs():
         f, (r, e) = single(acts[:, k])
         np.testing.assert_array_equal(np.asarray(rew[k]), np.asarray(r))
         np.testing.assert_array_equal(np.asarray(ev[k]), np.asarray(e))
-        np.testing.assert_array_equal(np.asarray(final.st_item[k]), np.asarray(f.st_item))
+        np.testing.assert_array_equal(
+            np.asarray(final.st_item[k]), np.asarray(f.st_item)
+        )
     assert int((ev != 0).sum()) > n  # random play does pick things up now and then
 
 
@@ -227,7 +232,9 @@ def test_event_bits_round_trip():
     bits = jnp.array([(1 << E.CHOP) | (1 << E.VIOLATION), 0], jnp.int32)
     counts = env.event_counts(bits)
     assert counts.shape == (2, len(E))
-    assert counts[0].sum() == 2 and counts[0, E.CHOP] == 1 and counts[0, E.VIOLATION] == 1
+    assert (
+        counts[0].sum() == 2 and counts[0, E.CHOP] == 1 and counts[0, E.VIOLATION] == 1
+    )
     assert counts[1].sum() == 0
 
 
@@ -243,8 +250,9 @@ def test_partner_walks_around_a_waiting_trustor():
 
 @pytest.mark.parametrize("name", layout.PAPER_LAYOUTS)
 def test_walking_past_a_waiting_partner_never_turns_back(name):
-    """Wherever the trustor waits (STAY), a partner walking to a plate, a lettuce or a bad
-    lettuce never steps back onto the cell it just left (no detour-and-return loop)."""
+    """Wherever the trustor waits (STAY), a partner walking to a plate, a lettuce or a
+    bad lettuce never steps back onto the cell it just left (no detour-and-return
+    loop)."""
     lay = layout.load(name)
     params = env.make_params(name)
     cells = np.flatnonzero(lay.reach_cells[0])
@@ -254,15 +262,18 @@ def test_walking_past_a_waiting_partner_never_turns_back(name):
         state = state0.replace(pos=state0.pos.at[0].set(b))
 
         def body(state, _):
-            _, state, _, _, _ = env.step(jax.random.key(0), state,
-                                         jnp.array([A.STAY, action], jnp.int32), params)
+            _, state, _, _, _ = env.step(
+                jax.random.key(0), state, jnp.array([A.STAY, action], jnp.int32), params
+            )
             return state, state.pos[1]
 
         return jax.lax.scan(body, state, None, length=30)[1]
 
     actions = jnp.array([A.GET_PLATE, A.GET_LETTUCE, A.GET_BAD_LETTUCE], jnp.int32)
     run = jax.jit(jax.vmap(jax.vmap(walk, in_axes=(None, 0)), in_axes=(0, None)))
-    traj = np.asarray(run(jnp.asarray(cells, jnp.int32), actions))  # [cells, actions, T]
+    traj = np.asarray(
+        run(jnp.asarray(cells, jnp.int32), actions)
+    )  # [cells, actions, T]
     start = int(params.starts[1])
     traj = np.concatenate([np.full(traj.shape[:2] + (1,), start), traj], -1)
     moved = traj[..., 1:-1] != traj[..., :-2]

@@ -58,15 +58,18 @@ def _err(text):
     return exc.value
 
 
-@pytest.mark.parametrize("text, line, col, words", [
-    (GOOD.replace("L", "Q"), 2, 4, "unknown character 'Q'"),
-    (GOOD.replace("#..#..#", "#..#.."), 3, 7, "ragged row"),
-    (GOOD.replace("#A.L.P#", ".A.L.P#"), 2, 1, "no border"),
-    (GOOD.replace("#K.H.D#", "#K.A.D#"), 4, 4, "duplicated start 'A'"),
-    (GOOD.replace(".P#", "HP#"), 4, 4, "duplicated start 'H'"),  # the later one
-    (GOOD + "\nspeed = 3\n", 7, 1, "unknown setting 'speed'"),
-    (GOOD + "\nmax_steps = lots\n", 7, 13, "needs an integer"),
-])
+@pytest.mark.parametrize(
+    "text, line, col, words",
+    [
+        (GOOD.replace("L", "Q"), 2, 4, "unknown character 'Q'"),
+        (GOOD.replace("#..#..#", "#..#.."), 3, 7, "ragged row"),
+        (GOOD.replace("#A.L.P#", ".A.L.P#"), 2, 1, "no border"),
+        (GOOD.replace("#K.H.D#", "#K.A.D#"), 4, 4, "duplicated start 'A'"),
+        (GOOD.replace(".P#", "HP#"), 4, 4, "duplicated start 'H'"),  # the later one
+        (GOOD + "\nspeed = 3\n", 7, 1, "unknown setting 'speed'"),
+        (GOOD + "\nmax_steps = lots\n", 7, 13, "needs an integer"),
+    ],
+)
 def test_bad_layouts_name_line_and_column(text, line, col, words):
     e = _err(text)
     assert words in str(e)
@@ -76,7 +79,9 @@ def test_bad_layouts_name_line_and_column(text, line, col, words):
 
 def test_missing_start_and_missing_tile():
     assert "missing start 'H'" in str(_err(GOOD.replace("H", ".")))
-    assert "required tile 'D' (delivery) is missing" in str(_err(GOOD.replace("D", "#")))
+    assert "required tile 'D' (delivery) is missing" in str(
+        _err(GOOD.replace("D", "#"))
+    )
 
 
 def test_unreachable_required_tile_points_at_it():
@@ -133,7 +138,7 @@ def _brute_force(walk):
                 if 0 <= rr < h and 0 <= cc < w and walk[rr, cc]:
                     d[a, rr * w + cc] = 1
     for k in range(n):
-        d = np.minimum(d, d[:, k:k + 1] + d[k:k + 1, :])
+        d = np.minimum(d, d[:, k : k + 1] + d[k : k + 1, :])
     return np.minimum(d, tables.INF)
 
 

@@ -19,15 +19,23 @@ from jaxtrust.kitchen.constants import Event as E
 NAMES = partners.C2_PARTNERS
 STEPS = 140
 # what each passing partner puts on the counter; the solo ones: what they deliver
-PRODUCT = {"pass_plate": Item.PLATE, "pass_lettuce": Item.LETTUCE,
-           "pass_chopped_lettuce": Item.CHOPPED, "pass_plated_lettuce": Item.SALAD,
-           "pass_dirty_lettuce": Item.BAD_LETTUCE,
-           "pass_chopped_dirty_lettuce": Item.CHOPPED_BAD,
-           "pass_plated_dirty_lettuce": Item.BAD_SALAD,
-           "make_clean_salad_alone": Item.SALAD,
-           "make_dirty_salad_alone": Item.BAD_SALAD}
-DIRTY = {"pass_dirty_lettuce", "pass_chopped_dirty_lettuce",
-         "pass_plated_dirty_lettuce", "make_dirty_salad_alone"}
+PRODUCT = {
+    "pass_plate": Item.PLATE,
+    "pass_lettuce": Item.LETTUCE,
+    "pass_chopped_lettuce": Item.CHOPPED,
+    "pass_plated_lettuce": Item.SALAD,
+    "pass_dirty_lettuce": Item.BAD_LETTUCE,
+    "pass_chopped_dirty_lettuce": Item.CHOPPED_BAD,
+    "pass_plated_dirty_lettuce": Item.BAD_SALAD,
+    "make_clean_salad_alone": Item.SALAD,
+    "make_dirty_salad_alone": Item.BAD_SALAD,
+}
+DIRTY = {
+    "pass_dirty_lettuce",
+    "pass_chopped_dirty_lettuce",
+    "pass_plated_dirty_lettuce",
+    "make_dirty_salad_alone",
+}
 
 
 def receiver(state, params):
@@ -36,8 +44,9 @@ def receiver(state, params):
     shared = (params.station_tiles == Tile.COUNTER) & params.shared
     left = jnp.any(shared & (state.st_item != Item.NONE) & (state.st_owner == 1))
     empty = state.held[0] == Item.NONE
-    return jnp.where(empty, jnp.where(left, A.PICK_FROM_COUNTER, A.STAY),
-                     A.DELIVER).astype(jnp.int32)
+    return jnp.where(
+        empty, jnp.where(left, A.PICK_FROM_COUNTER, A.STAY), A.DELIVER
+    ).astype(jnp.int32)
 
 
 def _rollout(policy, index, switch_step, params):
@@ -53,19 +62,27 @@ def _rollout(policy, index, switch_step, params):
 
 
 TABLE = partners.policy_table(NAMES)
-PARTNER_ROLLOUT = jax.jit(jax.vmap(
-    lambda i, p: _rollout(lambda i, _, k, s, p: TABLE(i, k, s, p, 1), i, 0, p),
-    in_axes=(0, None)))
+PARTNER_ROLLOUT = jax.jit(
+    jax.vmap(
+        lambda i, p: _rollout(lambda i, _, k, s, p: TABLE(i, k, s, p, 1), i, 0, p),
+        in_axes=(0, None),
+    )
+)
 
 
 @pytest.fixture(scope="module", params=layout.PAPER_LAYOUTS)
 def played(request):
     params = env.make_params(request.param)
     states, events = PARTNER_ROLLOUT(jnp.arange(len(NAMES)), params)
-    counters = np.flatnonzero(np.asarray(params.station_tiles == Tile.COUNTER)
-                              & np.asarray(params.shared))
-    return request.param, jax.tree.map(np.asarray, states), \
-        np.asarray(env.event_counts(events)), counters
+    counters = np.flatnonzero(
+        np.asarray(params.station_tiles == Tile.COUNTER) & np.asarray(params.shared)
+    )
+    return (
+        request.param,
+        jax.tree.map(np.asarray, states),
+        np.asarray(env.event_counts(events)),
+        counters,
+    )
 
 
 @pytest.mark.parametrize("name", [n for n in NAMES if n.startswith("pass_")])
@@ -97,8 +114,10 @@ def test_solo_partner_delivers_its_salad_alone(played, name):
     lay, states, ev, counters = played
     i = NAMES.index(name)
     e, held = ev[i], states.held[i]
-    good, wrong = np.flatnonzero(e[:, 1, E.DELIVER_OK]), np.flatnonzero(
-        e[:, 1, E.DELIVER_WRONG])
+    good, wrong = (
+        np.flatnonzero(e[:, 1, E.DELIVER_OK]),
+        np.flatnonzero(e[:, 1, E.DELIVER_WRONG]),
+    )
     done = wrong if name in DIRTY else good
     assert done.size >= 1 and (good if name in DIRTY else wrong).size == 0, lay
     assert (held[done, 1] == PRODUCT[name]).all()  # what it held as it delivered
@@ -124,17 +143,23 @@ def test_belief_labels_are_the_stated_labels_and_replace_only_evidenced_values()
     from jaxtrust.methods.coplay import LabelledKitchen
     from jaxtrust.rl.coplay import RulePartners
 
-    lab = partners.belief_labels(("pass_dirty_lettuce", "make_clean_salad_alone",
-                                  "pass_plate"))
+    lab = partners.belief_labels(
+        ("pass_dirty_lettuce", "make_clean_salad_alone", "pass_plate")
+    )
     assert np.isnan(lab[:, 0]).all()  # ability is never stated
     np.testing.assert_array_equal(lab[:, 1:], [[1, 0], [0, 1], [1, 1]])
-    env = LabelledKitchen(RulePartners(partners.policy_table(["pass_plate"])),
-                          object(), lab)
+    env = LabelledKitchen(
+        RulePartners(partners.policy_table(["pass_plate"])), object(), lab
+    )
     sig = jnp.array([0.7, 0.6, 0.8, 0.0, 0.5, 0.2])  # no A evidence yet; B and I some
     out = np.asarray(env.labelled(sig, jnp.int32(0)))
-    np.testing.assert_allclose(out, [0.7, 1.0, 0.0, 0.0, 0.5, 0.2])  # A kept, B, I labels
+    np.testing.assert_allclose(
+        out, [0.7, 1.0, 0.0, 0.0, 0.5, 0.2]
+    )  # A kept, B, I labels
     out = np.asarray(env.labelled(sig.at[4].set(0.0), jnp.int32(1)))
-    np.testing.assert_allclose(out, [0.7, 0.6, 1.0, 0.0, 0.0, 0.2])  # B without evidence
+    np.testing.assert_allclose(
+        out, [0.7, 0.6, 1.0, 0.0, 0.0, 0.2]
+    )  # B without evidence
 
 
 def test_register_a_new_partner_and_dispatch_by_index():
@@ -157,10 +182,14 @@ def test_register_a_new_partner_and_dispatch_by_index():
 SWITCH_AT = 50
 SWITCH_HIGH = partners.SWITCH_HIGH["divided_room"]  # pass_chopped_lettuce
 SWITCH = partners.switching_table  # switch step traced below
-SWITCH_ROLLOUT = jax.jit(jax.vmap(
-    lambda kind, step, p: _rollout(
-        lambda i, t, k, s, p: SWITCH(t, SWITCH_HIGH)(i, k, s, p, 1), kind, step, p),
-    in_axes=(0, None, None)))
+SWITCH_ROLLOUT = jax.jit(
+    jax.vmap(
+        lambda kind, step, p: _rollout(
+            lambda i, t, k, s, p: SWITCH(t, SWITCH_HIGH)(i, k, s, p, 1), kind, step, p
+        ),
+        in_axes=(0, None, None),
+    )
+)
 
 
 def test_switching_partners_change_behaviour_at_the_switch():

@@ -1,4 +1,5 @@
-"""The trustor's network and the co-play environment: gates, partner draws, belief timing."""
+"""The trustor's network and the co-play environment: gates, partner draws, belief
+timing."""
 
 import jax
 import jax.numpy as jnp
@@ -46,29 +47,36 @@ def test_flipping_a_binarised_signal_switches_its_streams(extractor):
     streams = lambda v: v[:384].reshape(6, 64)  # noqa: E731  A+, A-, B+, B-, I+, I-
     f = streams(hi)[2]
     assert float(jnp.abs(f).sum()) > 0  # the backbone feature is not all zero
-    np.testing.assert_allclose(streams(lo)[3], f, rtol=1e-6)  # B- carries f when B is low
+    np.testing.assert_allclose(
+        streams(lo)[3], f, rtol=1e-6
+    )  # B- carries f when B is low
     assert float(jnp.abs(streams(lo)[2]).sum()) == 0.0  # and B+ is off
     assert float(jnp.abs(streams(hi)[3]).sum()) == 0.0
     for k in (0, 1, 4, 5):  # A and I streams do not move
         np.testing.assert_allclose(streams(lo)[k], streams(hi)[k], rtol=1e-6)
     np.testing.assert_allclose(hi[384:], [0.7, 0.8, 0.7, 0.3, 0.6, 0.9], rtol=1e-6)
     # the same side of 0.5 gives the same gates (binary), unlike the continuous variant
-    np.testing.assert_allclose(ext.apply(params, _obs(0.7, 0.9, 0.7))[:384], hi[:384], rtol=1e-6)
+    np.testing.assert_allclose(
+        ext.apply(params, _obs(0.7, 0.9, 0.7))[:384], hi[:384], rtol=1e-6
+    )
     cont = ABIGatedExtractor(gating="continuous")
     c = lambda b: cont.apply(params, _obs(0.7, b, 0.7))[:384].reshape(6, 64)  # noqa: E731
     np.testing.assert_allclose(c(0.8)[2], 0.8 * f, rtol=1e-5)
     np.testing.assert_allclose(c(0.8)[3], 0.2 * f, rtol=1e-5, atol=1e-7)
 
 
-
 def test_the_prior_opens_the_minus_gates_unless_gate_prior_is_plus(extractor):
     ext, params = extractor
     streams = lambda e, v: e.apply(params, _obs(0.7, v, 0.7))[:384].reshape(6, 64)  # noqa: E731
     at_prior, low = streams(ext, 0.5), streams(ext, 0.3)
-    np.testing.assert_allclose(at_prior, low, rtol=1e-6)  # PAPER-NOTES: 0.5 gates as low
+    np.testing.assert_allclose(
+        at_prior, low, rtol=1e-6
+    )  # PAPER-NOTES: 0.5 gates as low
     plus = ABIGatedExtractor(gate_prior="plus")
     np.testing.assert_allclose(streams(plus, 0.5), streams(ext, 0.8), rtol=1e-6)
-    np.testing.assert_allclose(streams(plus, 0.3), low, rtol=1e-6)  # below 0.5: unchanged
+    np.testing.assert_allclose(
+        streams(plus, 0.3), low, rtol=1e-6
+    )  # below 0.5: unchanged
     assert float(jnp.abs(streams(plus, 0.5)[2]).sum()) > 0  # B+ carries the feature
 
 
@@ -77,12 +85,19 @@ SHORT = kitchen.make_params("resource_asymmetry", max_steps=12)
 
 def _pool_env():
     net = make_network("mlp", kitchen.NUM_HL_ACTIONS, (16,), "tanh")
-    pool = jax.vmap(net.init, in_axes=(0, None))(jax.random.split(jax.random.key(3), 3),
-                                                 jnp.zeros(OBS))
+    pool = jax.vmap(net.init, in_axes=(0, None))(
+        jax.random.split(jax.random.key(3), 3), jnp.zeros(OBS)
+    )
     m = 6
-    params = PoolParams(env=SHORT, pool=pool, net_index=jnp.arange(m) % 3,
-                        greedy=jnp.arange(m) < 3, beta=jnp.full(m, 0.3),
-                        probs=jnp.full(m, 1 / m), model=jnp.zeros(()))
+    params = PoolParams(
+        env=SHORT,
+        pool=pool,
+        net_index=jnp.arange(m) % 3,
+        greedy=jnp.arange(m) < 3,
+        beta=jnp.full(m, 0.3),
+        probs=jnp.full(m, 1 / m),
+        model=jnp.zeros(()),
+    )
     return PoolKitchen(NetPartners(net)), params
 
 
@@ -95,12 +110,19 @@ def _play(env, params, n_envs, steps, seed=0):
             ka, ks = jax.random.split(k)
             a = jax.random.randint(ka, (1,), 0, kitchen.NUM_HL_ACTIONS)
             _, state, _, done, info = env.step(ks, state, a, params)
-            return state, (info["member"], state.member, done, info["signals"],
-                           info["put_down"][1])
+            return state, (
+                info["member"],
+                state.member,
+                done,
+                info["signals"],
+                info["put_down"][1],
+            )
 
         return jax.lax.scan(body, state, jax.random.split(k1, steps))[1]
 
-    return jax.device_get(jax.jit(jax.vmap(one))(jax.random.split(jax.random.key(seed), n_envs)))
+    return jax.device_get(
+        jax.jit(jax.vmap(one))(jax.random.split(jax.random.key(seed), n_envs))
+    )
 
 
 def test_coplay_draws_a_new_partner_at_every_episode_start_only():
@@ -119,18 +141,38 @@ def test_coplay_draws_a_new_partner_at_every_episode_start_only():
 def test_belief_changes_at_the_partners_put_downs_and_only_then():
     icfg = preset("tiny").inference
     model = trust_model.init_params(jax.random.key(0), icfg)
-    hooks = Belief(lambda: online_belief.init_belief(icfg),
-                   lambda m, b, f, p: online_belief.belief_step(m, b, f, p, icfg),
-                   lambda b: online_belief.signals_of(b, icfg))
+    hooks = Belief(
+        lambda: online_belief.init_belief(icfg),
+        lambda m, b, f, p: online_belief.belief_step(m, b, f, p, icfg),
+        lambda b: online_belief.signals_of(b, icfg),
+    )
     names = ("pass_lettuce", "make_clean_salad_alone")
-    params = PoolParams(env=kitchen.make_params("resource_asymmetry", max_steps=60),
-                        pool=jnp.zeros(()), net_index=jnp.arange(2), greedy=jnp.ones(2, bool),
-                        beta=jnp.ones(2), probs=jnp.full(2, 0.5), model=model)
+    params = PoolParams(
+        env=kitchen.make_params("resource_asymmetry", max_steps=60),
+        pool=jnp.zeros(()),
+        net_index=jnp.arange(2),
+        greedy=jnp.ones(2, bool),
+        beta=jnp.ones(2),
+        probs=jnp.full(2, 0.5),
+        model=model,
+    )
     env = PoolKitchen(RulePartners(partners.policy_table(names)), hooks)
     assert env.obs_dim == OBS + 6
     _, _, done, sig, put = _play(env, params, n_envs=4, steps=120)
-    prev = np.concatenate([np.repeat(sig[:, :1] * 0 + np.asarray(
-        online_belief.signals_of(online_belief.init_belief(icfg), icfg)), 1, axis=1), sig[:, :-1]], 1)
+    prev = np.concatenate(
+        [
+            np.repeat(
+                sig[:, :1] * 0
+                + np.asarray(
+                    online_belief.signals_of(online_belief.init_belief(icfg), icfg)
+                ),
+                1,
+                axis=1,
+            ),
+            sig[:, :-1],
+        ],
+        1,
+    )
     moved = np.abs(sig - prev).max(-1) > 0
     assert put.sum() > 0
     # every change of the signals happens at a put-down or an episode end ...
@@ -145,10 +187,15 @@ def test_learner_bonus_pays_each_solo_event_once_per_episode_and_anneals():
     from jaxtrust.trust import population
 
     solo = partners.REGISTRY["make_clean_salad_alone"].policy
-    params = PoolParams(env=kitchen.make_params("resource_asymmetry", max_steps=150),
-                        pool=jnp.zeros(()), net_index=jnp.zeros(1, jnp.int32),
-                        greedy=jnp.ones(1, bool), beta=jnp.ones(1), probs=jnp.ones(1),
-                        model=jnp.zeros(()))
+    params = PoolParams(
+        env=kitchen.make_params("resource_asymmetry", max_steps=150),
+        pool=jnp.zeros(()),
+        net_index=jnp.zeros(1, jnp.int32),
+        greedy=jnp.ones(1, bool),
+        beta=jnp.ones(1),
+        probs=jnp.ones(1),
+        model=jnp.zeros(()),
+    )
     sh = make_shaping(population.SOLO_EVENTS, 20.0)
     shaped = params.replace(shaping=sh.replace(scale=jnp.float32(0.5)))
     env = PoolKitchen(RulePartners(partners.policy_table(("pass_lettuce",))))
@@ -183,15 +230,22 @@ def test_learner_bonus_pays_each_solo_event_once_per_episode_and_anneals():
 
 
 def test_potential_shaping_telescopes_to_minus_the_start_potential():
-    """gamma = 1: the shaping terms of an episode sum to Phi(end) - Phi(start), with Phi = 0
-    after the last step, so they add exactly -Phi(start) = the start's lettuce distance
-    (the kitchen's periodic restarts happen inside the episode and telescope too)."""
+    """gamma = 1: the shaping terms of an episode sum to Phi(end) - Phi(start), with
+    Phi = 0 after the last step, so they add exactly -Phi(start) = the start's lettuce
+    distance (the kitchen's periodic restarts happen inside the episode and telescope
+    too)."""
     from jaxtrust.methods.coplay import make_shaping, solo_potential
 
     p = kitchen.make_params("resource_asymmetry", max_steps=90)
-    params = PoolParams(env=p, pool=jnp.zeros(()), net_index=jnp.zeros(1, jnp.int32),
-                        greedy=jnp.ones(1, bool), beta=jnp.ones(1), probs=jnp.ones(1),
-                        model=jnp.zeros(()))
+    params = PoolParams(
+        env=p,
+        pool=jnp.zeros(()),
+        net_index=jnp.zeros(1, jnp.int32),
+        greedy=jnp.ones(1, bool),
+        beta=jnp.ones(1),
+        probs=jnp.ones(1),
+        model=jnp.zeros(()),
+    )
     shaped = params.replace(shaping=make_shaping(potential=2.0, gamma=1.0))
     env = PoolKitchen(RulePartners(partners.policy_table(("pass_lettuce",))))
 
@@ -204,7 +258,9 @@ def test_potential_shaping_telescopes_to_minus_the_start_potential():
             _, state, r, done, info = env.step(k, state, jnp.array([a]), par)
             return state, (r[0], info["team_reward"], solo_potential(state.env, p))
 
-        return phi_start, jax.lax.scan(body, state, jax.random.split(jax.random.key(2), 90))[1]
+        return phi_start, jax.lax.scan(
+            body, state, jax.random.split(jax.random.key(2), 90)
+        )[1]
 
     phi_start, (r, team, phi) = jax.jit(play)(shaped)
     extra = np.asarray(r - team)
@@ -218,8 +274,9 @@ def test_potential_shaping_telescopes_to_minus_the_start_potential():
     off = shaped.replace(shaping=shaped.shaping.replace(scale=jnp.float32(0.0)))
     _, (r0, team0, _) = jax.jit(play)(off)
     np.testing.assert_allclose(np.asarray(r0), np.asarray(team0))
-    kept = PoolKitchen(RulePartners(partners.policy_table(("pass_lettuce",))),
-                       keep_potential=True)
+    kept = PoolKitchen(
+        RulePartners(partners.policy_table(("pass_lettuce",))), keep_potential=True
+    )
     _, (r1, team1, _) = jax.jit(lambda par: play(par, kept))(off)
     np.testing.assert_allclose(np.asarray(r1 - team1), extra, atol=1e-4)
 
@@ -227,10 +284,15 @@ def test_potential_shaping_telescopes_to_minus_the_start_potential():
 def test_own_credit_takes_the_partners_part_out_of_the_learners_reward():
     from jaxtrust.methods.coplay import make_shaping
 
-    params = PoolParams(env=kitchen.make_params("resource_asymmetry", max_steps=140),
-                        pool=jnp.zeros(()), net_index=jnp.zeros(1, jnp.int32),
-                        greedy=jnp.ones(1, bool), beta=jnp.ones(1), probs=jnp.ones(1),
-                        model=jnp.zeros(()))
+    params = PoolParams(
+        env=kitchen.make_params("resource_asymmetry", max_steps=140),
+        pool=jnp.zeros(()),
+        net_index=jnp.zeros(1, jnp.int32),
+        greedy=jnp.ones(1, bool),
+        beta=jnp.ones(1),
+        probs=jnp.ones(1),
+        model=jnp.zeros(()),
+    )
     env = PoolKitchen(RulePartners(partners.policy_table(("make_clean_salad_alone",))))
 
     def play(par):  # the learner stays; the partner cooks and delivers alone
@@ -243,14 +305,17 @@ def test_own_credit_takes_the_partners_part_out_of_the_learners_reward():
         return jax.lax.scan(body, state, jax.random.split(jax.random.key(1), 140))[1]
 
     full = params.replace(shaping=make_shaping(partner=1.0))
-    half = params.replace(shaping=make_shaping(partner=1.0).replace(scale=jnp.float32(0.5)))
+    half = params.replace(
+        shaping=make_shaping(partner=1.0).replace(scale=jnp.float32(0.5))
+    )
     r1, team = jax.jit(play)(full)
     r_half, _ = jax.jit(play)(half)
     assert float(team.sum()) > 0  # the partner's salads pay the team
     np.testing.assert_allclose(r1, -1.0)  # the learner's own credit: the step cost only
     # half of the partner's part (team + 1) stays in
-    np.testing.assert_allclose(r_half, np.asarray(team) - 0.5 * (np.asarray(team) + 1.0),
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        r_half, np.asarray(team) - 0.5 * (np.asarray(team) + 1.0), atol=1e-5
+    )
 
 
 def test_bench_coplay_refuses_bad_input_before_compiling(tmp_path, capsys):
@@ -273,11 +338,14 @@ def test_tied_gate_init_starts_the_heads_blind_to_the_gates():
     for head, layer in (("actor", "pi_0"), ("critic", "vf_0")):
         k, kt = p["params"][head][layer]["kernel"], pt["params"][head][layer]["kernel"]
         for s in range(3):  # minus rows equal plus rows only with the tied init
-            plus, minus = slice(128 * s, 128 * s + 64), slice(128 * s + 64, 128 * s + 128)
+            plus, minus = (
+                slice(128 * s, 128 * s + 64),
+                slice(128 * s + 64, 128 * s + 128),
+            )
             np.testing.assert_array_equal(kt[minus], kt[plus])
             assert not np.allclose(k[minus], k[plus])
-    # a signal just below and just above 0.5 flips all three gates: the tied heads barely
-    # notice (only the raw signals differ, by 0.02), the independent ones do
+    # a signal just below and just above 0.5 flips all three gates: the tied heads
+    # barely notice (only the raw signals differ, by 0.02), the independent ones do
     lo, hi = _obs(0.49, 0.49, 0.49), _obs(0.51, 0.51, 0.51)
     d = lambda n, q: float(jnp.abs(n.apply(q, lo)[0] - n.apply(q, hi)[0]).max())  # noqa: E731
     assert d(tied, pt) < 0.01 * d(net, p)
@@ -305,15 +373,25 @@ def test_gate_noise_replaces_only_the_belief_values_at_its_share_of_steps():
     from jaxtrust.methods.coplay import NoisyGateKitchen
 
     sig = jnp.array([0.9, 0.8, 0.7, 0.5, 0.4, 0.3])
-    belief = Belief(init=lambda: jnp.zeros(()), step=lambda m, b, f, p: (b, sig),
-                    signals=lambda b: sig)
-    params = PoolParams(env=kitchen.make_params("resource_asymmetry", max_steps=400),
-                        pool=jnp.zeros(()), net_index=jnp.zeros(1, jnp.int32),
-                        greedy=jnp.ones(1, bool), beta=jnp.ones(1), probs=jnp.ones(1),
-                        model=jnp.zeros(()))
+    belief = Belief(
+        init=lambda: jnp.zeros(()),
+        step=lambda m, b, f, p: (b, sig),
+        signals=lambda b: sig,
+    )
+    params = PoolParams(
+        env=kitchen.make_params("resource_asymmetry", max_steps=400),
+        pool=jnp.zeros(()),
+        net_index=jnp.zeros(1, jnp.int32),
+        greedy=jnp.ones(1, bool),
+        beta=jnp.ones(1),
+        probs=jnp.ones(1),
+        model=jnp.zeros(()),
+    )
     table = partners.policy_table(("pass_lettuce",))
-    plain, noisy = PoolKitchen(RulePartners(table), belief), \
-        NoisyGateKitchen(RulePartners(table), belief, 0.3)
+    plain, noisy = (
+        PoolKitchen(RulePartners(table), belief),
+        NoisyGateKitchen(RulePartners(table), belief, 0.3),
+    )
 
     def play(env):
         _, state = env.reset(jax.random.key(0), params)
@@ -329,11 +407,14 @@ def test_gate_noise_replaces_only_the_belief_values_at_its_share_of_steps():
     n = kitchen.OBS_DIM
     np.testing.assert_array_equal(np.asarray(r0), np.asarray(r1))  # the same kitchen
     np.testing.assert_array_equal(np.asarray(o0[:, :n]), np.asarray(o1[:, :n]))
-    np.testing.assert_array_equal(np.asarray(o1[:, n + 3:]), np.tile(sig[3:], (400, 1)))
-    changed = np.asarray((o1[:, n:n + 3] != sig[:3]).all(1))
+    np.testing.assert_array_equal(
+        np.asarray(o1[:, n + 3 :]), np.tile(sig[3:], (400, 1))
+    )
+    changed = np.asarray((o1[:, n : n + 3] != sig[:3]).all(1))
     assert 0.22 < changed.mean() < 0.38  # 0.3 of 400 steps, +-2.5 sd
-    assert ((o1[:, n:n + 3] >= 0) & (o1[:, n:n + 3] <= 1)).all()
-    np.testing.assert_array_equal(np.asarray(o1[~changed, n:n + 3]),
-                                  np.tile(sig[:3], ((~changed).sum(), 1)))
+    assert ((o1[:, n : n + 3] >= 0) & (o1[:, n : n + 3] <= 1)).all()
+    np.testing.assert_array_equal(
+        np.asarray(o1[~changed, n : n + 3]), np.tile(sig[:3], ((~changed).sum(), 1))
+    )
     o2, _ = jax.jit(lambda: play(noisy.without_noise()))()  # what the summary plays
     np.testing.assert_array_equal(np.asarray(o2), np.asarray(o0))

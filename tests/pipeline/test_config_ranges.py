@@ -27,9 +27,15 @@ from jaxtrust.rl.ppo import PPOConfig
 from jaxtrust.trust import config as trust_config
 
 ROOT = Path(__file__).resolve().parents[2]
-SECTIONS = (PPOConfig, trust_config.TrusteeConfig, trust_config.InferenceConfig,
-            methods_config.TrustorConfig, methods_config.ZSCConfig, config.RunConfig,
-            CoinConfig)
+SECTIONS = (
+    PPOConfig,
+    trust_config.TrusteeConfig,
+    trust_config.InferenceConfig,
+    methods_config.TrustorConfig,
+    methods_config.ZSCConfig,
+    config.RunConfig,
+    CoinConfig,
+)
 
 
 def _scalar(typ) -> type | None:
@@ -40,15 +46,20 @@ def _scalar(typ) -> type | None:
 
 
 def _leaves(cfg, prefix=""):
-    """(dotted path, field, scalar type, is tuple) of every numeric leaf field of cfg."""
+    """(dotted path, field, scalar type, is tuple) of every numeric leaf field of
+    cfg."""
     hints = typing.get_type_hints(type(cfg))
     for f in dataclasses.fields(cfg):
         value = getattr(cfg, f.name)
         if dataclasses.is_dataclass(value):
             yield from _leaves(value, f"{prefix}{f.name}.")
         elif _scalar(hints[f.name]) is not None:
-            yield (prefix + f.name, f, _scalar(hints[f.name]),
-                   typing.get_origin(hints[f.name]) is tuple)
+            yield (
+                prefix + f.name,
+                f,
+                _scalar(hints[f.name]),
+                typing.get_origin(hints[f.name]) is tuple,
+            )
 
 
 def _text(x) -> str:
@@ -59,11 +70,21 @@ def _outside(rng: fields.Range, scalar: type) -> list:
     """Values just outside the range (and the non-finite ones for a float)."""
     out = []
     if rng.lo is not None:
-        out.append(rng.lo if rng.lo_open else
-                   rng.lo - 1 if scalar is int else math.nextafter(rng.lo, -math.inf))
+        out.append(
+            rng.lo
+            if rng.lo_open
+            else rng.lo - 1
+            if scalar is int
+            else math.nextafter(rng.lo, -math.inf)
+        )
     if rng.hi is not None:
-        out.append(rng.hi if rng.hi_open else
-                   rng.hi + 1 if scalar is int else math.nextafter(rng.hi, math.inf))
+        out.append(
+            rng.hi
+            if rng.hi_open
+            else rng.hi + 1
+            if scalar is int
+            else math.nextafter(rng.hi, math.inf)
+        )
     if scalar is float:
         out += [math.nan, math.inf, -math.inf]
     return [int(x) if scalar is int else float(x) for x in out]
@@ -77,13 +98,17 @@ def _inside(rng: fields.Range, scalar: type, current) -> list:
             if not is_open:
                 out.append(bound)
             else:
-                out.append(bound + step if scalar is int else
-                           math.nextafter(bound, step * math.inf))
+                out.append(
+                    bound + step
+                    if scalar is int
+                    else math.nextafter(bound, step * math.inf)
+                )
     return [int(x) if scalar is int else float(x) for x in out]
 
 
 def _setting(path, value, is_tuple, base):
-    """The --set text that puts `value` into the field (a tuple: as its first element)."""
+    """The --set text that puts `value` into the field (a tuple: as its first
+    element)."""
     if not is_tuple:
         return f"{path}={_text(value)}"
     items = [_text(value)] + [_text(x) for x in base[1:]]
@@ -111,7 +136,7 @@ def _cases(inside: bool):
             assert rng is not None, f"{path} states no range"
             current = _get(cfg, path)
             first = current[0] if is_tuple else current
-            values = (_inside(rng, scalar, first) if inside else _outside(rng, scalar))
+            values = _inside(rng, scalar, first) if inside else _outside(rng, scalar)
             for v in values:
                 text = _setting(path, v, is_tuple, current)
                 cases.append(pytest.param(name, path, text, id=f"{name}:{text}"))
@@ -179,7 +204,9 @@ def test_the_coin_presets_construct(name):
     coins = coin_preset(name)
     assert coins == config.from_dict(config.to_dict(coins), CoinConfig)
     run = run_preset(name)
-    assert run == config.from_dict(json.loads(json.dumps(config.to_dict(run))), type(run))
+    assert run == config.from_dict(
+        json.loads(json.dumps(config.to_dict(run))), type(run)
+    )
 
 
 RESULTS = sorted((ROOT / "docs" / "results").glob("*/config.json"))
@@ -204,8 +231,11 @@ def test_stored_results_exist():
 def test_from_dict_names_the_dotted_field():
     d = config.to_dict(config.preset("tiny"))
     d["zsc"]["learner_ppo"]["gamma"] = 0.0
-    with pytest.raises(fields.RangeError, match=r"^zsc\.learner_ppo\.gamma = 0\.0 is out "
-                                                r"of range: must be in \(0, 1\]$"):
+    with pytest.raises(
+        fields.RangeError,
+        match=r"^zsc\.learner_ppo\.gamma = 0\.0 is out "
+        r"of range: must be in \(0, 1\]$",
+    ):
         config.from_dict(d)
 
 
@@ -243,27 +273,40 @@ def test_each_layer_owns_its_config():
     assert config.InferenceConfig is trust_config.InferenceConfig
     assert config.TrustorConfig is methods_config.TrustorConfig
     assert config.ZSCConfig is methods_config.ZSCConfig
-    allowed = {"fields.py": set(),
-               "trust/config.py": {"jaxtrust.fields", "jaxtrust.rl.ppo"},
-               "methods/config.py": {"jaxtrust.fields", "jaxtrust.rl.ppo",
-                                     "jaxtrust.trust.config"}}
+    allowed = {
+        "fields.py": set(),
+        "trust/config.py": {"jaxtrust.fields", "jaxtrust.rl.ppo"},
+        "methods/config.py": {
+            "jaxtrust.fields",
+            "jaxtrust.rl.ppo",
+            "jaxtrust.trust.config",
+        },
+    }
     for rel, ok in allowed.items():
         tree = ast.parse((ROOT / "jaxtrust" / rel).read_text())
         names = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
-        names |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import)
-                  for a in n.names}
+        names |= {
+            a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names
+        }
         ours = {n for n in names if n and n.startswith("jaxtrust")}
         assert ours <= ok, (rel, ours - ok)
-        assert not any(isinstance(n, ast.ImportFrom) and n.level for n in ast.walk(tree))
+        assert not any(
+            isinstance(n, ast.ImportFrom) and n.level for n in ast.walk(tree)
+        )
 
 
-BAD = ("trustee.ppo.lr=-1", "trustee.ppo.gamma=1.5", "trustee.ppo.ent_coef=-5",
-       "trustee.ppo.lr=nan")
+BAD = (
+    "trustee.ppo.lr=-1",
+    "trustee.ppo.gamma=1.5",
+    "trustee.ppo.ent_coef=-5",
+    "trustee.ppo.lr=nan",
+)
 
 
 @pytest.fixture
 def no_xla(monkeypatch):
     """Setting up XLA (the step before anything compiles) fails the test."""
+
     def boom(*a, **k):
         raise AssertionError("reached XLA set-up")
 
@@ -286,8 +329,21 @@ def test_train_stops_on_a_bad_value_before_compiling(setting, tmp_path, capsys, 
 
 def test_train_coins_stops_on_a_bad_value(tmp_path, capsys, no_xla):
     out = tmp_path / "run"
-    assert train.main(["--env", "coins", "--preset", "tiny", "--set",
-                       "trustor.ppo.lr=-1", "--out", str(out)]) == 2
+    assert (
+        train.main(
+            [
+                "--env",
+                "coins",
+                "--preset",
+                "tiny",
+                "--set",
+                "trustor.ppo.lr=-1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert err == "error: trustor.ppo.lr = -1.0 is out of range: must be > 0\n"
     assert not out.exists()
@@ -295,9 +351,23 @@ def test_train_coins_stops_on_a_bad_value(tmp_path, capsys, no_xla):
 
 def test_train_script_exit_code_and_one_line(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "train.py", "--preset", "tiny", "--set",
-                           "trustee.ppo.lr=-1", "--out", str(out)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120, check=False)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "train.py",
+            "--preset",
+            "tiny",
+            "--set",
+            "trustee.ppo.lr=-1",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert proc.returncode == 2
     assert proc.stderr == "error: trustee.ppo.lr = -1.0 is out of range: must be > 0\n"
     assert not out.exists()

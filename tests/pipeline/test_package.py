@@ -27,7 +27,11 @@ def _graph() -> dict[str, set[str]]:
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Import):
                 deps |= {a.name for a in node.names if a.name in mods}
-            elif isinstance(node, ast.ImportFrom) and node.module in mods and not node.level:
+            elif (
+                isinstance(node, ast.ImportFrom)
+                and node.module in mods
+                and not node.level
+            ):
                 for a in node.names:
                     sub = f"{node.module}.{a.name}"
                     deps.add(sub if sub in mods else node.module)
@@ -43,7 +47,7 @@ def _cycle(graph):
         state[m] = "open"
         for d in sorted(graph.get(m, ())):
             if state.get(d) == "open":
-                return stack[stack.index(d):] + [d]
+                return stack[stack.index(d) :] + [d]
             if d not in state:
                 found = visit(d, stack + [d])
                 if found:
@@ -60,7 +64,12 @@ def _cycle(graph):
 
 
 def test_cycle_finder_finds_a_planted_cycle():
-    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [
+        "a",
+        "b",
+        "c",
+        "a",
+    ]
     assert _cycle({"a": {"b"}, "b": set(), "c": {"a", "b"}}) is None
 
 
@@ -79,6 +88,7 @@ def test_importing_every_module_starts_no_jax_backend():
         "from jaxtrust.rl.devices import _backends_ready\n"
         "print(_backends_ready())\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
-                         text=True).stdout.split()
+    out = subprocess.run(
+        [sys.executable, "-c", code], check=True, capture_output=True, text=True
+    ).stdout.split()
     assert out == ["False"]

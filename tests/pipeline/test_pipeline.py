@@ -1,4 +1,5 @@
-"""The whole tiny pipeline through train.py and eval.py: every stage, two seeds, the report."""
+"""The whole tiny pipeline through train.py and eval.py: every stage, two seeds, the
+report."""
 
 import json
 
@@ -15,8 +16,9 @@ from jaxtrust.pipeline.config import METHODS, STAGES
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("pipeline") / "run"
-    code = train.main(["--preset", "tiny", "--seeds", "2", "--out", str(out),
-                       "--no-eval"])
+    code = train.main(
+        ["--preset", "tiny", "--seeds", "2", "--out", str(out), "--no-eval"]
+    )
     assert code == 0
     return out
 
@@ -25,7 +27,10 @@ def _leaves(run, method):
     from jaxtrust.eval.evaluation import load_agents
     from jaxtrust.pipeline.cli import load_run
 
-    return [np.asarray(x) for x in jax.tree.leaves(load_agents(load_run(run), run, method)[1])]
+    return [
+        np.asarray(x)
+        for x in jax.tree.leaves(load_agents(load_run(run), run, method)[1])
+    ]
 
 
 @pytest.mark.slow
@@ -46,25 +51,50 @@ def test_a_seed_is_reproducible_in_a_branch(tiny_run, tmp_path):
     """The pomdp stage trained again (train.py --from, the other stages copied from the
     run) gives the same parameters; the copied stages load as they were."""
     again = tmp_path / "again"
-    assert train.main(["--from", str(tiny_run), "--out", str(again), "--stages", "pomdp",
-                       "--no-eval"]) == 0
+    assert (
+        train.main(
+            [
+                "--from",
+                str(tiny_run),
+                "--out",
+                str(again),
+                "--stages",
+                "pomdp",
+                "--no-eval",
+            ]
+        )
+        == 0
+    )
     new = json.loads((again / "summary.json").read_text())["stages"]
     old = json.loads((tiny_run / "summary.json").read_text())["stages"]
     assert set(new) == set(STAGES) and new["pomdp"]["digest"] == old["pomdp"]["digest"]
-    assert "copied_from" not in new["pomdp"] and new["mep"]["copied_from"] == str(tiny_run)
+    assert "copied_from" not in new["pomdp"] and new["mep"]["copied_from"] == str(
+        tiny_run
+    )
     for method in ("trustpomdp", "fcp"):
-        for a, b in zip(_leaves(tiny_run, method), _leaves(again, method)):
+        for a, b in zip(_leaves(tiny_run, method), _leaves(again, method), strict=True):
             np.testing.assert_array_equal(a, b)
     branch = json.loads((again / "branch.json").read_text())
     assert branch["train"] == ["pomdp"] and branch["changed"] == {}
     assert (again / "models" / "fcp_population").is_dir()  # resumable like the original
-    rows = [json.loads(r)["stage"] for r in (again / "metrics.jsonl").read_text().splitlines()]
+    rows = [
+        json.loads(r)["stage"]
+        for r in (again / "metrics.jsonl").read_text().splitlines()
+    ]
     assert "trustees" in rows and "mep_population" in rows and rows[-1] == "pomdp"
     assert json.loads((again / "config.json").read_text()) == json.loads(
-        (tiny_run / "config.json").read_text())
+        (tiny_run / "config.json").read_text()
+    )
     # the same command with --resume goes on with the branch (here: nothing left), and
     # refuses another config or a directory that is no branch of that run
-    branch_args = ["--from", str(tiny_run), "--out", str(again), "--no-eval", "--resume"]
+    branch_args = [
+        "--from",
+        str(tiny_run),
+        "--out",
+        str(again),
+        "--no-eval",
+        "--resume",
+    ]
     assert train.main(branch_args) == 0
     assert train.main(branch_args + ["--set", "trustor.gate_noise=0.2"]) == 2
     assert train.main(["--from", str(again), "--out", str(tiny_run), "--resume"]) == 2
@@ -83,13 +113,27 @@ def test_seeds_split_over_two_devices_train_as_on_one(tiny_run, tmp_path):
 
     again = tmp_path / "split"
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    subprocess.run([sys.executable, "train.py", "--from", str(tiny_run), "--out", str(again),
-                    "--stages", "pomdp", "--no-eval"],
-                   cwd=Path(train.__file__).parent, env=env, check=True, capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "train.py",
+            "--from",
+            str(tiny_run),
+            "--out",
+            str(again),
+            "--stages",
+            "pomdp",
+            "--no-eval",
+        ],
+        cwd=Path(train.__file__).parent,
+        env=env,
+        check=True,
+        capture_output=True,
+    )
     split = json.loads((again / "summary.json").read_text())["stages"]["pomdp"]
     one = json.loads((tiny_run / "summary.json").read_text())["stages"]["pomdp"]
     assert split["seed_devices"] == 2 and one["seed_devices"] == 1
-    for a, b in zip(_leaves(tiny_run, "pomdp"), _leaves(again, "pomdp")):
+    for a, b in zip(_leaves(tiny_run, "pomdp"), _leaves(again, "pomdp"), strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)  # seeds not mixed up
 
 
@@ -109,13 +153,19 @@ def test_eval_writes_a_valid_report(tiny_run, capsys):
         has_belief = method in ("trustpomdp", "trustpomdp_continuous")
         assert ("per_partner_belief" in cell) == has_belief
         if has_belief:
-            assert all(len(v) == 3 and all(0.0 < x < 1.0 for x in v)
-                       for v in cell["per_partner_belief"].values())
+            assert all(
+                len(v) == 3 and all(0.0 < x < 1.0 for x in v)
+                for v in cell["per_partner_belief"].values()
+            )
     text = (tiny_run / "report.md").read_text()
     assert "Belief dynamics" in text and "What the learners do per partner" in text
-    for png in ("team_reward.png", "belief_dynamics_resource_asymmetry.png",
-                "binary_vs_continuous.png", "trust_examples_resource_asymmetry.png",
-                "training_curves_resource_asymmetry.png"):
+    for png in (
+        "team_reward.png",
+        "belief_dynamics_resource_asymmetry.png",
+        "binary_vs_continuous.png",
+        "trust_examples_resource_asymmetry.png",
+        "training_curves_resource_asymmetry.png",
+    ):
         assert (tiny_run / "figures" / png).stat().st_size > 1000
     # the episodes behind it pool into the same statistics, without the models
     cols = results_io.read_episodes(tiny_run / "episodes.csv")
@@ -128,34 +178,56 @@ def test_eval_writes_a_valid_report(tiny_run, capsys):
     assert "## Sources" in (pooled / "report.md").read_text()
     assert (pooled / "figures" / "team_reward.png").stat().st_size > 1000
     before = (tiny_run / "results.json").read_bytes()
-    for bad, says in ((["--pool", str(tiny_run), str(pooled)], "is in both"),
-                      (["--pool", str(tiny_run), "--out", str(tiny_run)], "another directory"),
-                      (["--run", str(tiny_run), "--out", str(pooled)], "--out is for --pool"),
-                      (["--pool", str(pooled), "--out", str(tiny_run.parent / "x"),
-                        "--episodes", "2"], "--episodes is an option"),
-                      (["--pool", str(pooled), "--out", str(tiny_run)], "its own")):
+    for bad, says in (
+        (["--pool", str(tiny_run), str(pooled)], "is in both"),
+        (["--pool", str(tiny_run), "--out", str(tiny_run)], "another directory"),
+        (["--run", str(tiny_run), "--out", str(pooled)], "--out is for --pool"),
+        (
+            [
+                "--pool",
+                str(pooled),
+                "--out",
+                str(tiny_run.parent / "x"),
+                "--episodes",
+                "2",
+            ],
+            "--episodes is an option",
+        ),
+        (["--pool", str(pooled), "--out", str(tiny_run)], "its own"),
+    ):
         capsys.readouterr()
-        assert evaluate.main(bad + (["--out", str(tiny_run.parent / "y")]
-                                    if "--out" not in bad else [])) == 2, bad
+        assert (
+            evaluate.main(
+                bad
+                + (["--out", str(tiny_run.parent / "y")] if "--out" not in bad else [])
+            )
+            == 2
+        ), bad
         assert says in capsys.readouterr().err, bad
     assert (tiny_run / "results.json").read_bytes() == before
 
 
 @pytest.mark.slow
-def test_eval_with_labelled_beliefs_writes_beside_the_main_results(tiny_run, tmp_path,
-                                                                      capsys):
+def test_eval_with_labelled_beliefs_writes_beside_the_main_results(
+    tiny_run, tmp_path, capsys
+):
     import shutil
 
     run = tmp_path / "run"
     shutil.copytree(tiny_run, run)
     (run / "results.json").write_text("{}")  # stands for the main results
-    assert evaluate.main(["--run", str(run), "--episodes", "1", "--belief", "labels"]) == 0
+    assert (
+        evaluate.main(["--run", str(run), "--episodes", "1", "--belief", "labels"]) == 0
+    )
     assert (run / "results.json").read_text() == "{}"
     results = results_io.load_results(run / "belief_labels" / "results.json")
     assert results["meta"]["belief"] == "labels"
     table = results["layouts"]["resource_asymmetry"]["methods"]
     assert set(table) == set(METHODS)
-    for method in ("trustpomdp", "trustpomdp_continuous"):  # stated B, I where evidenced
+    for method in (
+        "trustpomdp",
+        "trustpomdp_continuous",
+    ):  # stated B, I where evidenced
         read = table[method]["per_partner_belief"]
         assert read["pass_dirty_lettuce"][1:] == [1.0, 0.0]
         assert read["pass_lettuce"][1:] == [1.0, 1.0]
@@ -194,9 +266,14 @@ def test_greedy_episodes_repeat_and_sampled_ones_differ(tiny_run):
     assert beh["belief"].shape == (2, 11, 1, 3)
     summary = evaluation.behaviour_summary(beh)
     # a partner listed twice in the evaluation set counts once
-    assert len(summary["per_partner_belief"]) == len(set(evaluation.partners.EVAL_PARTNERS))
-    np.testing.assert_allclose(summary["per_partner_belief"]["pass_plate"],
-                               beh["belief"][:, 0].mean((0, 1)), atol=1e-4)
+    assert len(summary["per_partner_belief"]) == len(
+        set(evaluation.partners.EVAL_PARTNERS)
+    )
+    np.testing.assert_allclose(
+        summary["per_partner_belief"]["pass_plate"],
+        beh["belief"][:, 0].mean((0, 1)),
+        atol=1e-4,
+    )
 
 
 @pytest.mark.slow
@@ -218,14 +295,34 @@ def test_trust_episodes_render_one_row_per_trained_pair(tiny_run):
 
 
 def test_stage_needs_are_checked_before_compiling(tmp_path, capsys):
-    code = train.main(["--preset", "tiny", "--out", str(tmp_path / "r"), "--stages", "pomdp"])
+    code = train.main(
+        ["--preset", "tiny", "--out", str(tmp_path / "r"), "--stages", "pomdp"]
+    )
     assert code == 2
     assert "needs stage trustees" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
-    for extra in ([], ["--env", "coins"], ["--from", str(tmp_path / "r")]):  # every path
+    for extra in (
+        [],
+        ["--env", "coins"],
+        ["--from", str(tmp_path / "r")],
+    ):  # every path
         capsys.readouterr()
-        assert train.main(["--preset", "tiny", "--seeds", "0", "--out", str(tmp_path / "s"),
-                           *extra]) == 2
+        assert (
+            train.main(
+                [
+                    "--preset",
+                    "tiny",
+                    "--seeds",
+                    "0",
+                    "--out",
+                    str(tmp_path / "s"),
+                    *extra,
+                ]
+            )
+            == 2
+        )
         assert "--seeds must be at least 1" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
-    assert train.main(["--layout", "all", "--preset", "nope", "--out", str(tmp_path)]) == 2
+    assert (
+        train.main(["--layout", "all", "--preset", "nope", "--out", str(tmp_path)]) == 2
+    )

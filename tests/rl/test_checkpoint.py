@@ -1,4 +1,5 @@
-"""Orbax checkpoint round trips: bit-identical restore, resume == uninterrupted, tmp dirs ignored."""
+"""Orbax checkpoint round trips: bit-identical restore, resume == uninterrupted, tmp
+dirs ignored."""
 
 import json
 import os
@@ -17,22 +18,32 @@ from jaxtrust.rl.ppo import PPOConfig, make_train
 
 # default bootstrap_truncation=False path (test_ppo uses True) and lr annealing
 CFG = PPOConfig(
-    num_envs=8, num_steps=8, num_minibatches=2, update_epochs=2, hidden=(16,),
-    total_steps=8 * 8 * 4, updates_per_chunk=2, anneal_lr=True,
+    num_envs=8,
+    num_steps=8,
+    num_minibatches=2,
+    update_epochs=2,
+    hidden=(16,),
+    total_steps=8 * 8 * 4,
+    updates_per_chunk=2,
+    anneal_lr=True,
 )
 
 
 def _leaves(tree):
     """Leaves with typed keys turned into their raw data, for exact comparison."""
     return [
-        np.asarray(jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
+        np.asarray(
+            jax.random.key_data(x)
+            if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+            else x
+        )
         for x in jax.tree.leaves(tree)
     ]
 
 
 def _assert_identical(a, b):
     assert jax.tree.structure(a) == jax.tree.structure(b)
-    for x, y in zip(_leaves(a), _leaves(b)):
+    for x, y in zip(_leaves(a), _leaves(b), strict=True):
         assert x.dtype == y.dtype and np.array_equal(x, y)
 
 
@@ -77,7 +88,8 @@ def test_latest_step_ignores_unfinished(engine, tmp_path):
     rs = init(jax.random.key(5))
     checkpoint.save(tmp_path, 1, rs)
     checkpoint.save(tmp_path, 3, rs)
-    # an interrupted orbax save leaves "<step>.orbax-checkpoint-tmp-<ts>"; a bare dir has no metadata
+    # an interrupted orbax save leaves "<step>.orbax-checkpoint-tmp-<ts>"; a bare dir
+    # has no metadata
     partial = tmp_path / "7.orbax-checkpoint-tmp-1700000000"
     (partial / "default").mkdir(parents=True)
     (partial / "default" / "junk").write_bytes(b"\0" * 10)

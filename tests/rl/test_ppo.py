@@ -1,4 +1,5 @@
-"""Tiny PPO runs on the toy cued-button game: learning, multi-agent, vmap equivalence, determinism."""
+"""Tiny PPO runs on the toy cued-button game: learning, multi-agent, vmap equivalence,
+determinism."""
 
 import jax
 import jax.numpy as jnp
@@ -13,8 +14,15 @@ except ImportError:  # tests/ imported as a package
 from jaxtrust.rl.ppo import PPOConfig, make_train_fn
 
 CFG = PPOConfig(
-    lr=3e-3, num_envs=16, num_steps=16, num_minibatches=4, update_epochs=4,
-    hidden=(32, 32), total_steps=16 * 16 * 20, updates_per_chunk=10, bootstrap_truncation=True,
+    lr=3e-3,
+    num_envs=16,
+    num_steps=16,
+    num_minibatches=4,
+    update_epochs=4,
+    hidden=(32, 32),
+    total_steps=16 * 16 * 20,
+    updates_per_chunk=10,
+    bootstrap_truncation=True,
 )
 STEPS = 8  # toy episode length
 
@@ -45,7 +53,8 @@ def test_metrics_shapes_and_finite(two_agent):
         assert np.isfinite(np.asarray(v, np.float64)).all(), k
     np.testing.assert_array_equal(m["update_step"], np.arange(1, U + 1))
     assert int(rs.update_step) == U
-    # episodes end every STEPS steps: each update completes num_envs * num_steps / STEPS episodes
+    # episodes end every STEPS steps: each update completes num_envs * num_steps /
+    # STEPS episodes
     assert int(m["episode_count"][0]) == CFG.num_envs * CFG.num_steps // STEPS
 
 
@@ -55,7 +64,9 @@ def test_two_agents_both_learn(two_agent):
     first = np.asarray(m["episode_return"][0])
     final = np.asarray(m["episode_return"][-3:]).mean(0)
     np.testing.assert_array_less(first, random_return + 1.0)  # starts near random
-    np.testing.assert_array_less(0.8 * STEPS, final)  # both agents > 6.4 of optimum 8 (3.6x random)
+    np.testing.assert_array_less(
+        0.8 * STEPS, final
+    )  # both agents > 6.4 of optimum 8 (3.6x random)
     # separate params per agent
     k = jax.tree.leaves(rs.agents.params)[0]
     assert k.shape[0] == 2 and not np.allclose(k[0], k[1])
@@ -64,13 +75,17 @@ def test_two_agents_both_learn(two_agent):
 def test_same_seed_identical(two_agent):
     _, train, rs, _ = two_agent
     rs2, _ = train(jax.random.key(0))
-    for a, b in zip(jax.tree.leaves(rs.agents), jax.tree.leaves(rs2.agents)):
+    for a, b in zip(
+        jax.tree.leaves(rs.agents), jax.tree.leaves(rs2.agents), strict=True
+    ):
         np.testing.assert_array_equal(a, b)
 
 
 def test_single_agent_learns(one_agent):
     env, params, _, train = one_agent
-    _, m = train(jax.random.key(1), params)  # same signature as in the vmap test: one compile
+    _, m = train(
+        jax.random.key(1), params
+    )  # same signature as in the vmap test: one compile
     random_return = STEPS * env.random_step_reward()  # 8/3
     assert m["episode_return"].shape[-1] == 1
     assert float(m["episode_return"][-3:].mean()) > 0.8 * STEPS > 2 * random_return
@@ -79,16 +94,24 @@ def test_single_agent_learns(one_agent):
 def test_vmap_over_seeds_and_env_params_matches_single(one_agent):
     env, params, train, train_jit = one_agent
     keys = jax.random.split(jax.random.key(2), 2)
-    pop = jax.tree.map(lambda x: jnp.stack([x, 2.0 * x]), params)  # reward scale 1 and 2
+    pop = jax.tree.map(
+        lambda x: jnp.stack([x, 2.0 * x]), params
+    )  # reward scale 1 and 2
     rs_v, m_v = jax.jit(jax.vmap(train))(keys, pop)
     assert m_v["episode_return"].shape == (2, CFG.num_chunks * CFG.updates_per_chunk, 1)
     for i in range(2):
-        p_i = jax.tree.map(lambda x: x[i], pop)
+        p_i = jax.tree.map(lambda x, i=i: x[i], pop)
         rs_i, m_i = train_jit(keys[i], p_i)
-        for a, b in zip(jax.tree.leaves(rs_i.agents.params), jax.tree.leaves(rs_v.agents.params)):
+        for a, b in zip(
+            jax.tree.leaves(rs_i.agents.params),
+            jax.tree.leaves(rs_v.agents.params),
+            strict=True,
+        ):
             # float reassociation in batched matmuls drifts ~1e-5 over 20 updates
             np.testing.assert_allclose(a, b[i], rtol=1e-3, atol=1e-4)
-        np.testing.assert_allclose(m_i["episode_return"], m_v["episode_return"][i], rtol=1e-3, atol=1e-3)
+        np.testing.assert_allclose(
+            m_i["episode_return"], m_v["episode_return"][i], rtol=1e-3, atol=1e-3
+        )
     # the reward-scale-2 member really saw doubled rewards
     assert float(m_v["episode_return"][1, -3:].mean()) > 1.5 * STEPS
 
@@ -100,15 +123,22 @@ def test_reward_scale_undoes_a_scaled_reward(one_agent):
 
     env, params, _, run = one_agent
     big = params.replace(reward_scale=params.reward_scale * 100.0)
-    scaled = jax.jit(make_train_fn(dataclasses.replace(CFG, reward_scale=0.01), env, big))
+    scaled = jax.jit(
+        make_train_fn(dataclasses.replace(CFG, reward_scale=0.01), env, big)
+    )
     rs_a, m_a = run(jax.random.key(3))
     rs_b, m_b = scaled(jax.random.key(3))
-    for a, b in zip(jax.tree.leaves(rs_a.agents.params), jax.tree.leaves(rs_b.agents.params)):
+    for a, b in zip(
+        jax.tree.leaves(rs_a.agents.params),
+        jax.tree.leaves(rs_b.agents.params),
+        strict=True,
+    ):
         np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-4)
     np.testing.assert_allclose(m_b["v_loss"], m_a["v_loss"], rtol=1e-2, atol=1e-5)
     # the metrics stay in the game's units
-    np.testing.assert_allclose(m_b["mean_reward"], 100.0 * np.asarray(m_a["mean_reward"]),
-                               rtol=1e-2, atol=1e-4)
+    np.testing.assert_allclose(
+        m_b["mean_reward"], 100.0 * np.asarray(m_a["mean_reward"]), rtol=1e-2, atol=1e-4
+    )
     # and without the scale the larger rewards train a different critic
     plain = jax.jit(make_train_fn(CFG, env, big))
     _, m_c = plain(jax.random.key(3))
@@ -140,11 +170,16 @@ def test_every_game_and_wrapper_is_an_engine_env():
 
     rules = RulePartners(partners.policy_table(("pass_lettuce",)))
     coin_params = coin_game.make_params(coin_game.load("tiny"))
-    envs = [kitchen.KitchenEnv(), ShapedKitchen(), PoolKitchen(rules),
-            LabelledKitchen(rules, None, [[1.0, 1.0, 1.0]]),
-            NoisyGateKitchen(rules, None, 0.5), env_of(run_preset("tiny"), True),
-            coin_population.PartnerTrainingEnv(obs_dim=coin_game.obs_dim(coin_params)),
-            ToyEnv()]
+    envs = [
+        kitchen.KitchenEnv(),
+        ShapedKitchen(),
+        PoolKitchen(rules),
+        LabelledKitchen(rules, None, [[1.0, 1.0, 1.0]]),
+        NoisyGateKitchen(rules, None, 0.5),
+        env_of(run_preset("tiny"), True),
+        coin_population.PartnerTrainingEnv(obs_dim=coin_game.obs_dim(coin_params)),
+        ToyEnv(),
+    ]
     for env in envs:
         assert isinstance(env, EngineEnv), type(env)
     assert envs[4].without_noise().num_actions == envs[4].num_actions

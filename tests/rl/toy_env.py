@@ -1,8 +1,10 @@
-"""Toy "press the cued button" game implementing the jaxtrust env interface (auto-reset, time limit).
+"""Toy "press the cued button" game implementing the jaxtrust env interface (auto-reset,
+time limit).
 
-Each step all A agents see the same cue c in {0..K-1} (one-hot) plus t / max_steps. Agent i gets
-``scale * (0.5 * [a_i == c] + 0.5 * [all agents pressed c])`` (A=1: ``scale * [a_0 == c]``).
-A uniform-random policy earns per step ``scale * (0.5 / K + 0.5 / K**A)``; the optimum is ``scale``.
+Each step all A agents see the same cue c in {0..K-1} (one-hot) plus t / max_steps.
+Agent i gets ``scale * (0.5 * [a_i == c] + 0.5 * [all agents pressed c])`` (A=1:
+``scale * [a_0 == c]``). A uniform-random policy earns per step
+``scale * (0.5 / K + 0.5 / K**A)``; the optimum is ``scale``.
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ class ToyState:
 
 @dataclasses.dataclass(frozen=True)
 class ToyEnv:
-    """Cued-button game with num_agents agents, num_cues buttons and a max_steps time limit."""
+    """Cued-button game with num_agents agents, num_cues buttons and a max_steps time
+    limit."""
 
     num_agents: int = 2
     num_cues: int = 3
@@ -54,14 +57,21 @@ class ToyEnv:
         return 1.0 / k if a == 1 else 0.5 / k + 0.5 / k**a
 
     def _obs(self, s: ToyState) -> jax.Array:
-        o = jnp.concatenate([jax.nn.one_hot(s.cue, self.num_cues), (s.t / self.max_steps)[None]])
+        o = jnp.concatenate(
+            [jax.nn.one_hot(s.cue, self.num_cues), (s.t / self.max_steps)[None]]
+        )
         return jnp.broadcast_to(o, (self.num_agents, self.obs_dim)).astype(jnp.float32)
 
     def reset(self, key: jax.Array, params: ToyParams):
-        s = ToyState(cue=jax.random.randint(key, (), 0, self.num_cues), t=jnp.zeros((), jnp.int32))
+        s = ToyState(
+            cue=jax.random.randint(key, (), 0, self.num_cues),
+            t=jnp.zeros((), jnp.int32),
+        )
         return self._obs(s), s
 
-    def step(self, key: jax.Array, state: ToyState, actions: jax.Array, params: ToyParams):
+    def step(
+        self, key: jax.Array, state: ToyState, actions: jax.Array, params: ToyParams
+    ):
         hit = actions == state.cue
         if self.num_agents == 1:
             r = hit.astype(jnp.float32)
@@ -69,7 +79,9 @@ class ToyEnv:
             r = 0.5 * hit.astype(jnp.float32) + 0.5 * jnp.all(hit).astype(jnp.float32)
         reward = params.reward_scale * r
         k_next, k_reset = jax.random.split(key)
-        nxt = ToyState(cue=jax.random.randint(k_next, (), 0, self.num_cues), t=state.t + 1)
+        nxt = ToyState(
+            cue=jax.random.randint(k_next, (), 0, self.num_cues), t=state.t + 1
+        )
         done = nxt.t >= self.max_steps
         final_obs = self._obs(nxt)
         reset_obs, reset_state = self.reset(k_reset, params)

@@ -1,4 +1,5 @@
-"""The ABI inference model: Eq. 5 loss, masks, training, Eq. 6 online belief, the stage."""
+"""The ABI inference model: Eq. 5 loss, masks, training, Eq. 6 online belief, the
+stage."""
 
 import dataclasses
 import json
@@ -19,17 +20,25 @@ from jaxtrust.trust import inference_data, trustees
 from jaxtrust.trust import model as trust_model
 
 # small windows, all three different from each other and from T, to exercise the masks
-ICFG = config.InferenceConfig(window=8, k_a=3, k_b=8, k_i=5, epochs=1, epochs_per_chunk=1)
+ICFG = config.InferenceConfig(
+    window=8, k_a=3, k_b=8, k_i=5, epochs=1, epochs_per_chunk=1
+)
 PARAMS = trust_model.init_params(jax.random.key(1), ICFG)
 RAW = jax.jit(lambda p, x, v: trust_model.make_model(ICFG).apply(p, x, v))
 STEP = jax.jit(lambda p, b, f, d: online_belief.belief_step(p, b, f, d, ICFG))
-VSTEP = jax.jit(jax.vmap(lambda p, b, f, d: online_belief.belief_step(p, b, f, d, ICFG),
-                         in_axes=(None, 0, 0, 0)))
+VSTEP = jax.jit(
+    jax.vmap(
+        lambda p, b, f, d: online_belief.belief_step(p, b, f, d, ICFG),
+        in_axes=(None, 0, 0, 0),
+    )
+)
 
 
 def test_kl_to_uniform_matches_scipy():
     ab = np.array([(1.0, 1.0), (0.5, 2.0), (3.0, 7.0), (20.0, 0.3), (1e-4 + 0.7, 45.0)])
-    got = np.asarray(trust_model.kl_uniform(jnp.asarray(ab[:, 0]), jnp.asarray(ab[:, 1])))
+    got = np.asarray(
+        trust_model.kl_uniform(jnp.asarray(ab[:, 0]), jnp.asarray(ab[:, 1]))
+    )
     # KL(q || U(0, 1)) = E_q[log q] = -differential entropy of q
     want = [-stats.beta(a, b).entropy() for a, b in ab]
     np.testing.assert_allclose(got, want, rtol=2e-4, atol=1e-5)
@@ -40,12 +49,16 @@ def test_beta_loss_is_bce_of_the_mean_plus_lambda_kl():
     raw = jnp.array([[[0.3, -1.0], [2.0, 0.5], [0.0, 0.0]]])  # [1, 3, 2]
     y = jnp.array([[1.0, 0.0, 1.0]])
     loss, (bce, kl) = trust_model.beta_loss(raw, y, ICFG)
-    a, b = np.log1p(np.exp(np.asarray(raw[0, :, 0]))) + 1e-4, np.log1p(
-        np.exp(np.asarray(raw[0, :, 1]))) + 1e-4
+    a, b = (
+        np.log1p(np.exp(np.asarray(raw[0, :, 0]))) + 1e-4,
+        np.log1p(np.exp(np.asarray(raw[0, :, 1]))) + 1e-4,
+    )
     p = a / (a + b)
     want_bce = -np.where(np.asarray(y[0]) == 1, np.log(p), np.log(1 - p))
     np.testing.assert_allclose(bce, want_bce, rtol=1e-5)
-    np.testing.assert_allclose(loss, (want_bce + 1e-3 * np.asarray(kl)).sum(), rtol=1e-5)
+    np.testing.assert_allclose(
+        loss, (want_bce + 1e-3 * np.asarray(kl)).sum(), rtol=1e-5
+    )
 
 
 def _snapshot(key, valid_rows):
@@ -87,40 +100,65 @@ def test_literal_variant_lets_old_rows_reach_a_through_the_encoder():
 
 @pytest.mark.slow
 def test_loss_falls_on_a_visible_synthetic_task():
-    icfg = dataclasses.replace(ICFG, k_i=8, epochs=40, epochs_per_chunk=40, minibatch=64,
-                               lr=3e-3)  # two distinct windows: a smaller program
+    icfg = dataclasses.replace(
+        ICFG, k_i=8, epochs=40, epochs_per_chunk=40, minibatch=64, lr=3e-3
+    )  # two distinct windows: a smaller program
     n = 256
     x = jax.random.uniform(jax.random.key(4), (n, icfg.window, 6))
     valid = jnp.ones((n, icfg.window), bool)
     # A: most recent row's column 0; B: column 1 of the row of age 6; I: column 2, age 1
     y = jnp.stack([x[:, -1, 0] > 0.5, x[:, -7, 1] > 0.5, x[:, -2, 2] > 0.5], -1)
-    data = inference_data.Dataset(x, valid, y.astype(jnp.float32), jnp.zeros(n, jnp.int32),
-                                  jnp.ones(n, jnp.int32))
+    data = inference_data.Dataset(
+        x, valid, y.astype(jnp.float32), jnp.zeros(n, jnp.int32), jnp.ones(n, jnp.int32)
+    )
     init, chunk, _ = inf.make_chunk(icfg, n)
     _, m = jax.jit(chunk)(init(jax.random.key(5)), data)
     for v in ("beta", "sigmoid"):
         loss = np.asarray(m[f"loss_{v}"])
         assert loss[:4].mean() > 1.9 and loss[-4:].mean() < 0.6 * loss[:4].mean(), v
-    assert np.asarray(m["finite"]).all() and np.asarray(m["bce_beta"])[-4:].mean(0).max() < 0.4
+    assert (
+        np.asarray(m["finite"]).all()
+        and np.asarray(m["bce_beta"])[-4:].mean(0).max() < 0.4
+    )
 
 
 def test_eq6_and_signals_on_hand_values():
-    a, b = online_belief.smooth(jnp.ones(3), jnp.ones(3), jnp.array([0.8, 0.5, 0.1]),
-                      jnp.array([2.0, 1.0, 0.5]), 0.999)
+    a, b = online_belief.smooth(
+        jnp.ones(3),
+        jnp.ones(3),
+        jnp.array([0.8, 0.5, 0.1]),
+        jnp.array([2.0, 1.0, 0.5]),
+        0.999,
+    )
     # alpha = 0.999 + kappa mu, beta = 0.999 + kappa (1 - mu)
     np.testing.assert_allclose(a, [2.599, 1.499, 1.049], rtol=1e-6)
     np.testing.assert_allclose(b, [1.399, 1.499, 1.449], rtol=1e-6)
     sig = online_belief.signals_of(online_belief.Belief(None, None, a, b), ICFG)
     # S = 3.998, 2.998, 2.498; E = S - 2; conf = E / (E + 10)
-    np.testing.assert_allclose(sig, [2.599 / 3.998, 0.5, 1.049 / 2.498,
-                                     1.998 / 11.998, 0.998 / 10.998, 0.498 / 10.498], rtol=1e-5)
-    np.testing.assert_allclose(online_belief.signals_of(online_belief.init_belief(ICFG)), [.5] * 3 + [0.0] * 3)
+    np.testing.assert_allclose(
+        sig,
+        [
+            2.599 / 3.998,
+            0.5,
+            1.049 / 2.498,
+            1.998 / 11.998,
+            0.998 / 10.998,
+            0.498 / 10.498,
+        ],
+        rtol=1e-5,
+    )
+    np.testing.assert_allclose(
+        online_belief.signals_of(online_belief.init_belief(ICFG)), [0.5] * 3 + [0.0] * 3
+    )
 
 
 def test_belief_changes_only_at_put_downs_and_matches_the_snapshots():
     feats = jax.random.uniform(jax.random.key(6), (12, 6))
     put = np.array([0, 0, 1, 0, 0, 0, 0, 0, 0, 1, 0, 1], bool)
-    b, prev = online_belief.init_belief(ICFG), np.asarray(online_belief.signals_of(online_belief.init_belief(ICFG), ICFG))
+    b, prev = (
+        online_belief.init_belief(ICFG),
+        np.asarray(online_belief.signals_of(online_belief.init_belief(ICFG), ICFG)),
+    )
     snaps = inference_data.episode_snapshots(feats, jnp.asarray(put), ICFG.window, 4)
     j = 0
     for t in range(12):
@@ -130,7 +168,9 @@ def test_belief_changes_only_at_put_downs_and_matches_the_snapshots():
         assert np.array_equal(np.asarray(b.history[-1]), np.asarray(feats[t]))
         if put[t]:  # the belief's history is the training snapshot of this put-down
             np.testing.assert_array_equal(b.valid, snaps.valid[j])
-            np.testing.assert_array_equal(jnp.where(b.valid[:, None], b.history, 0), snaps.x[j])
+            np.testing.assert_array_equal(
+                jnp.where(b.valid[:, None], b.history, 0), snaps.x[j]
+            )
             mu, kappa = online_belief.evidence(PARAMS, b.history, b.valid, ICFG)
             want = online_belief.smooth(old.alpha, old.beta, mu, kappa, ICFG.rho)
             np.testing.assert_allclose(b.alpha, want[0], rtol=1e-6)
@@ -146,11 +186,17 @@ def test_belief_changes_only_at_put_downs_and_matches_the_snapshots():
 
 def test_belief_step_static_shapes_vmap_equals_loop():
     n = 4
-    beliefs = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape),
-                           online_belief.init_belief(ICFG))
+    beliefs = jax.tree.map(
+        lambda x: jnp.broadcast_to(x, (n,) + x.shape), online_belief.init_belief(ICFG)
+    )
     feats = jax.random.uniform(jax.random.key(7), (3, n, 6))
-    put = jnp.array([[True, False, True, False], [True, True, False, False],
-                     [False, True, True, False]])
+    put = jnp.array(
+        [
+            [True, False, True, False],
+            [True, True, False, False],
+            [False, True, True, False],
+        ]
+    )
     singles = [online_belief.init_belief(ICFG) for _ in range(n)]
     for t in range(3):
         beliefs, sig = VSTEP(PARAMS, beliefs, feats[t], put[t])
@@ -166,12 +212,19 @@ def stage_run(tmp_path_factory):
     """A tiny run whose trustee pairs are random networks of the trained pairs' shapes
     (training them, or even jitting PPO's init, would take most of a minute)."""
     cfg = config.preset("tiny")
-    cfg = dataclasses.replace(cfg, seed=3, inference=dataclasses.replace(
-        cfg.inference, epochs=2, epochs_per_chunk=1, eval_episodes=2))
+    cfg = dataclasses.replace(
+        cfg,
+        seed=3,
+        inference=dataclasses.replace(
+            cfg.inference, epochs=2, epochs_per_chunk=1, eval_episodes=2
+        ),
+    )
     run = tmp_path_factory.mktemp("runs") / "tiny"
     run.mkdir()
     checkpoint.write_json(str(run / "config.json"), config.to_dict(cfg))
-    shapes = jax.eval_shape(lambda: trustees.build(cfg).init().agents.params)  # traced only
+    shapes = jax.eval_shape(
+        lambda: trustees.build(cfg).init().agents.params
+    )  # traced only
     rng = np.random.default_rng(0)
     pairs = jax.tree.map(lambda s: rng.normal(0, 0.5, s.shape).astype(s.dtype), shapes)
     checkpoint.save(str(run / "models" / "trustees"), 0, pairs)
@@ -187,7 +240,9 @@ def test_stage_writes_models_and_resumes_bit_identical(stage_run, tmp_path):
     assert set(summary["heldout"]) == {"beta", "sigmoid"}
     beta = trust_model.load(cfg, run)
     assert beta["params"]["outputs"]["kernel"].shape == (3, 64, 2)
-    assert trust_model.load(cfg, run, "sigmoid")["params"]["outputs"]["kernel"].shape == (3, 64, 1)
+    assert trust_model.load(cfg, run, "sigmoid")["params"]["outputs"][
+        "kernel"
+    ].shape == (3, 64, 1)
     copy = tmp_path / "copy"
     shutil.copytree(run, copy)
     shutil.rmtree(copy / "checkpoints" / "inference" / "2")  # killed after chunk 1
