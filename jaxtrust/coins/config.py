@@ -8,7 +8,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from jaxtrust.coins.game import load
-from jaxtrust.coins.presets import COIN_PRESETS, CoinConfig, coin_preset
+from jaxtrust.coins.presets import COIN_PRESETS, CoinConfig, coin_preset, paper_ppo
 from jaxtrust.pipeline.cli import UsageError
 from jaxtrust.pipeline.config import (
     ConfigError,
@@ -29,24 +29,8 @@ GATED = dict(network="abi_gated", hidden=(128, 64), backbone=(64, 64))  # B.3
 
 
 def coin_trustor_ppo() -> PPOConfig:
-    """D.3: lr 3e-4, rollout 2048, minibatch 64, 10 epochs, gamma 0.99, lambda 0.98,
-    entropy 0.2, clip 0.3, value 0.7, grad clip 1.0, 2.5M steps; B.3's networks."""
-    return PPOConfig(
-        lr=3e-4,
-        num_envs=1,
-        num_steps=2048,
-        num_minibatches=32,
-        update_epochs=10,
-        gamma=0.99,
-        gae_lambda=0.98,
-        clip_eps=0.3,
-        ent_coef=0.2,
-        vf_coef=0.7,
-        max_grad_norm=1.0,
-        total_steps=2_500_000,
-        updates_per_chunk=61,
-        **GATED,
-    )
+    """D.3's PPO settings (presets.paper_ppo) with B.3's gated networks."""
+    return replace(paper_ppo(), **GATED)
 
 
 def coin_inference(
@@ -119,24 +103,8 @@ def run_preset(name: str, layout: str | None = None, seed: int = 0) -> CoinRunCo
     )
     win = coins.belief_window
     if name == "tiny":
-        ppo = PPOConfig(
-            lr=1e-3,
-            num_envs=8,
-            num_steps=16,
-            num_minibatches=2,
-            update_epochs=2,
-            gamma=0.99,
-            gae_lambda=0.98,
-            clip_eps=0.3,
-            ent_coef=0.2,
-            vf_coef=0.7,
-            max_grad_norm=1.0,
-            network="abi_gated",
-            hidden=(16, 16),
-            backbone=(16, 16),
-            total_steps=8 * 16 * 4,
-            updates_per_chunk=2,
-        )
+        # the partners' tiny PPO with B.3's gated network
+        ppo = replace(coins.ppo, network="abi_gated", backbone=(16, 16))
         inf = coin_inference(
             win,
             steps,

@@ -101,36 +101,26 @@ class CoinConfig:
 def coin_preset(name: str, layout: str | None = None, **changes) -> CoinConfig:
     """The named preset (ValueError for an unknown one); fields may be changed."""
     if name == "tiny":
-        ppo = PPOConfig(
+        ppo = replace(
+            paper_ppo(),
             lr=1e-3,
             num_envs=8,
             num_steps=16,
             num_minibatches=2,
             update_epochs=2,
-            gamma=0.99,
-            gae_lambda=0.98,
-            clip_eps=0.3,
-            ent_coef=0.2,
-            vf_coef=0.7,
-            max_grad_norm=1.0,
             hidden=(16, 16),
             total_steps=8 * 16 * 4,
             updates_per_chunk=2,
         )
         cfg = CoinConfig(layout="tiny", preset=name, ppo=ppo, eval_episodes=4)
     elif name == "fast":  # measured on the 2-core CPU: see the design notes
-        ppo = PPOConfig(
+        ppo = replace(
+            paper_ppo(),
             lr=1e-3,
             num_envs=64,
             num_steps=32,
             num_minibatches=4,
             update_epochs=4,
-            gamma=0.99,
-            gae_lambda=0.98,
-            clip_eps=0.3,
-            ent_coef=0.2,
-            vf_coef=0.7,
-            max_grad_norm=1.0,
             hidden=(64, 64),
             total_steps=2048 * 240,
             updates_per_chunk=40,
