@@ -9,6 +9,8 @@
                                                             # per episode
     python eval.py --run runs/all --belief labels   # stated B, I labels for the belief
     python eval.py --pool runs/ra4 runs/dr4 --out runs/pooled   # evaluations made apart
+    python eval.py --run pretrained:divided_room [--out DIR]   # a shipped run, copied
+                                                            # to DIR (runs/pretrained/)
 
 With neither --trustees nor --inference, every trained method (trustpomdp,
 trustpomdp_continuous, pomdp, fcp, mep) of every layout is played against the
@@ -153,6 +155,7 @@ def evaluate_methods(run: Path, args) -> int:
     """The main evaluation: results.json, figures and report.md in `run`."""
     from jaxtrust.eval import evaluation, figures, report
     from jaxtrust.eval import results as results_io
+    from jaxtrust.pipeline import provenance
     from jaxtrust.pipeline.cli import UsageError, fail, load_run
     from jaxtrust.rl import checkpoint, runner
 
@@ -229,6 +232,10 @@ def evaluate_methods(run: Path, args) -> int:
     results["meta"]["greedy_learner"] = not args.sample
     results["meta"]["partners"] = list(evaluation.partners.EVAL_PARTNERS)
     results["meta"]["belief"] = args.belief
+    results[provenance.KEY] = {
+        "evaluation": provenance.collect(),
+        "runs": {name: provenance.of_run(d) for name, d, *_ in plan},
+    }
     results_io.write_results(out, results)
     results_io.write_episodes(out, rows)  # the records behind it, for eval.py --pool
     figs = {**summary_figures(results, fig_dir), **figs}
@@ -251,6 +258,7 @@ def pool_runs(args) -> int:
 
     from jaxtrust.eval import evaluation, report
     from jaxtrust.eval import results as results_io
+    from jaxtrust.pipeline import provenance
     from jaxtrust.pipeline.cli import UsageError, fail
 
     try:
@@ -288,13 +296,29 @@ def pool_runs(args) -> int:
                     "pool into another directory"
                 )
         rows, results = results_io.pool_sources(sources, unit=args.unit)
+        trained = {s: provenance.versions_of_evaluation(s) for s in sources}
+        versions = {
+            str(s): ", ".join(sorted(set(v.values()))) for s, v in trained.items()
+        }
+        mixed = len({v for d in trained.values() for v in d.values()}) > 1
+        if mixed and not args.allow_mixed:
+            listed = "; ".join(f"{s}: {v}" for s, v in versions.items())
+            raise UsageError(
+                "--pool: the sources were trained by different code versions "
+                f"({listed}); pass --allow-mixed to pool them anyway"
+            )
     except (UsageError, ValueError, OSError) as exc:
         return fail(str(exc))
+    results[provenance.KEY] = {
+        "evaluation": provenance.collect(),
+        "sources": {str(s): provenance.of_run(s) for s in sources},
+    }
     results_io.write_results(out, results)
     results_io.write_episodes(out, rows)
     figs = summary_figures(results, out / "figures")
     listing = "\n".join(
-        f"- `{s['path']}`: {', '.join(s['layouts'])} ({', '.join(s['methods'])})"
+        f"- `{s['path']}`: {', '.join(s['layouts'])} ({', '.join(s['methods'])}), "
+        f"code version {versions.get(s['path'], provenance.UNKNOWN)}"
         for s in results["meta"]["sources"]
     )
     extra = {
@@ -326,7 +350,17 @@ def main(argv=None) -> int:
         help="pool finished evaluations (directories with episodes.csv and "
         "results.json, e.g. runs of one layout each) into --out",
     )
-    p.add_argument("--out", default=None, help="where --pool writes (a new directory)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="where --pool writes (a new directory); with --run pretrained:NAME, "
+        "where the shipped run is copied and evaluated (default runs/pretrained/NAME)",
+    )
+    p.add_argument(
+        "--allow-mixed",
+        action="store_true",
+        help="--pool sources trained by different code versions (listed in the report)",
+    )
     p.add_argument(
         "--trustees", action="store_true", help="trait check of the population"
     )
@@ -369,21 +403,36 @@ def main(argv=None) -> int:
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     if args.pool is not None:  # no model is loaded: nothing for XLA to set up
         return pool_runs(args)
-    if args.run is None or args.out is not None:
+    shipped = args.run is not None and args.run.startswith("pretrained:")
+    if args.run is None or (args.out is not None and not shipped):
         from jaxtrust.pipeline.cli import fail
 
         return fail(
             "give --run RUN (an evaluation of a run, written into it) or --pool "
-            "DIR ... --out OUT" + (" (--out is for --pool)" if args.run else "")
+            "DIR ... --out OUT"
+            + (" (--out is for --pool and --run pretrained:NAME)" if args.run else "")
         )
-    use_all_cores(
-        extra_flags=FAST_COMPILE_FLAGS if _fast_compile(Path(args.run)) else ()
-    )
+    if shipped:  # evaluated in a copy outside the package: --out
+        from jaxtrust import pretrained
+        from jaxtrust.pipeline.cli import UsageError, fail
+
+        name = args.run[len(pretrained.PREFIX) :]
+        fast = name != "all" and _fast_compile(pretrained.DIR / name)
+        use_all_cores(extra_flags=FAST_COMPILE_FLAGS if fast else ())
+        try:
+            run = pretrained.resolve(args.run, args.out)
+        except UsageError as exc:
+            return fail(str(exc))
+        print(f"[eval] {args.run} copied to {run}", file=sys.stderr)
+    else:
+        use_all_cores(
+            extra_flags=FAST_COMPILE_FLAGS if _fast_compile(Path(args.run)) else ()
+        )
+        run = Path(args.run)
     from jaxtrust.pipeline.cli import UsageError, fail, load_run
     from jaxtrust.rl import checkpoint
     from jaxtrust.trust import trustees
 
-    run = Path(args.run)
     try:
         if args.episodes is not None and args.episodes <= 0:
             raise UsageError("--episodes must be positive")

@@ -16,12 +16,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrust.bench.ppo import best_time, cpu_model, devices_matmul_gflops, xla_flops
+from jaxtrust.bench.ppo import best_time, devices_matmul_gflops, xla_flops
 from jaxtrust.kitchen import env as kitchen
 from jaxtrust.methods import trustor, zsc
 from jaxtrust.methods.trustor import pool_env, trustee_env
 from jaxtrust.pipeline import config
 from jaxtrust.pipeline.cli import load_run
+from jaxtrust.pipeline.provenance import cpu_model
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.devices import seed_devices
 from jaxtrust.rl.losses import Batch

@@ -11,7 +11,6 @@ large float32 matrix product.
 from __future__ import annotations
 
 import dataclasses
-import platform
 import time
 
 import jax
@@ -19,6 +18,7 @@ import jax.numpy as jnp
 import optax
 
 from jaxtrust.kitchen import env as kitchen
+from jaxtrust.pipeline.provenance import cpu_model
 from jaxtrust.rl.devices import jit_over_seeds
 from jaxtrust.rl.losses import Batch
 from jaxtrust.rl.networks import make_network
@@ -132,18 +132,6 @@ def bench_train(
         "jax": jax.__version__,
         "device": str(jax.devices()[0].device_kind),
     }
-
-
-def cpu_model() -> str:
-    """The CPU's model name (lscpu's), or the platform's processor string."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def devices_matmul_gflops(devices: int, n: int = 2048, repeats: int = 5) -> float:

@@ -26,6 +26,7 @@ from jaxtrust.coins.infer import heldout_table
 from jaxtrust.coins.stage import traits_table
 from jaxtrust.eval import figures, report, stats
 from jaxtrust.eval import results as results_io
+from jaxtrust.pipeline import provenance
 from jaxtrust.pipeline.cli import UsageError, fail
 
 TITLE = "Coin game: TrustPOMDP against POMDP (appendix D, Fig. 20)"
@@ -301,6 +302,10 @@ def main(run, episodes: int | None = None) -> int:
         per_partner_ci=cells,
         expectation=verdict,
     )
+    results[provenance.KEY] = {
+        "evaluation": provenance.collect(),
+        "runs": {cfg.layout: provenance.of_run(run)},
+    }
     results_io.write_results(run, results, methods=METHODS)
     fig_dir = run / "figures"
     figs = {

@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from jaxtrust.pipeline import provenance
 from jaxtrust.pipeline.config import (
     STAGES,
     ConfigError,
@@ -72,6 +73,7 @@ def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> Non
             old = json.loads(cfg_path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise UsageError(f"--resume: cannot read {cfg_path}: {exc}") from None
+        old.pop(provenance.KEY, None)  # the run's own record, not part of its config
         stored = old
         try:  # fields added since the run was made count at their defaults
             old = _as_json(from_dict(old, type(cfg)))
@@ -87,7 +89,9 @@ def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> Non
             )
         added = [k for k, x, _ in changed_fields(stored, old) if x is ABSENT]
         if added:  # pinned, so that a later change of their defaults is caught here
-            checkpoint.write_json(str(cfg_path), to_dict(cfg))
+            record = json.loads(cfg_path.read_text()).get(provenance.KEY)
+            written = to_dict(cfg) | ({provenance.KEY: record} if record else {})
+            checkpoint.write_json(str(cfg_path), written)
             print(
                 f"{cfg_path}: {len(added)} field(s) added since the run was made, "
                 f"written at their defaults: {', '.join(added[:6])}"
@@ -104,7 +108,8 @@ def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> Non
 
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    checkpoint.write_json(str(cfg_path), to_dict(cfg))
+    record = {provenance.KEY: provenance.collect()}
+    checkpoint.write_json(str(cfg_path), to_dict(cfg) | record)
 
 
 def load_run(run: Path) -> RunConfig:

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field, replace
 # each layer's config, exported from here as before
 from jaxtrust.fields import ConfigError, RangeError, check_ranges, ranged
 from jaxtrust.methods.config import TrustorConfig, ZSCConfig
+from jaxtrust.pipeline import provenance
 from jaxtrust.rl.ppo import PPOConfig
 from jaxtrust.trust.config import InferenceConfig, TrusteeConfig
 
@@ -350,6 +351,8 @@ def from_dict(d: dict, cls=RunConfig, _prefix: str = ""):
     hints = typing.get_type_hints(cls)
     kwargs = {}
     for k, v in d.items():
+        if k == provenance.KEY and not _prefix:  # where the run came from, not config
+            continue
         if k not in hints:
             raise ConfigError(f"unknown config field {_prefix + k!r} in {cls.__name__}")
         typ = hints[k]

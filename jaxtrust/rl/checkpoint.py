@@ -166,6 +166,16 @@ def restore(directory: str, step: int, like: Any) -> Any:
     return jax.tree.map(finish, raw, like)
 
 
+def restore_raw(directory: str, step: int) -> Any:
+    """Checkpoint `step` as saved: nested dicts of numpy arrays (keys as their uint32
+    data), for reading a model without building its structure first."""
+    mgr = _manager(directory)
+    with _quiet():
+        mgr.reload()
+        raw = mgr.restore(int(step))
+    return jax.tree.map(np.asarray, raw)
+
+
 def write_json(path: str, obj: Any) -> None:
     """Atomically write obj as JSON to path (tmp file in the same dir, fsync,
     os.replace)."""

@@ -10,6 +10,7 @@ import pytest
 import eval as evaluate
 import train
 from jaxtrust.eval import results as results_io
+from jaxtrust.pipeline import provenance
 from jaxtrust.pipeline.config import METHODS, STAGES
 
 
@@ -157,6 +158,11 @@ def test_eval_writes_a_valid_report(tiny_run, capsys):
                 len(v) == 3 and all(0.0 < x < 1.0 for x in v)
                 for v in cell["per_partner_belief"].values()
             )
+    # where the run and the evaluation came from: the training record is config.json's
+    trained = json.loads((tiny_run / "config.json").read_text())["provenance"]
+    assert set(trained) == set(provenance.FIELDS)
+    assert results["provenance"]["runs"] == {"resource_asymmetry": trained}
+    assert set(results["provenance"]["evaluation"]) == set(provenance.FIELDS)
     text = (tiny_run / "report.md").read_text()
     assert "Belief dynamics" in text and "What the learners do per partner" in text
     for png in (
@@ -326,3 +332,32 @@ def test_stage_needs_are_checked_before_compiling(tmp_path, capsys):
     assert (
         train.main(["--layout", "all", "--preset", "nope", "--out", str(tmp_path)]) == 2
     )
+
+
+def test_a_run_exported_to_the_pretrained_format_acts_the_same(tiny_run, tmp_path):
+    from jaxtrust import pretrained
+    from jaxtrust.eval import evaluation
+    from jaxtrust.kitchen import env as kitchen
+    from jaxtrust.pipeline.cli import load_run
+
+    shelf = tmp_path / "shelf"
+    man = pretrained.export(tiny_run, "tiny", root=shelf)
+    assert set(man["methods"]) == set(METHODS)
+    copy = pretrained.materialise("tiny", tmp_path / "copy", root=shelf)
+    cfg = load_run(copy)
+    assert cfg == load_run(tiny_run)
+    for method in METHODS:
+        net, trained = evaluation.load_agents(cfg, tiny_run, method)
+        _, shipped = evaluation.load_agents(cfg, copy, method)
+        dim = kitchen.OBS_DIM + (6 if evaluation.uses_belief(method) else 0)
+        obs = jax.random.uniform(jax.random.key(3), (64, dim))
+        for seed in range(cfg.seeds):
+
+            def pick(tree, seed=seed):
+                return jax.tree.map(lambda x: x[seed, 0], tree)
+
+            la = np.asarray(net.apply(pick(trained), obs)[0])
+            lb = np.asarray(net.apply(pick(shipped), obs)[0])
+            np.testing.assert_array_equal(la, lb)  # the same logits, bit for bit
+            np.testing.assert_array_equal(la.argmax(-1), lb.argmax(-1))
+            assert np.ptp(la, axis=0).max() > 0  # the observations change the logits
