@@ -127,7 +127,7 @@ def run_preset(name: str, layout: str | None = None, seed: int = 0) -> CoinRunCo
             trait_check=False,
             fast_compile=True,
         )
-    elif name == "fast":  # measured on the 2-core CPU: see the design notes
+    elif name == "fast":  # sized for a 2-core CPU (docs/DESIGN.md, "Coin game")
         ppo = replace(
             coin_trustor_ppo(),
             lr=1e-3,

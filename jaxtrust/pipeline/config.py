@@ -240,7 +240,7 @@ def _trustor_preset(name: str, tppo: PPOConfig) -> tuple[TrustorConfig, ZSCConfi
             population=2,
             mep_rank_episodes=1,
         )
-    elif name == "fast":  # measured choice, see docs/PERFORMANCE.md
+    elif name == "fast":  # sized for a 2-core CPU (docs/DESIGN.md, "Presets")
         ppo = replace(
             tppo,
             **gated,

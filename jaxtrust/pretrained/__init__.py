@@ -153,9 +153,12 @@ def materialise(name: str, out: Path, root: Path = DIR) -> Path:
         )
     src = Path(root) / name
     out.mkdir(parents=True, exist_ok=True)
-    for f in ("config.json", "summary.json", "metrics.jsonl"):
+    for f in ("summary.json", "metrics.jsonl"):
         if (src / f).is_file():
             shutil.copyfile(src / f, out / f)
+    cfg = json.loads((src / "config.json").read_text())
+    cfg.setdefault(provenance.KEY, man["trained"])  # the record eval.py passes on
+    (out / "config.json").write_text(json.dumps(cfg, indent=1) + "\n")
     for m, entry in man["models"].items():
         with np.load(src / entry["file"]) as z:
             tree = unflatten({k: z[k] for k in z.files})

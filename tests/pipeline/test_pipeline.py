@@ -83,9 +83,11 @@ def test_a_seed_is_reproducible_in_a_branch(tiny_run, tmp_path):
         for r in (again / "metrics.jsonl").read_text().splitlines()
     ]
     assert "trustees" in rows and "mep_population" in rows and rows[-1] == "pomdp"
-    assert json.loads((again / "config.json").read_text()) == json.loads(
-        (tiny_run / "config.json").read_text()
+    made, first = (
+        json.loads((d / "config.json").read_text()) for d in (again, tiny_run)
     )
+    assert made.pop("provenance")["date"] and first.pop("provenance")["date"]
+    assert made == first  # the same config; each run has its own record
     # the same command with --resume goes on with the branch (here: nothing left), and
     # refuses another config or a directory that is no branch of that run
     branch_args = [

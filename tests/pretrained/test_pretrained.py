@@ -62,6 +62,8 @@ def test_a_materialised_entry_loads_as_the_shipped_arrays(tmp_path):
         assert set(got) == set(flat)
         for k in flat:
             np.testing.assert_array_equal(got[k], flat[k])
+    trained = json.loads((run / "config.json").read_text())["provenance"]
+    assert trained == pretrained.manifest(name)["trained"]  # results.json will name it
     pairs = trustees.load_pairs(cfg, run)
     assert jax.tree.leaves(pairs)[0].shape[:2] == (5, 2)  # five profiles, two seats
     model = trust_model.load(cfg, run)
