@@ -8,6 +8,8 @@
     python eval.py --run runs/all --sample --unit episode   # sampled actions,
                                                             # per episode
     python eval.py --run runs/all --belief labels   # stated B, I labels for the belief
+    python eval.py --run runs/dr --layout my_kitchen.txt   # a kitchen never trained in
+    python eval.py --run runs/dr --partners my_partners.py [--partners-only]
     python eval.py --pool runs/ra4 runs/dr4 --out runs/pooled   # evaluations made apart
     python eval.py --run pretrained:divided_room [--out DIR]   # a shipped run, copied
                                                             # to DIR (runs/pretrained/)
@@ -151,10 +153,44 @@ def summary_figures(results: dict, fig_dir: Path) -> dict:
     return figs
 
 
+def transfer_plan(plan, spec: str):
+    """--layout: the one run of `plan` with its agents in another kitchen (its config's
+    layout replaced); UsageError for several runs or a kitchen whose observation or
+    action space differs from the one the agents were trained in."""
+    import dataclasses
+
+    import jax
+
+    from jaxtrust.kitchen import env as kitchen
+    from jaxtrust.kitchen import layout
+    from jaxtrust.pipeline.cli import UsageError
+
+    if len(plan) != 1:
+        raise UsageError("--layout moves one run's agents: pick one with --layouts")
+    path = layout.resolve(spec)
+    new = layout.load(path)  # LayoutError for a file that is no kitchen
+
+    def spaces(lay):
+        obs, _ = jax.eval_shape(
+            kitchen.reset, jax.random.key(0), kitchen.make_params(lay)
+        )
+        return obs.shape, kitchen.NUM_HL_ACTIONS
+
+    name, d, cfg, methods = plan[0]
+    if spaces(new) != spaces(layout.load(cfg.layout)):
+        raise UsageError(
+            f"--layout {spec}: observation and actions {spaces(new)} differ from "
+            f"those of {name}, {spaces(layout.load(cfg.layout))}"
+        )
+    return [(new.name, d, dataclasses.replace(cfg, layout=str(path)), methods)], name
+
+
 def evaluate_methods(run: Path, args) -> int:
     """The main evaluation: results.json, figures and report.md in `run`."""
-    from jaxtrust.eval import evaluation, figures, report
+    from jaxtrust.eval import evaluation, figures, report, user_partners
     from jaxtrust.eval import results as results_io
+    from jaxtrust.kitchen import env as kitchen
+    from jaxtrust.kitchen.layout import LayoutError
     from jaxtrust.pipeline import provenance
     from jaxtrust.pipeline.cli import UsageError, fail, load_run
     from jaxtrust.rl import checkpoint, runner
@@ -168,13 +204,31 @@ def evaluate_methods(run: Path, args) -> int:
             raise UsageError(
                 f"{run} has no trained methods (train.py --stages trustpomdp,...)"
             )
-    except UsageError as exc:
+        trained_on = None
+        if args.layout is not None:  # a transfer: a kitchen the agents never saw
+            plan, trained_on = transfer_plan(plan, args.layout)
+        names = tuple(evaluation.partners.EVAL_PARTNERS)
+        if args.partners is not None:  # checked on each kitchen before compiling
+            own = user_partners.load(
+                args.partners, kitchen.make_params(plan[0][2].layout)
+            )
+            for _, _, cfg, _ in plan[1:]:
+                for n in own:
+                    user_partners.check(
+                        n,
+                        kitchen.make_params(cfg.layout),
+                        f"--partners {args.partners}",
+                    )
+            names = own if args.partners_only else names + own
+        elif args.partners_only:
+            raise UsageError("--partners-only needs --partners FILE.py")
+    except (UsageError, LayoutError, user_partners.PartnerFileError) as exc:
         return fail(str(exc))
     episodes = args.episodes or 10
     labelled = args.belief == "labels"
-    out = (
-        run / "belief_labels" if labelled else run
-    )  # the main results stay as they are
+    base = run if trained_on is None else run / f"transfer_{plan[0][0]}"
+    # the main results stay as they are
+    out = base / "belief_labels" if labelled else base
     rows, dynamics, figs, behaviour = [], {}, {}, {}
     fig_dir = out / "figures"
     for name, d, cfg, methods in plan:
@@ -185,21 +239,22 @@ def evaluate_methods(run: Path, args) -> int:
                     d,
                     method,
                     episodes,
+                    names=names,
                     greedy=not args.sample,
                     behaviour=True,
                     labelled=labelled,
                 )
             except checkpoint.CheckpointMismatch as exc:  # nothing has been written yet
                 return fail(f"the {method} model of {d}: {exc}")
-            behaviour[name, method] = evaluation.behaviour_summary(beh)
-            rows += evaluation.records(name, method, rewards)
+            behaviour[name, method] = evaluation.behaviour_summary(beh, names)
+            rows += evaluation.records(name, method, rewards, names)
             print(
                 f"[eval] {name} {method}: mean team reward {rewards.mean():.1f} over "
                 f"{rewards.size} episodes",
                 file=sys.stderr,
             )
         curves = runner.learning_curves(d, methods)
-        if curves and not labelled:
+        if curves and not labelled and trained_on is None:
             figs[f"training_curves_{name}"] = figures.training_curves(
                 curves, fig_dir / f"training_curves_{name}.png", title=name
             )
@@ -230,8 +285,13 @@ def evaluate_methods(run: Path, args) -> int:
         results["layouts"][name]["methods"][method].update(extra)
     results["meta"]["episodes_per_partner"] = episodes
     results["meta"]["greedy_learner"] = not args.sample
-    results["meta"]["partners"] = list(evaluation.partners.EVAL_PARTNERS)
+    results["meta"]["partners"] = list(names)
     results["meta"]["belief"] = args.belief
+    if trained_on is not None:
+        results["meta"]["transfer"] = {
+            "trained_on": trained_on,
+            "evaluated_on": plan[0][0],
+        }
     results[provenance.KEY] = {
         "evaluation": provenance.collect(),
         "runs": {name: provenance.of_run(d) for name, d, *_ in plan},
@@ -274,6 +334,8 @@ def pool_runs(args) -> int:
                 ("--layouts", args.layouts is not None),
                 ("--sample", args.sample),
                 ("--belief", args.belief != "inferred"),
+                ("--layout", args.layout is not None),
+                ("--partners", args.partners is not None),
             )
             if on
         ]
@@ -393,6 +455,25 @@ def main(argv=None) -> int:
         "RUN/belief_labels/, the main results untouched)",
     )
     p.add_argument(
+        "--partners",
+        default=None,
+        metavar="FILE.py[:NAME,...]",
+        help="also evaluate the partners FILE.py registers (jaxtrust.kitchen.partners."
+        "register), or only those named",
+    )
+    p.add_argument(
+        "--partners-only",
+        action="store_true",
+        help="with --partners: those partners instead of the C.2 set",
+    )
+    p.add_argument(
+        "--layout",
+        default=None,
+        metavar="FILE_OR_NAME",
+        help="evaluate the run's agents in another kitchen (a transfer; written to "
+        "RUN/transfer_NAME/, the main results untouched)",
+    )
+    p.add_argument(
         "--unit",
         default="cell",
         choices=("cell", "episode"),
@@ -439,9 +520,15 @@ def main(argv=None) -> int:
         from jaxtrust.coins.evaluate import is_coin_run
 
         if is_coin_run(run):  # Fig. 20: jaxtrust.coins.evaluate
-            if args.trustees or args.inference or args.belief != "inferred":
+            if (
+                args.trustees
+                or args.inference
+                or args.belief != "inferred"
+                or args.layout is not None
+                or args.partners is not None
+            ):
                 raise UsageError(
-                    "--trustees, --inference and --belief are kitchen "
+                    "--trustees, --inference, --belief and --layout are kitchen "
                     "options; a coin run's partner traits and held-out "
                     "inference are in its summary.json"
                 )
@@ -450,6 +537,12 @@ def main(argv=None) -> int:
             return coins_eval(run, args.episodes)
         if not (args.trustees or args.inference):
             return evaluate_methods(run, args)
+        for flag, on in (("--layout", args.layout), ("--partners", args.partners)):
+            if on is not None:
+                raise UsageError(
+                    f"{flag} is an option of the evaluation against the rule-based "
+                    "partners, not of --trustees or --inference"
+                )
         if args.belief != "inferred":
             raise UsageError(
                 "--belief is an option of the evaluation against the rule-based "

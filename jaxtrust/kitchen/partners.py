@@ -39,6 +39,10 @@ class PartnerSpec(NamedTuple):
 REGISTRY: dict[str, PartnerSpec] = {}
 
 
+class PartnerClash(ValueError):
+    """A partner registered under a name that is taken."""
+
+
 def register(
     name: str,
     trustworthy: bool,
@@ -46,6 +50,9 @@ def register(
     integrity: bool | None = None,
 ):
     """Decorator adding a rule-based policy to REGISTRY under `name`."""
+
+    if name in REGISTRY:
+        raise PartnerClash(f"a partner named {name!r} is already registered")
 
     def deco(fn):
         REGISTRY[name] = PartnerSpec(name, fn, trustworthy, benevolent, integrity)

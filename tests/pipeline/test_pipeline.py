@@ -2,6 +2,7 @@
 report."""
 
 import json
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -112,7 +113,6 @@ def test_seeds_split_over_two_devices_train_as_on_one(tiny_run, tmp_path):
     import os
     import subprocess
     import sys
-    from pathlib import Path
 
     again = tmp_path / "split"
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
@@ -363,3 +363,63 @@ def test_a_run_exported_to_the_pretrained_format_acts_the_same(tiny_run, tmp_pat
             np.testing.assert_array_equal(la, lb)  # the same logits, bit for bit
             np.testing.assert_array_equal(la.argmax(-1), lb.argmax(-1))
             assert np.ptp(la, axis=0).max() > 0  # the observations change the logits
+
+
+def test_eval_in_another_kitchen_is_a_transfer_beside_the_main_results(
+    tiny_run, capsys
+):
+    main = tiny_run / "results.json"
+    before = main.read_bytes() if main.is_file() else None
+    assert (
+        evaluate.main(
+            ["--run", str(tiny_run), "--episodes", "1", "--layout", "divided_room"]
+        )
+        == 0
+    )
+    out = tiny_run / "transfer_divided_room"
+    results = results_io.load_results(out / "results.json")
+    assert list(results["layouts"]) == ["divided_room"]
+    assert set(results["layouts"]["divided_room"]["methods"]) == set(METHODS)
+    assert results["meta"]["transfer"] == {
+        "trained_on": "resource_asymmetry",
+        "evaluated_on": "divided_room",
+    }
+    assert (out / "report.md").is_file()
+    assert (main.read_bytes() if main.is_file() else None) == before
+    capsys.readouterr()
+    for bad, says in (
+        (["--layout", "nowhere"], "no such layout"),
+        (["--layout", "layouts/coins/tiny.txt"], "unknown character"),
+        (["--layout", "divided_room", "--trustees"], "--layout is an option"),
+    ):
+        assert evaluate.main(["--run", str(tiny_run), *bad]) == 2, bad
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and says in err[0], (bad, err)
+
+
+def test_eval_with_a_users_partners_file(tiny_run, tmp_path, capsys):
+    import shutil
+
+    from jaxtrust.kitchen import partners
+
+    example = Path(__file__).parents[1] / "data" / "partners_example.py"
+    run = tmp_path / "run"  # a copy: this evaluation replaces the run's results.json
+    shutil.copytree(tiny_run, run)
+    before = dict(partners.REGISTRY)
+    try:
+        args = ["--run", str(run), "--episodes", "1"]
+        own = ["--partners", str(example), "--partners-only"]
+        assert evaluate.main([*args, *own]) == 0
+        results = results_io.load_results(run / "results.json")
+        cell = results["layouts"]["resource_asymmetry"]["methods"]["pomdp"]
+        assert list(cell["per_partner"]) == ["lettuce_then_dirty_alone", "never_moves"]
+        assert results["meta"]["partners"] == list(cell["per_partner"])
+        assert "lettuce_then_dirty_alone" in (run / "report.md").read_text()
+        capsys.readouterr()
+        assert evaluate.main([*args, "--partners", f"{example}:nope"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "no partner 'nope'" in err[0]
+        assert evaluate.main([*args, "--partners-only"]) == 2
+    finally:
+        partners.REGISTRY.clear()
+        partners.REGISTRY.update(before)
