@@ -218,6 +218,7 @@ def test_the_stored_run_configs_load_as_written(path):
     if d.get("env", "kitchen") != "kitchen" or "trustee" not in d:
         pytest.skip(f"{path} is not a kitchen RunConfig")
     cfg = config.from_dict(d)
+    d.pop("provenance", None)  # where the run came from: not part of its config
     again = json.loads(json.dumps(config.to_dict(cfg)))
     # every stored value comes back as written; only fields added since differ
     assert [k for k, x, _ in changed_fields(d, again) if x is not ABSENT] == []
