@@ -7,7 +7,6 @@ implementations of the same functions, interleaved in one process.
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -16,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrust.bench.ppo import best_time, devices_matmul_gflops, xla_flops
+from jaxtrust.bench.ppo import best_time, devices_matmul_gflops, piece_flops
 from jaxtrust.kitchen import env as kitchen
 from jaxtrust.methods import trustor, zsc
 from jaxtrust.methods.trustor import pool_env, trustee_env
@@ -25,14 +24,10 @@ from jaxtrust.pipeline.cli import load_run
 from jaxtrust.pipeline.provenance import cpu_model
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.devices import seed_devices
-from jaxtrust.rl.losses import Batch
 from jaxtrust.rl.ppo import (
     PPOConfig,
     init_agent_params,
-    make_agent_update,
     make_components,
-    make_optimizer,
-    make_rollout_step,
     network_of,
 )
 from jaxtrust.trust import model as trust_model
@@ -62,27 +57,7 @@ def coplay_flops_per_step(ppo: PPOConfig, env, params) -> float:
     env plus update_epochs minibatch gradient steps per minibatch of transitions."""
     init, _ = make_components(ppo, env, params)
     rs = jax.jit(init)(jax.random.key(0))
-    net = network_of(ppo, env.num_actions)
-    f_roll = xla_flops(lambda r: make_rollout_step(ppo, env, net.apply)(r, None), rs)
-    one_step = dataclasses.replace(
-        ppo,
-        update_epochs=1,
-        num_envs=ppo.minibatch_size,
-        num_steps=1,
-        num_minibatches=1,
-    )
-    update = make_agent_update(one_step, net.apply, make_optimizer(ppo))
-    agent = jax.tree.map(lambda x: x[0], rs.agents)
-    n = ppo.minibatch_size
-    mb = Batch(
-        obs=jnp.zeros((n, env.obs_dim)),
-        actions=jnp.zeros(n, jnp.int32),
-        log_probs=jnp.zeros(n),
-        values=jnp.zeros(n),
-        advantages=jnp.ones(n),
-        targets=jnp.zeros(n),
-    )
-    f_mb = xla_flops(lambda a, b: update(a, b, jax.random.key(0)), agent, mb)
+    f_roll, f_mb = piece_flops(ppo, env, network_of(ppo, env.num_actions), rs)
     return (
         f_roll / ppo.num_envs
         + ppo.update_epochs * f_mb * ppo.num_minibatches / ppo.batch_size

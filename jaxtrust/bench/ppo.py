@@ -52,6 +52,32 @@ def xla_flops(fn, *args) -> float:
     return float(cost.get("flops", 0.0))
 
 
+def piece_flops(cfg, env, net, rs) -> tuple[float, float]:
+    """XLA's FLOPs of the loop-free pieces of a PPO update (XLA does not multiply a
+    while-loop body by its trip count): one vectorised rollout step from RunnerState
+    `rs`, and one minibatch gradient step of agent 0 (cfg.minibatch_size rows)."""
+    f_roll = xla_flops(lambda r: make_rollout_step(cfg, env, net.apply)(r, None), rs)
+    n = cfg.minibatch_size
+    one_step = dataclasses.replace(
+        cfg,
+        update_epochs=1,
+        num_envs=n,
+        num_steps=1,
+        num_minibatches=1,
+    )
+    update = make_agent_update(one_step, net.apply, make_optimizer(cfg))
+    agent = jax.tree.map(lambda x: x[0], rs.agents)
+    mb = Batch(
+        obs=jnp.zeros((n, env.obs_dim)),
+        actions=jnp.zeros(n, jnp.int32),
+        log_probs=jnp.zeros(n),
+        values=jnp.zeros(n),
+        advantages=jnp.ones(n),
+        targets=jnp.zeros(n),
+    )
+    return f_roll, xla_flops(lambda a, b: update(a, b, jax.random.key(0)), agent, mb)
+
+
 def bench_train(
     num_envs: int = 256,
     num_steps: int = 128,
@@ -86,27 +112,7 @@ def bench_train(
     )
     # FLOPs of the loop-free pieces
     net = make_network(cfg.network, env.num_actions, cfg.hidden, cfg.activation)
-    rollout = make_rollout_step(cfg, env, net.apply)
-    f_roll = xla_flops(lambda r: rollout(r, None), rs)
-    one_step = dataclasses.replace(
-        cfg,
-        update_epochs=1,
-        num_envs=cfg.minibatch_size,
-        num_steps=1,
-        num_minibatches=1,
-    )
-    update = make_agent_update(one_step, net.apply, make_optimizer(cfg))
-    agent = jax.tree.map(lambda x: x[0], rs.agents)
-    d = env.obs_dim
-    mb = Batch(
-        obs=jnp.zeros((cfg.minibatch_size, d)),
-        actions=jnp.zeros(cfg.minibatch_size, jnp.int32),
-        log_probs=jnp.zeros(cfg.minibatch_size),
-        values=jnp.zeros(cfg.minibatch_size),
-        advantages=jnp.ones(cfg.minibatch_size),
-        targets=jnp.zeros(cfg.minibatch_size),
-    )
-    f_mb = xla_flops(lambda a, b: update(a, b, jax.random.key(0)), agent, mb)
+    f_roll, f_mb = piece_flops(cfg, env, net, rs)
     flops_per_step = (
         f_roll / num_envs + env.num_agents * epochs * f_mb * cfg.num_minibatches / batch
     )

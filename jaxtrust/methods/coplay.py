@@ -163,12 +163,8 @@ def rollout(
     `record`, the kitchen's per-step traces [N, T] (``kitchen_trace``: action, signals
     [N, T, 6], partner put-downs, waits, and with `states` the game state before each
     step, a pytree [N, T, ...], for rendering)."""
-    if not record:
-        return coplay.rollout(
-            env, apply_fn, agent_params, params, key, members, greedy, steps
-        )
-    trace = functools.partial(kitchen_trace, states=states)
-    ret, out = coplay.rollout(
+    trace = functools.partial(kitchen_trace, states=states) if record else None
+    out = coplay.rollout(
         env, apply_fn, agent_params, params, key, members, greedy, steps, trace
     )
-    return (ret,) + out
+    return (out[0], *out[1]) if record else out
