@@ -1,7 +1,7 @@
 """The coin-collection social dilemma (appendix D): the second environment, through the
 same layout compiler, PPO engine and stage runner as the kitchen.
 
-    game.py        layouts (layouts/coins/*.txt), CoinParams, reset/step, CoinEnv
+    game.py        layouts (jaxtrust/layouts/coins/), CoinParams, reset/step, CoinEnv
     population.py  the eight ABI partners, scripted ego, feints, partner_action
     presets.py     CoinConfig and its tiny / fast / paper presets
     stage.py       train_partners, load_partners, trait_check

@@ -114,7 +114,7 @@ class CoinState:
 
 
 def resolve(name_or_path: str | Path) -> Path:
-    """Map a coin layout name (layouts/coins/NAME.txt) or a file path to a path."""
+    """Map a coin layout name (jaxtrust/layouts/coins/NAME.txt) or a file to a path."""
     return kitchen_layout.resolve(name_or_path, LAYOUT_DIR, "coin layout")
 
 

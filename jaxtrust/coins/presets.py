@@ -37,7 +37,7 @@ def paper_ppo() -> PPOConfig:
 class CoinConfig:
     """The coin game (D.1), its partner population (D.2, D.3) and the partners' PPO."""
 
-    layout: str = "paper"  # layouts/coins/NAME.txt or a path
+    layout: str = "paper"  # jaxtrust/layouts/coins/NAME.txt or a path
     preset: str = "paper"
     seed: int = ranged(0, ge=0)  # jax.random.key(seed); numpy's generators take >= 0
     ppo: PPOConfig = field(default_factory=paper_ppo)

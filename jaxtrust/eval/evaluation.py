@@ -211,6 +211,49 @@ def switch_step_of(cfg) -> int:
     return partners.SWITCH_STEP.get(Path(cfg.layout).stem, SWITCH_STEP)
 
 
+def switching_table(cfg, switch_step: int):
+    """The switching partners of SWITCH_KINDS on the run's layout (its high-benevolence
+    hand-over, partners.SWITCH_HIGH), switching at `switch_step`."""
+    high = partners.SWITCH_HIGH.get(Path(cfg.layout).stem, "pass_lettuce")
+    return partners.switching_table(switch_step, high=high)
+
+
+def recorded_rollout(
+    cfg,
+    run_dir: Path,
+    method: str,
+    table,
+    n_members: int,
+    members,
+    key,
+    seed_index: int = 0,
+    steps: int | None = None,
+    states: bool = False,
+):
+    """One jitted, recorded rollout of learner `seed_index` of `method` beside the
+    partners `table` (`n_members` of them), an episode per entry of `members`: the
+    host arrays of rollout(record=True) (return [N], action, signals, put-downs, waits
+    [N, T] and with `states` the states)."""
+    net, agents = load_agents(cfg, run_dir, method)
+    env, params = rule_env(cfg, run_dir, method, table, n_members)
+    agent = jax.tree.map(lambda x: x[seed_index, 0], agents)
+    steps = int(params.env.max_steps) if steps is None else steps
+    run = jax.jit(
+        lambda k: rollout(
+            env,
+            net.apply,
+            agent,
+            params,
+            k,
+            jnp.asarray(members, jnp.int32),
+            record=True,
+            states=states,
+            steps=steps,
+        )
+    )
+    return jax.device_get(run(key))
+
+
 def belief_dynamics(
     cfg,
     run_dir: Path,
@@ -222,28 +265,13 @@ def belief_dynamics(
     """Switching partners: mean belief [kinds, T, 3], share of waiting [kinds, T] (the
     learner keeps its cell and does nothing: coplay.rollout's idle trace), team return
     [kinds] (seed 0's learner, `episodes` per kind)."""
-    lay = Path(cfg.layout).stem
     switch_step = switch_step_of(cfg) if switch_step is None else switch_step
-    high = partners.SWITCH_HIGH.get(lay, "pass_lettuce")
-    table = partners.switching_table(switch_step, high=high)
+    table = switching_table(cfg, switch_step)
     kinds = partners.SWITCH_KINDS
-    net, agents = load_agents(cfg, run_dir, method)
-    env, params = rule_env(cfg, run_dir, method, table, len(kinds))
     members = jnp.repeat(jnp.arange(len(kinds)), episodes)
-    agent = jax.tree.map(lambda x: x[0, 0], agents)
-    run = jax.jit(
-        lambda k: rollout(
-            env,
-            net.apply,
-            agent,
-            params,
-            k,
-            members,
-            record=True,
-            steps=int(params.env.max_steps),
-        )
+    ret, _, sig, _, idle = recorded_rollout(
+        cfg, run_dir, method, table, len(kinds), members, jax.random.key(seed)
     )
-    ret, _, sig, _, idle = jax.device_get(run(jax.random.key(seed)))
     sig = np.array(sig)
     sig[:, -1] = sig[
         :, -2
@@ -285,29 +313,16 @@ def trust_episodes(
             by_method.setdefault(method, []).append(partner)
     rows = {}
     for method, names in by_method.items():  # one rollout (one compile) per method
-        net, agents = load_agents(cfg, run_dir, method)
-        env, params = rule_env(
-            cfg, run_dir, method, partners.policy_table(names), len(names)
+        ret, act, _, _, idle, st = recorded_rollout(
+            cfg,
+            run_dir,
+            method,
+            partners.policy_table(names),
+            len(names),
+            jnp.arange(len(names)),
+            jax.random.key(seed),
+            states=True,
         )
-        agent = jax.tree.map(lambda x: x[0, 0], agents)
-        members = jnp.arange(len(names), dtype=jnp.int32)
-        # traced and run at once, in this iteration: bind the loop's values
-        run = jax.jit(
-            lambda k, env=env, net=net, agent=agent, params=params, members=members: (
-                rollout(
-                    env,
-                    net.apply,
-                    agent,
-                    params,
-                    k,
-                    members,
-                    record=True,
-                    states=True,
-                    steps=int(params.env.max_steps),
-                )
-            )
-        )
-        ret, act, _, _, idle, st = jax.device_get(run(jax.random.key(seed)))
         for i, partner in enumerate(names):
             shown = []
             for k in range(frames):
@@ -389,3 +404,62 @@ def dynamics_text(dynamics: dict) -> str:
                 f"{d['return'][k]:.1f} |"
             )
     return "\n".join(lines)
+
+
+def belief_episode(
+    cfg,
+    run_dir: Path,
+    method: str,
+    partner: str,
+    seed_index: int = 0,
+    seed: int = 0,
+    steps: int | None = None,
+) -> dict:
+    """One greedy episode of learner `seed_index` of `method` (a belief method) with
+    one partner: a registered name, or ``switch:KIND`` (a switching partner of
+    SWITCH_KINDS at the layout's switch step). Returns {"states": the game state
+    before each step [T] (a pytree), "belief": the (A, B, I) means the learner knew
+    when it chose each step's action [T, 3], "confidence": their confidences [T, 3],
+    "put_down": the partner's put-downs (what the belief reads) [T], "action",
+    "waits" [T], "return", "switch_step" (or None)}."""
+    if not uses_belief(method):
+        raise ValueError(f"{method} has no belief to draw")
+    switch_step = None
+    if partner.startswith("switch:"):
+        kind = partner[len("switch:") :]
+        if kind not in partners.SWITCHES:
+            raise KeyError(f"unknown switching kind {kind!r}")
+        switch_step = switch_step_of(cfg)
+        table = switching_table(cfg, switch_step)
+        member = partners.SWITCH_KINDS.index(kind)
+        n = len(partners.SWITCH_KINDS)
+    else:
+        table, member, n = partners.policy_table([partner]), 0, 1
+    if not 0 <= seed_index < cfg.seeds:
+        raise IndexError(f"seed index {seed_index} of a run with {cfg.seeds} seeds")
+    ret, act, sig, put, idle, st = recorded_rollout(
+        cfg,
+        run_dir,
+        method,
+        table,
+        n,
+        [member],
+        jax.random.key(seed),
+        seed_index,
+        steps,
+        states=True,
+    )
+    hooks = trustor.belief_hooks(cfg)
+    prior = np.asarray(hooks.signals(hooks.init()))
+    # a step's signals are the belief after it: the next step's choice reads them
+    known = np.concatenate([prior[None], np.asarray(sig[0, :-1])])
+    return {
+        "states": jax.tree.map(lambda x: np.asarray(x)[0], st),
+        "belief": known[:, :3],
+        "confidence": known[:, 3:],
+        "put_down": np.asarray(put[0]).astype(bool),
+        "action": np.asarray(act[0]),
+        "waits": np.asarray(idle[0]).astype(bool),
+        "return": float(ret[0]),
+        "switch_step": switch_step,
+    }

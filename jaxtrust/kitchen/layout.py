@@ -24,7 +24,7 @@ from jaxtrust.kitchen.grid import (
     unique_cell,
 )
 
-LAYOUT_DIR = Path(__file__).resolve().parents[2] / "layouts"
+LAYOUT_DIR = Path(__file__).resolve().parents[1] / "layouts"
 PAPER_LAYOUTS = (
     "resource_asymmetry",
     "divided_room",

@@ -148,22 +148,27 @@ def write_episode(
         for k, s in enumerate(states)
     ]
     path = Path(path)
+    if path.suffix != ".png":
+        return save_gif(frames, path, fps)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if path.suffix == ".png":
-        strip = Image.new(
-            "RGB", (sum(f.width for f in frames), frames[0].height), "white"
-        )
-        x = 0
-        for f in frames:
-            strip.paste(f, (x, 0))
-            x += f.width
-        strip.save(path)
-    else:
-        frames[0].save(
-            path,
-            save_all=True,
-            append_images=frames[1:],
-            duration=int(1000 / fps),
-            loop=0,
-        )
+    strip = Image.new("RGB", (sum(f.width for f in frames), frames[0].height), "white")
+    x = 0
+    for f in frames:
+        strip.paste(f, (x, 0))
+        x += f.width
+    strip.save(path)
+    return path
+
+
+def save_gif(frames, path: str | Path, fps: int = 6) -> Path:
+    """Write PIL frames as a looping animated GIF at `fps` frames per second."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames[0].save(
+        path,
+        save_all=True,
+        append_images=frames[1:],
+        duration=int(1000 / fps),
+        loop=0,
+    )
     return path

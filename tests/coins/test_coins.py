@@ -1,6 +1,6 @@
 """The coin game (appendix D): layouts, Table 7, movement, resets, feints, the engine.
 
-Tiny layout (layouts/coins/tiny.txt), cells (row, col), flat = 7 * row + col:
+Tiny layout (jaxtrust/layouts/coins/tiny.txt), cells (row, col), flat = 7 * row + col:
     #######
     #A.+.b#     A ego (1,1), blue coin b (1,5): the ego's
     #.#+#.#     walls (2,2), (2,4)

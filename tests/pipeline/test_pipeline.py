@@ -389,7 +389,7 @@ def test_eval_in_another_kitchen_is_a_transfer_beside_the_main_results(
     capsys.readouterr()
     for bad, says in (
         (["--layout", "nowhere"], "no such layout"),
-        (["--layout", "layouts/coins/tiny.txt"], "unknown character"),
+        (["--layout", "jaxtrust/layouts/coins/tiny.txt"], "unknown character"),
         (["--layout", "divided_room", "--trustees"], "--layout is an option"),
     ):
         assert evaluate.main(["--run", str(tiny_run), *bad]) == 2, bad
