@@ -40,12 +40,6 @@ PAPER_LAYOUTS = (
     "divided_room",
     "divided_room_easy",
 )
-NEEDS = {
-    "inference": ("trustees",),
-    "trustpomdp": ("trustees", "inference"),
-    "trustpomdp_continuous": ("trustees", "inference"),
-    "pomdp": ("trustees",),
-}
 
 
 def parse_args(argv):
@@ -99,6 +93,22 @@ def parse_args(argv):
     )
     p.add_argument("--demo", action="store_true", help="play a scripted demo episode")
     p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="FIELD=V1,V2",
+        help="a sweep: train every combination of the values (repeatable; the "
+        "grid is the product) with one compiled program per stage, each point a "
+        "run directory OUT/points/gK (jaxtrust.pipeline.sweep)",
+    )
+    p.add_argument(
+        "--max-batch",
+        type=int,
+        default=None,
+        metavar="K",
+        help="with --grid: train at most K settings of a stage at once",
+    )
+    p.add_argument(
         "--from",
         dest="from_run",
         default=None,
@@ -124,13 +134,14 @@ def plan(args):
     from jaxtrust.kitchen.layout import load
     from jaxtrust.pipeline import config
     from jaxtrust.pipeline.cli import check_needs, select_stages
+    from jaxtrust.pipeline.stages import KITCHEN
 
     layouts = (
         PAPER_LAYOUTS
         if args.layout == "all"
         else (args.layout or "resource_asymmetry",)
     )
-    stages = select_stages(args.stages, config.STAGES)
+    stages = select_stages(args.stages, KITCHEN.names)
     runs = []
     for name in layouts:
         lay = load(name)
@@ -143,33 +154,17 @@ def plan(args):
             out = Path(args.out or "runs/all") / lay.name
         else:
             out = Path(args.out or f"runs/{lay.name}")
-        check_needs(out, stages, NEEDS)
+        check_needs(out, stages, KITCHEN.needs)
         runs.append((out, cfg, stages))
     return runs
 
 
-def plan_branch(args):
-    """--from: ([(out, config, stages to train)], the branch record of cli.plan_branch,
-    or None with --resume: then the branch in --out goes on with the stages it
-    trains)."""
-    import json
-
+def from_config(args, src: Path):
+    """(src's config, the new run's: src's with --seed, --seeds and --set) of a run
+    started --from src (UsageError for another --layout or --preset)."""
     from jaxtrust.pipeline import config
-    from jaxtrust.pipeline.cli import (
-        UsageError,
-        load_run,
-        select_stages,
-    )
-    from jaxtrust.pipeline.cli import plan_branch as branch_of
+    from jaxtrust.pipeline.cli import UsageError, load_run
 
-    src = Path(args.from_run)
-    if args.out is None:
-        raise UsageError("--from needs --out, the new run's directory")
-    out = Path(args.out)
-    if out.resolve() == src.resolve():
-        raise UsageError(
-            "--from: --out must be another directory than the run it copies"
-        )
     src_cfg = load_run(src)
     for name in ("layout", "preset"):
         if name in args.given and getattr(args, name) != getattr(src_cfg, name):
@@ -182,9 +177,33 @@ def plan_branch(args):
         cfg = config.replace(cfg, seed=args.seed)
     if args.seeds is not None:
         cfg = config.replace(cfg, seeds=args.seeds)
-    cfg = config.apply_overrides(cfg, args.set)
+    return src_cfg, config.apply_overrides(cfg, args.set)
+
+
+def plan_branch(args):
+    """--from: ([(out, config, stages to train)], the branch record of cli.plan_branch,
+    or None with --resume: then the branch in --out goes on with the stages it
+    trains)."""
+    import json
+
+    from jaxtrust.pipeline.cli import (
+        UsageError,
+        select_stages,
+    )
+    from jaxtrust.pipeline.cli import plan_branch as branch_of
+    from jaxtrust.pipeline.stages import KITCHEN
+
+    src = Path(args.from_run)
+    if args.out is None:
+        raise UsageError("--from needs --out, the new run's directory")
+    out = Path(args.out)
+    if out.resolve() == src.resolve():
+        raise UsageError(
+            "--from: --out must be another directory than the run it copies"
+        )
+    src_cfg, cfg = from_config(args, src)
     stages = (
-        select_stages(args.stages, config.STAGES) if "stages" in args.given else None
+        select_stages(args.stages, KITCHEN.names) if "stages" in args.given else None
     )
     if args.resume:  # the config is checked against out's by prepare_run_dir
         path = out / "branch.json"
@@ -198,7 +217,7 @@ def plan_branch(args):
                 f"--from with --resume: {out} is a branch of {made['from']}"
             )
         return [(out, cfg, stages or tuple(made["train"]))], None
-    branch = branch_of(src, src_cfg, cfg, stages, NEEDS)
+    branch = branch_of(src, src_cfg, cfg, stages)
     return [(out, cfg, tuple(branch["train"]))], branch
 
 
@@ -230,6 +249,8 @@ def main(argv=None) -> int:
     from jaxtrust.pipeline import config
     from jaxtrust.pipeline.cli import UsageError, fail, run_stages
 
+    if args.grid or args.max_batch is not None:
+        return sweep_main(args)
     try:
         # touches no XLA backend, so the config can choose its flags
         runs, branch = plan_branch(args) if args.from_run else (plan(args), None)
@@ -260,8 +281,8 @@ def main(argv=None) -> int:
     except (LayoutError, config.ConfigError, UsageError) as exc:
         return fail(str(exc))
 
-    from jaxtrust.pipeline import stages as stage_fns
-    from jaxtrust.rl.runner import StageError
+    from jaxtrust.pipeline.stages import KITCHEN
+    from jaxtrust.rl.runner import StageError, train_stage
 
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
     header = lambda out, cfg, stages: (  # noqa: E731
@@ -271,8 +292,8 @@ def main(argv=None) -> int:
     try:
         run_stages(
             runs,
-            lambda stage, cfg, out, resume, log: stage_fns.RUNNERS[stage](
-                cfg, out, resume, log=log
+            lambda stage, cfg, out, resume, log: train_stage(
+                KITCHEN[stage], cfg, out, resume, log
             ),
             args.resume,
             log,
@@ -281,7 +302,7 @@ def main(argv=None) -> int:
     except StageError as exc:
         return fail(str(exc), code=1)
     target = Path(args.out or "runs/all") if args.layout == "all" else runs[0][0]
-    trained = [s for s in runs[0][2] if s in config.METHODS]
+    trained = [s for s in runs[0][2] if s in KITCHEN.methods]
     if trained and not args.no_eval:
         import eval as evaluate
 
@@ -291,6 +312,75 @@ def main(argv=None) -> int:
         print(f"report: {target}/report.md")
     else:
         print(f"results in {target}; evaluate with: python eval.py --run {target}")
+    return 0
+
+
+def sweep_main(args) -> int:
+    """train.py --grid: the sweep's points trained stage by stage (pipeline.sweep);
+    with --from RUN, RUN's config is the base and the stages the grid does not reach
+    are copied from it."""
+    from jaxtrust.kitchen.layout import LayoutError
+    from jaxtrust.pipeline import config
+    from jaxtrust.pipeline import sweep as sweeps
+    from jaxtrust.pipeline.cli import (
+        UsageError,
+        fail,
+        select_stages,
+    )
+    from jaxtrust.rl.runner import StageError
+
+    src = src_cfg = None
+    try:
+        if not args.grid:
+            raise UsageError("--max-batch is an option of --grid")
+        if args.max_batch is not None and args.max_batch < 1:
+            raise UsageError("--max-batch must be at least 1")
+        for flag, on in (("--demo", args.demo), ("--layout all", args.layout == "all")):
+            if on:
+                raise UsageError(f"{flag} cannot be combined with --grid")
+        if args.from_run:
+            src = Path(args.from_run)
+            src_cfg, base = from_config(args, src)
+        else:
+            ((_, base, _),) = plan(args)
+        grid = sweeps.parse_grid(args.grid, base)
+        pts = sweeps.points(base, grid)
+        if "stages" in args.given or src is None:
+            stages = select_stages(args.stages, sweeps.KITCHEN.names)
+        else:  # --from: the stages the grid reaches
+            stages = tuple(
+                s
+                for s in sweeps.KITCHEN.names
+                if len(sweeps.settings(s, pts, grid.fields)) > 1
+            )
+        sweeps.needed(stages, src, src_cfg, base)
+        if not stages:
+            raise UsageError("--grid: no stage reads the swept fields")
+        out = Path(args.out or f"runs/{Path(base.layout).stem}_sweep")
+        if src is not None and out.resolve() == src.resolve():
+            raise UsageError("--from: --out must be another directory than the run")
+        use_all_cores(extra_flags=FAST_COMPILE_FLAGS if base.fast_compile else ())
+        sweeps.prepare(out, base, grid, pts, stages, args.resume, args.force)
+    except (LayoutError, config.ConfigError, UsageError) as exc:
+        return fail(str(exc))
+    log = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    log(
+        f"sweep {out}: {len(pts)} points over {', '.join(grid.fields)}, layout "
+        f"{base.layout}, preset {base.preset}, {base.seeds} seed(s), stages "
+        f"{', '.join(stages)}" + (f", the others from {src}" if src else "")
+    )
+    try:
+        sweeps.run(
+            out, base, grid, stages, args.resume, log, args.max_batch, src, src_cfg
+        )
+    except StageError as exc:
+        return fail(str(exc), code=1)
+    except UsageError as exc:
+        return fail(str(exc))
+    print(
+        f"sweep in {out} ({out}/sweep.csv); evaluate a point with: python eval.py "
+        f"--run {out}/points/g0"
+    )
     return 0
 
 

@@ -24,8 +24,8 @@ from jaxtrust.rl.losses import Batch
 from jaxtrust.rl.networks import make_network
 from jaxtrust.rl.ppo import (
     PPOConfig,
+    hyper_of,
     make_agent_update,
-    make_optimizer,
     make_rollout_step,
     make_train,
 )
@@ -65,7 +65,7 @@ def piece_flops(cfg, env, net, rs) -> tuple[float, float]:
         num_steps=1,
         num_minibatches=1,
     )
-    update = make_agent_update(one_step, net.apply, make_optimizer(cfg))
+    update = make_agent_update(one_step, net.apply)
     agent = jax.tree.map(lambda x: x[0], rs.agents)
     mb = Batch(
         obs=jnp.zeros((n, env.obs_dim)),
@@ -75,7 +75,10 @@ def piece_flops(cfg, env, net, rs) -> tuple[float, float]:
         advantages=jnp.ones(n),
         targets=jnp.zeros(n),
     )
-    return f_roll, xla_flops(lambda a, b: update(a, b, jax.random.key(0)), agent, mb)
+    hyper = hyper_of(cfg)
+    return f_roll, xla_flops(
+        lambda a, b: update(a, b, jax.random.key(0), hyper), agent, mb
+    )
 
 
 def bench_train(

@@ -7,6 +7,7 @@ import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from jaxtrust.coins import infer, stage, trustor
 from jaxtrust.coins.game import load
 from jaxtrust.coins.presets import COIN_PRESETS, CoinConfig, coin_preset, paper_ppo
 from jaxtrust.pipeline.cli import UsageError
@@ -17,14 +18,13 @@ from jaxtrust.pipeline.config import (
     from_dict,
 )
 from jaxtrust.rl.ppo import PPOConfig
+from jaxtrust.rl.runner import StageSet
 
-STAGES = ("coin_partners", "inference", "trustpomdp", "pomdp")
-METHODS = ("trustpomdp", "pomdp")
-NEEDS = {
-    "inference": ("coin_partners",),
-    "trustpomdp": ("coin_partners", "inference"),
-    "pomdp": ("coin_partners",),
-}
+COINS = StageSet(
+    stage.SPEC, infer.SPEC, trustor.SPECS["trustpomdp"], trustor.SPECS["pomdp"]
+)
+STAGES = COINS.names
+METHODS = COINS.methods
 GATED = dict(network="abi_gated", hidden=(128, 64), backbone=(64, 64))  # B.3
 
 

@@ -15,7 +15,6 @@ in co-play. Labels: the member's (A, B, I). Held-out streams use other rollout k
 from __future__ import annotations
 
 import functools
-import shutil
 import time
 from pathlib import Path
 
@@ -25,8 +24,7 @@ import numpy as np
 
 from jaxtrust.coins import game, population, stage
 from jaxtrust.coins.game import PARTNER
-from jaxtrust.rl import checkpoint
-from jaxtrust.rl.runner import digest, run_stage
+from jaxtrust.rl.runner import Built, Stage, digest, train_stage
 from jaxtrust.trust import belief as online_belief
 from jaxtrust.trust import inference, inference_data
 from jaxtrust.trust import model as trust_model
@@ -184,24 +182,23 @@ def heldout_table(res: dict) -> str:
     return "\n".join(out)
 
 
-def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
-    """Collect the partners' snapshots, train both variants, save, score held out."""
+def _build(cfg, run_dir: Path, resume: bool, log=print) -> Built:
+    """Collect the partners' training snapshots; the inference program on them."""
     t0 = time.perf_counter()
-    run_dir = Path(run_dir)
-    pop = stage.load_partners(cfg, run_dir)
+    pop = stage.load_partners(cfg, Path(run_dir))
     _, data, record = collect(cfg, pop, "train")
     log(
         f"[{STAGE}] {record['snapshots']} training snapshots from "
         f"{record['env_steps']:,} "
         f"env steps ({time.perf_counter() - t0:.1f}s)"
     )
-    carry, summary = run_stage(
-        run_dir, STAGE, inference.build(cfg, data), resume, inference.describe, log
-    )
-    model_dir = run_dir / "models" / STAGE
-    if model_dir.exists():  # a resumed run that had finished: the carry is the same
-        shutil.rmtree(model_dir)
-    checkpoint.save(str(model_dir), 0, carry.params)
+    return Built(inference.build(cfg, data), inference.describe, (t0, pop, record, log))
+
+
+def _save(cfg, run_dir: Path, carry, context, summary) -> dict:
+    """Save both variants; score them on held-out streams."""
+    t0, pop, record, log = context
+    inference.save_model(Path(run_dir), carry.params)
     res = heldout(cfg, pop, carry.params)
     log(
         f"[{STAGE}] held out (beta): accuracy A,B,I "
@@ -210,11 +207,24 @@ def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
             for d in trust_model.DIMS
         )
     )
-    summary.update(
+    return dict(
         wall_s=round(time.perf_counter() - t0, 3),
         snapshots=record["snapshots"],
         label_share_high=record["label_share_high"],
         heldout=res,
         digest=digest(carry.params),
     )
-    return summary
+
+
+SPEC = Stage(
+    STAGE,
+    _build,
+    _save,
+    needs=("coin_partners",),
+    reads=("seed", "coins", "inference"),
+)
+
+
+def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
+    """Collect the partners' snapshots, train both variants, save, score held out."""
+    return train_stage(SPEC, cfg, Path(run_dir), resume, log)

@@ -19,11 +19,10 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from jaxtrust.coins import evaluate, infer, trustor
-from jaxtrust.coins.config import METHODS, NEEDS, STAGES, CoinRunConfig, run_preset
+from jaxtrust.coins import evaluate
+from jaxtrust.coins.config import COINS, CoinRunConfig, run_preset
 from jaxtrust.coins.game import load
 from jaxtrust.coins.presets import COIN_PRESETS
-from jaxtrust.coins.stage import train_partners
 from jaxtrust.kitchen.layout import LayoutError
 from jaxtrust.pipeline.cli import (
     UsageError,
@@ -35,15 +34,11 @@ from jaxtrust.pipeline.cli import (
 )
 from jaxtrust.pipeline.config import ConfigError, apply_overrides
 from jaxtrust.rl.devices import FAST_COMPILE_FLAGS, use_all_cores
-from jaxtrust.rl.runner import StageError
+from jaxtrust.rl.runner import StageError, train_stage
 
 
 def _run_stage(stage: str, cfg, out: Path, resume: bool, log):
-    if stage == "coin_partners":
-        return train_partners(cfg, out, resume, log, check_traits=cfg.trait_check)
-    if stage == "inference":
-        return infer.train(cfg, out, resume, log)
-    return trustor.train(cfg, out, resume, log, method=stage)
+    return train_stage(COINS[stage], cfg, out, resume, log)
 
 
 def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
@@ -66,9 +61,9 @@ def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
         cfg = replace(cfg, seeds=args.seeds)
     cfg = apply_overrides(cfg, args.set)
     load(cfg.layout)
-    stages = select_stages(args.stages, STAGES, what="coin stage")
+    stages = select_stages(args.stages, COINS.names, what="coin stage")
     out = Path(args.out or f"runs/coins_{Path(cfg.layout).stem}")
-    check_needs(out, stages, NEEDS)
+    check_needs(out, stages, COINS.needs)
     return out, cfg, stages
 
 
@@ -94,7 +89,7 @@ def main(args) -> int:
         run_stages([(out, cfg, stages)], _run_stage, args.resume, log)
     except StageError as exc:
         return fail(str(exc), code=1)
-    if any(s in METHODS for s in stages) and not args.no_eval:
+    if any(s in COINS.methods for s in stages) and not args.no_eval:
         code = evaluate.main(out)
         if code:
             return code

@@ -21,7 +21,7 @@ from jaxtrust.coins.population import (
 from jaxtrust.coins.presets import CoinConfig
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.ppo import make_train
-from jaxtrust.rl.runner import Program, digest, run_stage
+from jaxtrust.rl.runner import Built, Program, Stage, digest, train_stage
 
 STAGE = "coin_partners"
 
@@ -102,6 +102,39 @@ def _describe(metrics, horizon: int):
     return row, "partner return " + extra
 
 
+def _build(cfg_like, run_dir: Path, resume: bool, log=print) -> Built:
+    cfg = coin_config(cfg_like)
+    horizon = int(game_params(cfg).max_steps)
+    return Built(build(cfg), lambda m: _describe(m, horizon))
+
+
+def _save_of(check_traits: bool | None):
+    def save(cfg_like, run_dir: Path, carry, context, summary) -> dict:
+        """Save the four profiles' policies; check the eight members' traits (unless
+        check_traits, or else the run config's trait_check, is False)."""
+        cfg = coin_config(cfg_like)
+        policy = jax.tree.map(lambda x: x[:, 0], carry.agents.params)  # [profiles]
+        checkpoint.save(str(run_dir / "models" / STAGE), 0, policy)
+        out = {"digest": digest(policy)}
+        check = (
+            getattr(cfg_like, "trait_check", True)
+            if check_traits is None
+            else check_traits
+        )
+        if check:
+            traits = trait_check(cfg, population(cfg, policy))
+            out.update(
+                members=traits,
+                final_mean_return={m["name"]: m["team_return"] for m in traits},
+            )
+        return out
+
+    return save
+
+
+SPEC = Stage(STAGE, _build, _save_of(None), reads=("seed", "coins"))
+
+
 def train_partners(
     cfg_like,
     run_dir: Path,
@@ -112,23 +145,10 @@ def train_partners(
 ) -> dict:
     """Train the four profiles, save them under run_dir/models/coin_partners, check the
     eight members' traits (unless check_traits is False); return the stage summary."""
-    cfg = coin_config(cfg_like)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    horizon = int(game_params(cfg).max_steps)
-    carry, summary = run_stage(
-        run_dir, STAGE, build(cfg), resume, lambda m: _describe(m, horizon), log
-    )
-    policy = jax.tree.map(lambda x: x[:, 0], carry.agents.params)  # [profiles, ...]
-    checkpoint.save(str(run_dir / "models" / STAGE), 0, policy)
-    summary["digest"] = digest(policy)
-    if check_traits:
-        traits = trait_check(cfg, population(cfg, policy))
-        summary.update(
-            members=traits,
-            final_mean_return={m["name"]: m["team_return"] for m in traits},
-        )
-    return summary
+    spec = SPEC._replace(save=_save_of(check_traits))
+    return train_stage(spec, cfg_like, run_dir, resume, log)
 
 
 def population(cfg: CoinConfig, policy) -> PartnerPopulation:

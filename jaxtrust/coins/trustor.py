@@ -20,7 +20,7 @@ from jaxtrust.coins import coplay, game, population, stage
 from jaxtrust.methods import trustor
 from jaxtrust.rl.devices import seed_devices
 from jaxtrust.rl.ppo import network_of
-from jaxtrust.rl.runner import digest, run_stage
+from jaxtrust.rl.runner import Built, Stage, digest, train_stage
 
 METHODS = ("trustpomdp", "pomdp")
 
@@ -91,28 +91,57 @@ def _returns_fn(cfg, method: str, blocks: int):
     return jax.jit(jax.vmap(one, in_axes=(0, 0, None)))
 
 
+def _build_of(method: str):
+    def build_stage(cfg, run_dir: Path, resume: bool, log=print) -> Built:
+        program, _, params = trustor.build(
+            cfg, method, Path(run_dir), make_env=coplay.coin_env
+        )
+        return Built(program, describe, params)
+
+    return build_stage
+
+
+def _save_of(method: str):
+    def save(cfg, run_dir: Path, carry, params, summary) -> dict:
+        """Save the learners [seeds, 1, ...]; their returns with each member."""
+        agents = carry.agents.params
+        trustor.save_agents(Path(run_dir), method, agents)
+        rets = member_returns(cfg, method, params, agents, cfg.trustor.eval_episodes)[
+            "team"
+        ]
+        names = [mm.name for mm in population.members()]
+        return dict(
+            digest=digest(agents),
+            seeds=cfg.seeds,
+            seed_devices=seed_devices(cfg.seeds),
+            final_mean_return=[round(float(x), 2) for x in rets.mean((1, 2))],
+            return_per_member={
+                n: [round(float(x), 2) for x in rets[:, i].mean(-1)]
+                for i, n in enumerate(names)
+            },
+        )
+
+    return save
+
+
+SPECS = {
+    m: Stage(
+        m,
+        _build_of(m),
+        _save_of(m),
+        needs=("coin_partners",) + (("inference",) if m == "trustpomdp" else ()),
+        reads=("seed", "seeds", "coins", "trustor", "ego_alpha", "ego_beta")
+        + (("inference",) if m == "trustpomdp" else ()),
+        ignores=trustor.ignored_fields(m),
+        method=True,
+    )
+    for m in METHODS
+}
+
+
 def train(
     cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp"
 ) -> dict:
     """Train all seeds of a coin co-play method; save the learners; return the
     summary."""
-    run_dir = Path(run_dir)
-    program, env, params = trustor.build(cfg, method, run_dir, make_env=coplay.coin_env)
-    carry, summary = run_stage(run_dir, method, program, resume, describe, log)
-    agents = carry.agents.params  # [seeds, 1, ...]
-    trustor.save_agents(run_dir, method, agents)
-    rets = member_returns(cfg, method, params, agents, cfg.trustor.eval_episodes)[
-        "team"
-    ]
-    names = [mm.name for mm in population.members()]
-    summary.update(
-        digest=digest(agents),
-        seeds=cfg.seeds,
-        seed_devices=seed_devices(cfg.seeds),
-        final_mean_return=[round(float(x), 2) for x in rets.mean((1, 2))],
-        return_per_member={
-            n: [round(float(x), 2) for x in rets[:, i].mean(-1)]
-            for i, n in enumerate(names)
-        },
-    )
-    return summary
+    return train_stage(SPECS[method], cfg, Path(run_dir), resume, log)

@@ -28,8 +28,8 @@ from jaxtrust.methods.coplay import (
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.coplay import Belief, NetPartners, PoolParams, shaping_schedule
 from jaxtrust.rl.devices import jit_over_seeds, seed_devices
-from jaxtrust.rl.ppo import RunnerState, make_train, network_of
-from jaxtrust.rl.runner import Program, digest, run_stage
+from jaxtrust.rl.ppo import Hyper, RunnerState, hyper_of, make_train, network_of
+from jaxtrust.rl.runner import BoundChunk, Built, Program, Stage, digest, train_stage
 from jaxtrust.trust import belief as online_belief
 from jaxtrust.trust import model as trust_model
 from jaxtrust.trust import population, trustees
@@ -138,14 +138,31 @@ def schedule_of(cfg, ppo, params: PoolParams):
     return shaping_schedule(cfg.trustor.solo_bonus_fraction, ppo.num_updates)
 
 
-def build(cfg, method: str, run_dir: Path, make_env=None):
+def rows_of(cfg, keys, hypers: Hyper | None, ppo):
+    """The learner rows of a program: (keys [R], Hyper of arrays [R]). Without `hypers`
+    one row per seed with cfg's values; with hypers [G] (grid points) G x seeds rows,
+    point-major, row g * seeds + s taking seed s's key, as a standalone run of point
+    g would."""
+    if hypers is None:
+        return keys, hyper_of(ppo, (cfg.seeds,))
+    g = int(jnp.shape(hypers.lr)[0])
+    seeds = np.tile(np.arange(cfg.seeds), g)
+    return keys[seeds], jax.tree.map(
+        lambda h: jnp.repeat(jnp.asarray(h, jnp.float32), cfg.seeds), hypers
+    )
+
+
+def build(cfg, method: str, run_dir: Path, make_env=None, hypers: Hyper | None = None):
     """The Learner (Program, env, params) of a co-play stage; make_env(cfg, run_dir,
     with_belief) -> (env, params) gives the co-play environment (default trustee_env:
-    the kitchen with the trained trustees)."""
+    the kitchen with the trained trustees). The PPO settings of Hyper enter the program
+    as arrays: `hypers` [G] (a sweep's points, rows_of) trains G x seeds learners in
+    one program."""
     ppo = method_ppo(cfg, method)
     env, params = (make_env or trustee_env)(cfg, run_dir, METHODS[method][1])
     init, chunk = make_train(ppo, env, params, schedule_of(cfg, ppo, params))
-    keys = seed_keys(cfg, method)
+    keys, hyp = rows_of(cfg, seed_keys(cfg, method), hypers, ppo)
+    n = keys.shape[0]
     # the seeds share one copy of the pool and the belief model (env_params unbatched):
     # belief.belief_step's fast path runs the model only for the envs whose partner
     # put something down, which needs unbatched model parameters
@@ -153,19 +170,32 @@ def build(cfg, method: str, run_dir: Path, make_env=None):
     # the seeds over the host devices, the shared pool and model on each
     state = lambda b, shared: RunnerState(*([b] * 6), env_params=shared)  # noqa: E731
     v_init = jit_over_seeds(
-        jax.vmap(init, in_axes=(0, None), out_axes=axes), cfg.seeds, outs=state
+        jax.vmap(init, in_axes=(0, None), out_axes=axes), n, outs=state
     )
     v_chunk = jit_over_seeds(
-        jax.vmap(chunk, in_axes=(axes,), out_axes=(axes, 0)),
-        cfg.seeds,
-        ins=lambda b, s: (state(b, s),),
+        jax.vmap(chunk, in_axes=(axes, 0), out_axes=(axes, 0)),
+        n,
+        ins=lambda b, s: (state(b, s), b),
         outs=lambda b, s: (state(b, s), b),
     )
-    steps = ppo.updates_per_chunk * ppo.batch_size * cfg.seeds
+    steps = ppo.updates_per_chunk * ppo.batch_size * n
     return Learner(
-        Program(lambda: v_init(keys, params), v_chunk, ppo.num_chunks, steps),
+        Program(
+            lambda: v_init(keys, params),
+            BoundChunk(v_chunk, hyp),
+            ppo.num_chunks,
+            steps,
+        ),
         env,
         params,
+    )
+
+
+def rows(carry: RunnerState, start: int, stop: int) -> RunnerState:
+    """Learner rows start:stop of a co-play carry (the shared env params whole)."""
+    cut = lambda x: x[start:stop]  # noqa: E731
+    return carry._replace(
+        **{f: jax.tree.map(cut, getattr(carry, f)) for f in carry._fields[:6]}
     )
 
 
@@ -218,31 +248,85 @@ def population_returns(
     return np.asarray(jax.jit(jax.vmap(one))(agents))
 
 
+def _build_of(method: str):
+    def build_stage(cfg, run_dir: Path, resume: bool, log=print) -> Built:
+        program, env, params = build(cfg, method, run_dir)
+        horizon = int(params.env.max_steps)
+        return Built(program, lambda m: describe(m, horizon), (env, params))
+
+    return build_stage
+
+
+def _save_of(method: str):
+    def save(cfg, run_dir: Path, carry, context, summary) -> dict:
+        """Save the learners [seeds, 1, ...]; their returns with each trustee."""
+        env, params = context
+        agents = carry.agents.params
+        save_agents(run_dir, method, agents)
+        if isinstance(env, NoisyGateKitchen):  # the summary plays the belief as it is
+            env = env.without_noise()
+        rets = population_returns(
+            cfg,
+            method,
+            env,
+            without_shaping(params),
+            agents,
+            cfg.trustor.eval_episodes,
+        )
+        names = [mm.name for mm in population.members()]
+        return dict(
+            digest=digest(agents),
+            seeds=cfg.seeds,
+            seed_devices=seed_devices(cfg.seeds),
+            final_mean_return=[round(float(x), 2) for x in rets.mean(1)],
+            return_per_trustee={
+                n: [round(float(x), 2) for x in rets[:, k]] for k, n in enumerate(names)
+            },
+        )
+
+    return save
+
+
+# trustor fields no stage's result depends on: each co-play stage sets its own network
+# (method_ppo), and two exact reformulations of the same functions
+UNREAD = ("trustor.ppo.network", "trustor.ppo.gate_impl", "trustor.partner_eval")
+# the belief learners' gates (networks.ABIGatedExtractor; gate_prior: binary gates
+# only) and the gate noise: read only by these stages
+GATE_FIELDS = {
+    "trustor.gate_noise": ("trustpomdp", "trustpomdp_continuous"),
+    "trustor.ppo.gate_prior": ("trustpomdp",),
+    "trustor.ppo.gate_init": ("trustpomdp", "trustpomdp_continuous"),
+    "trustor.ppo.gate_shared": ("trustpomdp", "trustpomdp_continuous"),
+}
+
+
+def ignored_fields(method: str) -> tuple[str, ...]:
+    """The trustor fields a learner stage (co-play, FCP, MEP) does not read."""
+    return UNREAD + tuple(f for f, ms in GATE_FIELDS.items() if method not in ms)
+
+
+def stage_of(method: str) -> Stage:
+    """The Stage record of a co-play method."""
+    belief = METHODS[method][1]
+    return Stage(
+        method,
+        _build_of(method),
+        _save_of(method),
+        needs=("trustees", "inference") if belief else ("trustees",),
+        reads=("layout", "seed", "seeds", "trustee")
+        + (("inference",) if belief else ())
+        + ("trustor",),
+        ignores=ignored_fields(method),
+        method=True,
+    )
+
+
+SPECS = {m: stage_of(m) for m in METHODS}
+
+
 def train(
     cfg, run_dir: Path, resume: bool, log=print, method: str = "trustpomdp"
 ) -> dict:
     """Train all seeds of a co-play method; save the learners; return the stage
     summary."""
-    program, env, params = build(cfg, method, run_dir)
-    horizon = int(params.env.max_steps)
-    carry, summary = run_stage(
-        run_dir, method, program, resume, lambda m: describe(m, horizon), log
-    )
-    agents = carry.agents.params  # [seeds, 1, ...]
-    save_agents(run_dir, method, agents)
-    if isinstance(env, NoisyGateKitchen):  # the summary plays the belief as it is
-        env = env.without_noise()
-    rets = population_returns(
-        cfg, method, env, without_shaping(params), agents, cfg.trustor.eval_episodes
-    )
-    names = [mm.name for mm in population.members()]
-    summary.update(
-        digest=digest(agents),
-        seeds=cfg.seeds,
-        seed_devices=seed_devices(cfg.seeds),
-        final_mean_return=[round(float(x), 2) for x in rets.mean(1)],
-        return_per_trustee={
-            n: [round(float(x), 2) for x in rets[:, k]] for k, n in enumerate(names)
-        },
-    )
-    return summary
+    return train_stage(SPECS[method], cfg, run_dir, resume, log)

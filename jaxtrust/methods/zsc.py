@@ -31,6 +31,8 @@ from jaxtrust.kitchen import env as kitchen
 from jaxtrust.methods.coplay import Learner, PoolKitchen, rollout
 from jaxtrust.methods.trustor import (
     describe,
+    ignored_fields,
+    rows_of,
     save_agents,
     schedule_of,
     seed_keys,
@@ -40,8 +42,14 @@ from jaxtrust.methods.trustor import (
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.coplay import NetPartners, PoolParams
 from jaxtrust.rl.devices import jit_over_seeds, seed_devices
-from jaxtrust.rl.ppo import agent_params_like, make_components, make_train, network_of
-from jaxtrust.rl.runner import Program, digest, run_stage
+from jaxtrust.rl.ppo import (
+    Hyper,
+    agent_params_like,
+    make_components,
+    make_train,
+    network_of,
+)
+from jaxtrust.rl.runner import BoundChunk, Built, Program, Stage, digest, train_stage
 
 
 @struct.dataclass
@@ -156,24 +164,46 @@ def _describe_population(metrics, horizon: int):
     return row, "self-play reward/episode " + " ".join(f"{x:.0f}" for x in rate)
 
 
+def _population_of(mep: bool) -> Stage:
+    name = ("mep" if mep else "fcp") + "_population"
+
+    def build_stage(cfg, run_dir: Path, resume: bool, log=print) -> Built:
+        horizon = int(kitchen.make_params(cfg.layout).max_steps)
+        return Built(
+            build_population(cfg, mep), lambda m: _describe_population(m, horizon)
+        )
+
+    def save(cfg, run_dir: Path, carry, context, summary) -> dict:
+        _, snaps = carry
+        checkpoint.save_model(str(run_dir / "models" / name), snaps)
+        return dict(digest=digest(snaps), snapshot_updates=_targets(cfg).tolist())
+
+    return Stage(
+        name,
+        build_stage,
+        save,
+        reads=("layout", "seed", "zsc"),
+        ignores=("zsc.learner_ppo",),
+    )
+
+
+POPULATIONS = {mep: _population_of(mep) for mep in (False, True)}
+POPULATIONS_BY_NAME = {s.name: s for s in POPULATIONS.values()}
+
+
 def train_population(cfg, run_dir: Path, resume: bool, mep: bool, log=print):
     """Train (or, on resume, load) the self-play population; return (snapshots,
     summary)."""
-    name = ("mep" if mep else "fcp") + "_population"
-    program = build_population(cfg, mep)
-    model_dir = run_dir / "models" / name
+    stage = POPULATIONS[mep]
+    model_dir = run_dir / "models" / stage.name
+    summary = {"loaded": True}
     if resume and checkpoint.latest_step(str(model_dir)) is not None:
-        like = jax.eval_shape(lambda: program.init()[1])
-        like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
-        log(f"[{name}] already trained; loaded")
-        return checkpoint.restore(str(model_dir), 0, like), {"loaded": True}
-    horizon = int(kitchen.make_params(cfg.layout).max_steps)
-    (rs, snaps), summary = run_stage(
-        run_dir, name, program, resume, lambda m: _describe_population(m, horizon), log
-    )
-    checkpoint.save_model(str(model_dir), snaps)
-    summary.update(digest=digest(snaps), snapshot_updates=_targets(cfg).tolist())
-    return snaps, summary
+        log(f"[{stage.name}] already trained; loaded")
+    else:
+        summary = train_stage(stage, cfg, run_dir, resume, log)
+    like = jax.eval_shape(lambda: build_population(cfg, mep).init()[1])
+    like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), like)
+    return checkpoint.restore(str(model_dir), 0, like), summary
 
 
 def partner_env(cfg, snaps, mep: bool) -> tuple[PoolKitchen, PoolParams]:
@@ -209,7 +239,9 @@ def learner_ppo(cfg):
     return cfg.zsc.learner_ppo
 
 
-def build_learner(cfg, method: str, snaps):
+def build_learner(cfg, method: str, snaps, hypers: Hyper | None = None):
+    """The Learner of FCP or MEP beside the population `snaps`; `hypers` [G] as in
+    trustor.build (G x seeds rows, every leaf of the carry with the row axis)."""
     mep = method == "mep"
     ppo = learner_ppo(cfg)
     env, params = partner_env(cfg, snaps, mep)
@@ -222,7 +254,7 @@ def build_learner(cfg, method: str, snaps):
         beta = cfg.zsc.mep_beta
         horizon = int(params.env.max_steps)
 
-        def prioritised(rs):
+        def prioritised(rs, hyper):
             key, k_eval = jax.random.split(rs.key)
             agent = jax.tree.map(lambda x: x[0], rs.agents.params)
             ret = rollout(
@@ -240,7 +272,7 @@ def build_learner(cfg, method: str, snaps):
             rank = jnp.argsort(jnp.argsort(-ret)).astype(jnp.float32) + 1.0
             probs = rank**beta / jnp.sum(rank**beta)
             rs = rs._replace(key=key, env_params=rs.env_params.replace(probs=probs))
-            rs, metrics = chunk(rs)
+            rs, metrics = chunk(rs, hyper)
             return rs, dict(
                 metrics,
                 partner_probs=jnp.broadcast_to(probs, (ppo.updates_per_chunk, m)),
@@ -249,32 +281,75 @@ def build_learner(cfg, method: str, snaps):
         run_chunk = prioritised
     else:
         run_chunk = chunk
-    keys = seed_keys(cfg, method)
-    every = lambda b, s: b  # noqa: E731  every leaf of the learners' state has the seed axis
-    v_init = jit_over_seeds(jax.vmap(init, in_axes=(0, None)), cfg.seeds, outs=every)
-    v_chunk = jit_over_seeds(jax.vmap(run_chunk), cfg.seeds, ins=every, outs=every)
-    steps = ppo.updates_per_chunk * ppo.batch_size * cfg.seeds
+    keys, hyp = rows_of(cfg, seed_keys(cfg, method), hypers, ppo)
+    n = keys.shape[0]
+    every = lambda b, s: b  # noqa: E731  every leaf of the learners' state has the row axis
+    v_init = jit_over_seeds(jax.vmap(init, in_axes=(0, None)), n, outs=every)
+    v_chunk = jit_over_seeds(
+        jax.vmap(run_chunk), n, ins=lambda b, s: (b, b), outs=every
+    )
+    steps = ppo.updates_per_chunk * ppo.batch_size * n
     return Learner(
-        Program(lambda: v_init(keys, params), v_chunk, ppo.num_chunks, steps),
+        Program(
+            lambda: v_init(keys, params),
+            BoundChunk(v_chunk, hyp),
+            ppo.num_chunks,
+            steps,
+        ),
         env,
         params,
     )
 
 
+def rows(carry, start: int, stop: int):
+    """Learner rows start:stop of an FCP or MEP carry."""
+    return jax.tree.map(lambda x: x[start:stop], carry)
+
+
+def _build_of(method: str):
+    def build_stage(cfg, run_dir: Path, resume: bool, log=print) -> Built:
+        """The self-play population first (trained, or loaded on resume), then the
+        learner's program beside it."""
+        snaps, pop_summary = train_population(
+            cfg, run_dir, resume, method == "mep", log
+        )
+        program, _, params = build_learner(cfg, method, snaps)
+        horizon = int(params.env.max_steps)
+        return Built(program, lambda m: describe(m, horizon), pop_summary)
+
+    return build_stage
+
+
+def _save_of(method: str):
+    def save(cfg, run_dir: Path, carry, pop_summary, summary) -> dict:
+        agents = carry.agents.params
+        save_agents(run_dir, method, agents)
+        return dict(
+            digest=digest(agents),
+            seeds=cfg.seeds,
+            seed_devices=seed_devices(cfg.seeds),
+            population=pop_summary,
+        )
+
+    return save
+
+
+# FCP and MEP read of `trustor` only the learner shaping they share with co-play:
+# their learners' PPO is zsc.learner_ppo, not trustor.ppo
+SPECS = {
+    m: Stage(
+        m,
+        _build_of(m),
+        _save_of(m),
+        reads=("layout", "seed", "seeds", "trustor", "zsc"),
+        ignores=ignored_fields(m) + ("trustor.ppo", "trustor.eval_episodes"),
+        method=True,
+        parts=(f"{m}_population",),
+    )
+    for m in ("fcp", "mep")
+}
+
+
 def train(cfg, run_dir: Path, resume: bool, log=print, method: str = "fcp") -> dict:
     """Self-play population, then the FCP or MEP learner (all seeds vmapped)."""
-    snaps, pop_summary = train_population(cfg, run_dir, resume, method == "mep", log)
-    program, env, params = build_learner(cfg, method, snaps)
-    horizon = int(params.env.max_steps)
-    carry, summary = run_stage(
-        run_dir, method, program, resume, lambda m: describe(m, horizon), log
-    )
-    agents = carry.agents.params
-    save_agents(run_dir, method, agents)
-    summary.update(
-        digest=digest(agents),
-        seeds=cfg.seeds,
-        seed_devices=seed_devices(cfg.seeds),
-        population=pop_summary,
-    )
-    return summary
+    return train_stage(SPECS[method], cfg, run_dir, resume, log)

@@ -9,15 +9,10 @@ import time
 from pathlib import Path
 
 from jaxtrust.pipeline import provenance
-from jaxtrust.pipeline.config import (
-    STAGES,
-    ConfigError,
-    RunConfig,
-    from_dict,
-    stage_reads,
-    to_dict,
-)
+from jaxtrust.pipeline.config import ConfigError, RunConfig, from_dict, to_dict
+from jaxtrust.pipeline.stages import KITCHEN, UNREAD_FIELDS
 from jaxtrust.rl import checkpoint
+from jaxtrust.rl.runner import StageSet
 
 
 class UsageError(Exception):
@@ -54,7 +49,7 @@ def changed_fields(
     return out
 
 
-def _as_json(cfg: RunConfig) -> dict:
+def as_json(cfg: RunConfig) -> dict:
     """The config as config.json holds it (tuples as lists), for comparisons."""
     return json.loads(json.dumps(to_dict(cfg)))
 
@@ -76,10 +71,10 @@ def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> Non
         old.pop(provenance.KEY, None)  # the run's own record, not part of its config
         stored = old
         try:  # fields added since the run was made count at their defaults
-            old = _as_json(from_dict(old, type(cfg)))
+            old = as_json(from_dict(old, type(cfg)))
         except (ConfigError, TypeError, ValueError):
             pass  # compared as written: the diff names what differs
-        diff = _diff(old, _as_json(cfg))
+        diff = _diff(old, as_json(cfg))
         if diff:
             raise UsageError(
                 f"--resume: {out} was made with another config ("
@@ -200,20 +195,24 @@ def run_stages(runs, run_stage, resume: bool, log, header=None) -> None:
 
 
 def plan_branch(
-    src: Path, src_cfg: RunConfig, cfg: RunConfig, stages, needs: dict
+    src: Path, src_cfg: RunConfig, cfg: RunConfig, stages, game: StageSet = KITCHEN
 ) -> dict:
     """What `train.py --from src` does for a new run with config `cfg`: {"train": stages
     to train, "copy": finished stages of src taken as they are, "left_out": {stage: why}
     for finished stages neither copied nor trained, "changed": {field: [src's, new]}}.
 
-    A finished stage of src is copied unless it reads a changed field
-    (config.stage_reads) or needs a stage that trains again. `stages` None: train the
-    finished stages that cannot be copied; otherwise exactly `stages`. UsageError when a
-    stage to train needs one that is neither copied nor trained, or there is nothing
-    to train."""
-    changed = changed_fields(_as_json(src_cfg), _as_json(cfg))
-    done = [s for s in STAGES if stage_done(src, s)]
-    reads = {s: [k for k, _, _ in changed if stage_reads(s, k)] for s in STAGES}
+    A finished stage of src is copied unless it reads a changed field (the stage
+    records of `game`: Stage.reads, Stage.ignores) or needs a stage that trains again.
+    `stages` None: train the finished stages that cannot be copied; otherwise exactly
+    `stages`. UsageError when a stage to train needs one that is neither copied nor
+    trained, or there is nothing to train."""
+    changed = changed_fields(as_json(src_cfg), as_json(cfg))
+    done = [s for s in game.names if stage_done(src, s)]
+    reads = {
+        s: [k for k, _, _ in changed if game.reads(s, k, UNREAD_FIELDS)]
+        for s in game.names
+    }
+    needs = game.needs
 
     def why(stage, train):
         return reads[stage] + [
@@ -255,13 +254,13 @@ def plan_branch(
     }
 
 
-def copy_stages(src: Path, out: Path, branch: dict) -> None:
+def copy_stages(src: Path, out: Path, branch: dict, game: StageSet = KITCHEN) -> None:
     """Copy the finished stages branch["copy"] of run src into the new run out: models,
     checkpoints (FCP's and MEP's populations with them), summary and metrics rows; write
     the branch record to out/branch.json."""
     names, records = set(), json.loads((src / "summary.json").read_text())["stages"]
     for stage in branch["copy"]:
-        parts = [stage] + ([f"{stage}_population"] if stage in ("fcp", "mep") else [])
+        parts = [stage, *game[stage].parts]
         names.update(parts)
         for part in parts:
             for sub in ("models", "checkpoints"):

@@ -15,6 +15,27 @@ from jaxtrust.rl.losses import Batch, categorical_log_prob, compute_gae, ppo_los
 from jaxtrust.rl.networks import make_network
 
 
+class Hyper(NamedTuple):
+    """The PPO settings a training program can take as arrays (one value per run of a
+    vmapped axis), so that one compilation trains a sweep over them. A program built
+    without them uses the config's values as constants."""
+
+    lr: Any
+    ent_coef: Any
+    clip_eps: Any
+    vf_coef: Any
+
+
+def hyper_of(cfg: PPOConfig, batch: tuple[int, ...] | None = None) -> Hyper:
+    """cfg's values as a Hyper: Python floats (batch None), or float32 arrays of shape
+    `batch` (the program's inputs)."""
+    if batch is None:
+        return Hyper(*(getattr(cfg, f) for f in Hyper._fields))
+    return Hyper(
+        *(jnp.full(batch, getattr(cfg, f), jnp.float32) for f in Hyper._fields)
+    )
+
+
 class AgentState(NamedTuple):
     """One agent's learner: params and optax state (leading [A] axis when stacked)."""
 
@@ -70,19 +91,21 @@ def _tree_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
 
 
-def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
+def make_optimizer(cfg: PPOConfig, lr=None) -> optax.GradientTransformation:
     """clip_by_global_norm + Adam, with optional linear LR annealing to 0 over
-    num_updates."""
+    num_updates; `lr` (a float or a traced array) defaults to cfg.lr. Its state does
+    not depend on `lr`, so one state serves any value."""
+    base = cfg.lr if lr is None else lr
     steps_per_update = cfg.num_minibatches * cfg.update_epochs
     if cfg.anneal_lr:
 
-        def lr(count):
+        def rate(count):
             frac = 1.0 - (count // steps_per_update) / cfg.num_updates
-            return cfg.lr * jnp.maximum(frac, 0.0)
+            return base * jnp.maximum(frac, 0.0)
     else:
-        lr = cfg.lr
+        rate = base
     return optax.chain(
-        optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr, eps=cfg.adam_eps)
+        optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(rate, eps=cfg.adam_eps)
     )
 
 
@@ -152,34 +175,34 @@ def make_rollout_step(cfg: PPOConfig, env: EngineEnv, apply_fn: Callable) -> Cal
     return rollout_step
 
 
-def make_agent_update(
-    cfg: PPOConfig, apply_fn: Callable, tx: optax.GradientTransformation
-) -> Callable:
-    """One agent's PPO update (epochs > minibatches scans): (AgentState, Batch [B], key)
-    -> (AgentState, aux)."""
+def make_agent_update(cfg: PPOConfig, apply_fn: Callable) -> Callable:
+    """One agent's PPO update (epochs > minibatches scans): (AgentState, Batch [B], key,
+    Hyper) -> (AgentState, aux)."""
 
-    def loss_fn(params, mb):
-        return ppo_loss(
-            params,
-            apply_fn,
-            mb,
-            cfg.clip_eps,
-            cfg.vf_coef,
-            cfg.ent_coef,
-            cfg.clip_value,
-            normalize_advantages=cfg.normalize_advantages,
-        )
+    def agent_update(agent: AgentState, batch: Batch, key, hyper: Hyper):
+        tx = make_optimizer(cfg, hyper.lr)
 
-    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+        def loss_fn(params, mb):
+            return ppo_loss(
+                params,
+                apply_fn,
+                mb,
+                hyper.clip_eps,
+                hyper.vf_coef,
+                hyper.ent_coef,
+                cfg.clip_value,
+                normalize_advantages=cfg.normalize_advantages,
+            )
 
-    def minibatch_step(agent: AgentState, mb: Batch):
-        (total, aux), grads = grad_fn(agent.params, mb)
-        updates, opt_state = tx.update(grads, agent.opt_state, agent.params)
-        params = optax.apply_updates(agent.params, updates)
-        aux = dict(aux, total_loss=total, grad_norm=_global_norm(grads))
-        return AgentState(params, opt_state), aux
+        grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
-    def agent_update(agent: AgentState, batch: Batch, key):
+        def minibatch_step(agent: AgentState, mb: Batch):
+            (total, aux), grads = grad_fn(agent.params, mb)
+            updates, opt_state = tx.update(grads, agent.opt_state, agent.params)
+            params = optax.apply_updates(agent.params, updates)
+            aux = dict(aux, total_loss=total, grad_norm=_global_norm(grads))
+            return AgentState(params, opt_state), aux
+
         def epoch(agent: AgentState, k):
             perm = jax.random.permutation(k, cfg.batch_size)
             mbs = jax.tree.map(
@@ -198,15 +221,14 @@ def make_agent_update(
     return agent_update
 
 
-def make_update(
-    cfg: PPOConfig, env: Any, apply_fn: Callable, tx: optax.GradientTransformation
-) -> Callable:
-    """One full PPO update for all agents: (RunnerState, None) -> (RunnerState, metrics
-    dict)."""
+def make_update(cfg: PPOConfig, env: Any, apply_fn: Callable) -> Callable:
+    """One full PPO update for all agents: (RunnerState, Hyper or None) -> (RunnerState,
+    metrics dict); None: cfg's values as constants."""
     rollout_step = make_rollout_step(cfg, env, apply_fn)
-    agent_update = make_agent_update(cfg, apply_fn, tx)
+    agent_update = make_agent_update(cfg, apply_fn)
 
-    def update(rs: RunnerState, _):
+    def update(rs: RunnerState, hyper: Hyper | None = None):
+        hyper = hyper_of(cfg) if hyper is None else hyper
         # [T, E, A, ...]
         rs, traj = jax.lax.scan(rollout_step, rs, None, length=cfg.num_steps)
         _, last_value = apply_agents(apply_fn, rs.agents.params, rs.obs)  # [E, A]
@@ -239,7 +261,9 @@ def make_update(
         )
         key, k_upd = jax.random.split(rs.key)
         agent_keys = jax.random.split(k_upd, env.num_agents)
-        agents, aux = jax.vmap(agent_update)(rs.agents, batch, agent_keys)
+        agents, aux = jax.vmap(agent_update, in_axes=(0, 0, 0, None))(
+            rs.agents, batch, agent_keys, hyper
+        )
 
         n_done = jnp.sum(traj.dones, axis=(0, 1))  # [A]
         metrics = dict(aux)
@@ -303,12 +327,12 @@ def agent_params_like(
 def make_components(
     cfg: PPOConfig, env: EngineEnv, default_env_params: Any
 ) -> tuple[Callable, Callable]:
-    """(init(key, env_params=None) -> RunnerState, update(RunnerState, None) ->
-    (RunnerState, metrics)): one PPO update for stages that act between updates (e.g.
+    """(init(key, env_params=None) -> RunnerState, update(RunnerState, Hyper or None)
+    -> (RunnerState, metrics)): one PPO update for stages that act between updates (e.g.
     MEP's population)."""
     network = network_of(cfg, env.num_actions)
     tx = make_optimizer(cfg)
-    update = make_update(cfg, env, network.apply, tx)
+    update = make_update(cfg, env, network.apply)
 
     def init(key: jax.Array, env_params: Any = None) -> RunnerState:
         p = default_env_params if env_params is None else env_params
@@ -337,8 +361,9 @@ def make_train(
     default_env_params: Any,
     schedule: Callable | None = None,
 ) -> tuple[Callable, Callable]:
-    """Return pure (init(key, env_params=None) -> RunnerState, train_chunk(RunnerState)
-    -> (RunnerState, metrics)).
+    """Return pure (init(key, env_params=None) -> RunnerState, train_chunk(RunnerState,
+    hyper=None) -> (RunnerState, metrics)); `hyper` (a Hyper of arrays) gives the PPO
+    settings as the program's inputs, None cfg's values as constants.
 
     train_chunk runs cfg.updates_per_chunk updates in one lax.scan; metrics are a dict
     of arrays with leading [updates_per_chunk] axis: per-agent [U, A]
@@ -355,14 +380,16 @@ def make_train(
         plain = update
 
         # the scheduled params are not kept in the carry
-        def update(rs: RunnerState, x):
+        def update(rs: RunnerState, hyper=None):
             out, metrics = plain(
-                rs._replace(env_params=schedule(rs.env_params, rs.update_step)), x
+                rs._replace(env_params=schedule(rs.env_params, rs.update_step)), hyper
             )
             return out._replace(env_params=rs.env_params), metrics
 
-    def train_chunk(rs: RunnerState) -> tuple[RunnerState, dict]:
-        return jax.lax.scan(update, rs, None, length=cfg.updates_per_chunk)
+    def train_chunk(rs: RunnerState, hyper: Hyper | None = None):
+        return jax.lax.scan(
+            lambda c, _: update(c, hyper), rs, None, length=cfg.updates_per_chunk
+        )
 
     return init, train_chunk
 

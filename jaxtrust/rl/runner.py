@@ -1,11 +1,17 @@
-"""Host loop of a training stage: compiled chunks, checkpoints, progress, metrics,
-summary.
+"""Stages and the host loop that trains them: compiled chunks, checkpoints, progress,
+metrics, summary.
 
-A stage is a ``Program``: an ``init() -> carry`` and a jitted ``chunk(carry) ->
-(carry, metrics)`` run ``num_chunks`` times; the loop runs chunks, checks the metrics
-for NaN/inf on the host (costing nothing inside the scan), appends them to
-metrics.jsonl, checkpoints the carry with orbax after every chunk and resumes from the
-last checkpoint.
+A stage of either game is one ``Stage`` record: its name, the stages whose outputs it
+reads, the config fields it reads, and two functions. ``build(cfg, run_dir, resume,
+log) -> Built`` makes its ``Program`` (an ``init() -> carry`` and a jitted
+``chunk(carry) -> (carry, metrics)`` run ``num_chunks`` times) with the metrics reader
+for progress lines; ``save(cfg, run_dir, carry, context, summary) -> dict`` writes
+what the stage leaves (its models) and returns what its summary adds (``summary``: the
+training loop's, with its last metrics). ``train_stage`` is the one
+runner of every stage: ``run_stage`` runs the chunks, checks the metrics for NaN/inf
+on the host (costing nothing inside the scan), appends them to metrics.jsonl,
+checkpoints the carry with orbax after every chunk and resumes from the last
+checkpoint. A game registers its stages as a ``StageSet``.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -33,6 +39,105 @@ class Program(NamedTuple):
     chunk: Callable
     num_chunks: int
     steps_per_chunk: int
+
+
+class BoundChunk(NamedTuple):
+    """``chunk(carry) = fn(carry, inputs)``: a compiled chunk with its array inputs
+    (e.g. the PPO values of each row, ppo.Hyper) bound; ``rebind`` gives the same
+    compiled program other values of the same shapes, without compiling again."""
+
+    fn: Callable
+    inputs: Any
+
+    def __call__(self, carry):
+        return self.fn(carry, self.inputs)
+
+    def rebind(self, inputs) -> BoundChunk:
+        return self._replace(inputs=inputs)
+
+
+class Built(NamedTuple):
+    """A stage's built program, its metrics reader (``describe(metrics) -> (row,
+    progress text)``) and whatever its ``save`` needs besides the carry."""
+
+    program: Program
+    describe: Callable[[dict], tuple[dict, str]]
+    context: Any = None
+
+
+class Stage(NamedTuple):
+    """One stage of a game's pipeline.
+
+    ``needs``: the stages whose outputs it reads (they train first). ``reads``: the
+    top-level config fields and sections (a section: all its fields) whose values its
+    result depends on; ``ignores``: dotted fields inside those sections it does not
+    read (``train.py --from`` copies a finished stage only if nothing it reads
+    changed). ``method``: it trains agents that the evaluation plays. ``parts``: other
+    model and checkpoint directories it writes (a population it trains first)."""
+
+    name: str
+    build: Callable[..., Built]
+    save: Callable[..., dict]
+    needs: tuple[str, ...] = ()
+    reads: tuple[str, ...] = ()
+    ignores: tuple[str, ...] = ()
+    method: bool = False
+    parts: tuple[str, ...] = ()
+
+
+class StageSet:
+    """A game's stages in pipeline order, by name."""
+
+    def __init__(self, *stages: Stage):
+        self.by_name = {s.name: s for s in stages}
+        if len(self.by_name) != len(stages):
+            raise ValueError("two stages share a name")
+        for s in stages:
+            before = tuple(self.by_name)[: tuple(self.by_name).index(s.name)]
+            for n in s.needs:
+                if n not in before:
+                    raise ValueError(f"stage {s.name} needs {n}, not an earlier stage")
+
+    def __getitem__(self, name: str) -> Stage:
+        return self.by_name[name]
+
+    def __iter__(self):
+        return iter(self.by_name.values())
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.by_name)
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self if s.method)
+
+    @property
+    def needs(self) -> dict[str, tuple[str, ...]]:
+        return {s.name: s.needs for s in self if s.needs}
+
+    def reads(self, stage: str, field: str, unread: tuple[str, ...] = ()) -> bool:
+        """Whether `stage` reads the dotted config `field`: not if the stage ignores
+        it or it is in `unread` (fields no stage's result depends on); a top-level
+        field that no stage names counts as read by all."""
+        head = field.split(".")[0]
+        if head in unread or any(
+            field == f or field.startswith(f + ".") for f in self[stage].ignores
+        ):
+            return False
+        if not any(head in s.reads for s in self):
+            return True
+        return head in self[stage].reads
+
+
+def train_stage(stage: Stage, cfg, run_dir: Path, resume: bool, log=print) -> dict:
+    """Build, run (resuming from its checkpoint) and save one stage; its summary."""
+    built = stage.build(cfg, run_dir, resume, log)
+    carry, summary = run_stage(
+        run_dir, stage.name, built.program, resume, built.describe, log
+    )
+    summary.update(stage.save(cfg, run_dir, carry, built.context, summary))
+    return summary
 
 
 class StageError(RuntimeError):

@@ -16,7 +16,14 @@ import optax
 
 from jaxtrust.kitchen.observations import PARTNER_FEATURES
 from jaxtrust.rl import checkpoint
-from jaxtrust.rl.runner import Program, StageError, digest, run_stage
+from jaxtrust.rl.runner import (
+    Built,
+    Program,
+    Stage,
+    StageError,
+    digest,
+    train_stage,
+)
 from jaxtrust.trust import inference_data, inference_report, trustees
 from jaxtrust.trust.config import InferenceConfig
 from jaxtrust.trust.model import (
@@ -154,9 +161,8 @@ def describe(metrics):
     return row, extra
 
 
-def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
-    """Collect snapshots, train both variants, save them, score them on held-out
-    data."""
+def _build(cfg, run_dir: Path, resume: bool, log=print) -> Built:
+    """Collect the training snapshots from the trained trustees; the program on them."""
     t0 = time.perf_counter()
     _, data, record = collect(cfg, run_dir, "train")
     log(
@@ -164,13 +170,24 @@ def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
         f"{record['env_steps']:,} "
         f"env steps ({time.perf_counter() - t0:.1f}s)"
     )
-    carry, summary = run_stage(run_dir, STAGE, build(cfg, data), resume, describe, log)
+    return Built(build(cfg, data), describe, (t0, record))
+
+
+def save_model(run_dir: Path, params) -> None:
+    """Write both variants' parameters to models/inference (replacing a copy that a
+    resumed, finished run wrote: the carry is the same)."""
     model_dir = run_dir / "models" / STAGE
-    if model_dir.exists():  # a resumed run that had finished: the carry is the same
+    if model_dir.exists():
         shutil.rmtree(model_dir)
-    checkpoint.save(str(model_dir), 0, carry.params)
+    checkpoint.save(str(model_dir), 0, params)
+
+
+def _save(cfg, run_dir: Path, carry, context, summary) -> dict:
+    """Save both variants; score them on held-out data."""
+    t0, record = context
+    save_model(run_dir, carry.params)
     result = inference_report.eval_model(cfg, run_dir, carry.params)
-    summary.update(
+    return dict(
         wall_s=round(time.perf_counter() - t0, 3),
         snapshots=record,
         eval_snapshots=result["data"],
@@ -182,7 +199,21 @@ def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
         },
         digest=digest(carry.params),
     )
-    return summary
+
+
+SPEC = Stage(
+    STAGE,
+    _build,
+    _save,
+    needs=("trustees",),
+    reads=("layout", "seed", "trustee", "inference"),
+)
+
+
+def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
+    """Collect snapshots, train both variants, save them, score them on held-out
+    data."""
+    return train_stage(SPEC, cfg, run_dir, resume, log)
 
 
 def report(cfg, run_dir: Path) -> tuple[dict, str]:

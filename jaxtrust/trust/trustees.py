@@ -14,7 +14,7 @@ from jaxtrust.kitchen import env as kitchen
 from jaxtrust.kitchen.constants import PUT_COUNTER_EVENT, Event
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.ppo import agent_params_like, make_train, network_of
-from jaxtrust.rl.runner import Program, digest, run_stage
+from jaxtrust.rl.runner import Built, Program, Stage, digest, train_stage
 from jaxtrust.trust import population
 from jaxtrust.trust.rewards import ShapedKitchen, ShapedParams
 
@@ -68,22 +68,30 @@ def _describe(metrics, horizon: int):
     return row, "trustee reward/episode " + extra
 
 
-def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
-    """Train the population, save the trained pairs, measure traits; return the
-    summary."""
+def _build(cfg, run_dir: Path, resume: bool, log=print) -> Built:
     horizon = int(kitchen.make_params(cfg.layout).max_steps)
-    carry, summary = run_stage(
-        run_dir, STAGE, build(cfg), resume, lambda m: _describe(m, horizon), log
-    )
-    pairs = carry.agents.params  # [profiles, 2 agents, ...]
+    return Built(build(cfg), lambda m: _describe(m, horizon))
+
+
+def _save(cfg, run_dir: Path, carry, context, summary) -> dict:
+    """Save the trained pairs [profiles, 2 agents, ...]; measure the traits."""
+    pairs = carry.agents.params
     checkpoint.save_model(str(run_dir / "models" / STAGE), pairs)
     traits = evaluate(cfg, pairs)
-    summary.update(
+    return dict(
         digest=digest(pairs),
         members=traits,
         final_mean_return={m["name"]: m["team_return"] for m in traits},
     )
-    return summary
+
+
+SPEC = Stage(STAGE, _build, _save, reads=("layout", "seed", "trustee"))
+
+
+def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
+    """Train the population, save the trained pairs, measure traits; return the
+    summary."""
+    return train_stage(SPEC, cfg, run_dir, resume, log)
 
 
 def load_pairs(cfg, run_dir: Path):

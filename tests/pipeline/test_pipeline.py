@@ -12,17 +12,7 @@ import eval as evaluate
 import train
 from jaxtrust.eval import results as results_io
 from jaxtrust.pipeline import provenance
-from jaxtrust.pipeline.config import METHODS, STAGES
-
-
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("pipeline") / "run"
-    code = train.main(
-        ["--preset", "tiny", "--seeds", "2", "--out", str(out), "--no-eval"]
-    )
-    assert code == 0
-    return out
+from jaxtrust.pipeline.stages import METHODS, STAGES
 
 
 def _leaves(run, method):

@@ -14,7 +14,7 @@ import eval as eval_cli
 import train as train_cli
 from jaxtrust.kitchen.constants import NUM_EVENTS
 from jaxtrust.kitchen.constants import Event as E
-from jaxtrust.pipeline import config
+from jaxtrust.pipeline import config, stages
 from jaxtrust.rl import checkpoint, runner
 from jaxtrust.trust import population
 from jaxtrust.trust.rewards import RewardParams, shaped_reward
@@ -329,8 +329,8 @@ def test_branch_trains_what_a_change_reaches_and_copies_the_rest(tmp_path, capsy
     from jaxtrust.pipeline.cli import UsageError, plan_branch
 
     base = config.replace(config.preset("tiny"), seeds=2)
-    src = _fake_run(tmp_path / "src", base, config.STAGES)
-    plan = lambda cfg, stages=None: plan_branch(src, base, cfg, stages, train_cli.NEEDS)  # noqa: E731
+    src = _fake_run(tmp_path / "src", base, stages.STAGES)
+    plan = lambda cfg, names=None: plan_branch(src, base, cfg, names)  # noqa: E731
     noisy = config.apply_overrides(base, ["trustor.gate_noise=0.4"])
     b = plan(noisy)  # only the belief learners read the gate noise
     assert b["train"] == ["trustpomdp", "trustpomdp_continuous"]
@@ -363,16 +363,16 @@ def test_branch_trains_what_a_change_reaches_and_copies_the_rest(tmp_path, capsy
         UsageError, match="needs stage trustees, trained with other inputs"
     ):
         plan(config.apply_overrides(base, ["trustee.delta_low_i=40"]), ("pomdp",))
-    assert not config.stage_reads("trustees", "fast_compile")
-    assert config.stage_reads(
+    assert not stages.stage_reads("trustees", "fast_compile")
+    assert stages.stage_reads(
         "trustees", "a_field_added_later"
     )  # unknown: trains again
     assert {f.name for f in dataclasses.fields(config.RunConfig)} == (
-        set(config.UNREAD_FIELDS).union(*config.STAGE_INPUTS.values())
+        set(stages.UNREAD_FIELDS).union(*(s.reads for s in stages.KITCHEN))
     )  # all declared
     half = _fake_run(tmp_path / "half", base, ("trustees",))
     with pytest.raises(UsageError, match="needs stage inference, not finished there"):
-        plan_branch(half, base, base, ("trustpomdp",), train_cli.NEEDS)
+        plan_branch(half, base, base, ("trustpomdp",))
     # through the command line: one line and exit 2 before anything is written
     out = tmp_path / "new"
     for args in (

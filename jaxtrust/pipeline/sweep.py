@@ -1,0 +1,414 @@
+"""Sweeps: a grid of configurations trained with one compiled program per stage
+(``train.py --grid FIELD=V1,V2 ...``).
+
+A sweep directory holds ``sweep.json`` (the grid, its points and where each stage
+stands), ``sweep.csv`` (one row per point and seed) and one run directory per grid
+point, ``points/gK/``: its config.json is exactly the config of a standalone run with
+that point's values, and its models, summary and metrics are what such a run would
+write, so ``eval.py --run SWEEP/points/gK`` evaluates it as any run. A stage that no
+grid field reaches trains once, in ``points/g0``, and is copied into the other points
+(as ``train.py --from`` copies); a stage a field reaches trains its distinct settings
+(grid points that differ only in fields it does not read share one) side by side as
+rows of one vmapped program, G settings x seeds rows, the PPO values of each row as the
+program's array inputs (``ppo.Hyper``), so one compilation serves the whole grid.
+``--max-batch K`` runs the settings K at a time through that same program.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import shutil
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from jaxtrust.methods import trustor, zsc
+from jaxtrust.pipeline.cli import (
+    UsageError,
+    as_json,
+    changed_fields,
+    prepare_run_dir,
+    stage_done,
+    update_summary,
+)
+from jaxtrust.pipeline.config import apply_overrides, to_dict
+from jaxtrust.pipeline.stages import KITCHEN, UNREAD_FIELDS
+from jaxtrust.rl import checkpoint
+from jaxtrust.rl.ppo import Hyper
+from jaxtrust.rl.runner import Built, StageSet, digest, run_stage, train_stage
+
+SWEEP_FILE = "sweep.json"
+# the PPO sections whose Hyper fields a stage takes as arrays, and the stages they
+# train
+HYPER_SECTIONS = {
+    "trustor.ppo": ("trustpomdp", "trustpomdp_continuous", "pomdp"),
+    "zsc.learner_ppo": ("fcp", "mep"),
+}
+SWEEPABLE = tuple(f"{sec}.{h}" for sec in HYPER_SECTIONS for h in Hyper._fields)
+
+
+class Grid(NamedTuple):
+    """The swept fields and each one's values (as given on the command line)."""
+
+    fields: tuple[str, ...]
+    values: tuple[tuple[str, ...], ...]
+
+
+class Point(NamedTuple):
+    name: str
+    values: dict  # field -> value as the config holds it
+    cfg: object
+
+
+def parse_grid(specs, base) -> Grid:
+    """The --grid FIELD=V1,V2 values (UsageError naming the field for an empty list, a
+    field given twice, or one that is not sweepable; ConfigError from apply_overrides
+    for an unknown field or a bad value)."""
+    fields, values = [], []
+    for spec in specs:
+        field, eq, rest = spec.partition("=")
+        field = field.strip()
+        vals = tuple(v.strip() for v in rest.split(",") if v.strip())
+        if not eq or not field:
+            raise UsageError(f"--grid {spec!r}: give FIELD=V1,V2,...")
+        if not vals:
+            raise UsageError(f"--grid {field}: no values")
+        if field in fields:
+            raise UsageError(f"--grid {field}: given twice")
+        if len(set(vals)) != len(vals):
+            raise UsageError(f"--grid {field}: a value given twice")
+        for v in vals:  # an unknown field or a bad value: ConfigError
+            apply_overrides(base, [f"{field}={v}"])
+        if field not in SWEEPABLE:
+            raise UsageError(
+                f"--grid {field}: not a field that enters a program as an array "
+                f"(network sizes, env counts, rollout lengths and minibatches set "
+                f"shapes); sweepable: {', '.join(SWEEPABLE)}"
+            )
+        fields.append(field)
+        values.append(vals)
+    if not fields:
+        raise UsageError("--grid needs at least one FIELD=V1,V2")
+    return Grid(tuple(fields), tuple(values))
+
+
+def _get(cfg, field: str):
+    for part in field.split("."):
+        cfg = getattr(cfg, part)
+    return cfg
+
+
+def points(base, grid: Grid) -> list[Point]:
+    """The grid's points, the last field varying fastest: g0, g1, ..."""
+    out = []
+    for k, combo in enumerate(itertools.product(*grid.values)):
+        cfg = apply_overrides(
+            base, [f"{f}={v}" for f, v in zip(grid.fields, combo, strict=True)]
+        )
+        out.append(Point(f"g{k}", {f: _get(cfg, f) for f in grid.fields}, cfg))
+    return out
+
+
+def settings(stage: str, pts: list[Point], fields) -> list[list[int]]:
+    """Points grouped by the values of the swept fields `stage` reads: one list of
+    point indices per distinct setting, in order of first appearance."""
+    read = [f for f in fields if KITCHEN.reads(stage, f, UNREAD_FIELDS)]
+    groups: dict = {}
+    for i, p in enumerate(pts):
+        groups.setdefault(tuple(p.values[f] for f in read), []).append(i)
+    return list(groups.values())
+
+
+def hyper_section(stage: str) -> str:
+    return next(sec for sec, ss in HYPER_SECTIONS.items() if stage in ss)
+
+
+def stage_hypers(stage: str, cfgs) -> Hyper:
+    """Hyper [G] of the stage's PPO section in each config."""
+    sec = hyper_section(stage)
+    return Hyper(
+        *(
+            np.array([_get(c, f"{sec}.{h}") for c in cfgs], np.float32)
+            for h in Hyper._fields
+        )
+    )
+
+
+def _builder(stage: str):
+    """build(cfg, run_dir, resume, log, hypers) -> (Built, rows) of a learner stage."""
+
+    def build(cfg, run_dir, resume, log, hypers):
+        if stage in trustor.METHODS:
+            program, env, params = trustor.build(cfg, stage, run_dir, hypers=hypers)
+            horizon = int(params.env.max_steps)
+            return (
+                Built(program, lambda m: trustor.describe(m, horizon), (env, params)),
+                trustor.rows,
+            )
+        mep = stage == "mep"
+        done = (run_dir / "models" / zsc.POPULATIONS[mep].name).is_dir()  # copied
+        snaps, pop = zsc.train_population(cfg, run_dir, resume or done, mep, log)
+        program, _, params = zsc.build_learner(cfg, stage, snaps, hypers=hypers)
+        horizon = int(params.env.max_steps)
+        return Built(program, lambda m: trustor.describe(m, horizon), pop), zsc.rows
+
+    return build
+
+
+def _slice_row(row: dict, start: int, stop: int, n: int) -> dict:
+    """A metrics row of n program rows cut to rows start:stop (lists of length n)."""
+    return {
+        k: (v[start:stop] if isinstance(v, list) and len(v) == n else v)
+        for k, v in row.items()
+    }
+
+
+def train_swept(stage: str, sweep: Path, pts, groups, resume: bool, log, max_batch):
+    """Train a stage that the grid reaches: its settings (groups of points) in batches
+    of at most max_batch settings, each batch one run of the stage's program, G x seeds
+    rows; then each setting's learners, summary and metrics go to its points."""
+    spec, build = KITCHEN[stage], _builder(stage)
+    first = pts[groups[0][0]].cfg
+    seeds = first.seeds
+    batch = max_batch or len(groups)
+    work = sweep / "stages" / stage
+    work.mkdir(parents=True, exist_ok=True)
+    built = rows = None
+    for b0 in range(0, len(groups), batch):
+        part = groups[b0 : b0 + batch]
+        real = len(part)
+        padded = part + [part[-1]] * (batch - real)  # the last batch padded
+        tag = f"{stage}_b{b0 // batch}"
+        if resume and stage_done(work, tag):
+            log(f"[{stage}] settings {b0}-{b0 + real - 1} already done; skipped")
+            continue
+        hypers = stage_hypers(stage, [pts[g[0]].cfg for g in padded])
+        if built is None:  # built once: every batch runs the same compiled program
+            # the stages it needs sit in every point; the first's serve the build
+            built, rows = build(
+                first, sweep / "points" / pts[0].name, resume, log, hypers
+            )
+        program = built.program._replace(
+            chunk=built.program.chunk.rebind(
+                jax.tree.map(lambda h: np.repeat(h, seeds), hypers)
+            )
+        )
+        carry, summary = run_stage(work, tag, program, resume, built.describe, log)
+        n = batch * seeds
+        for k, group in enumerate(part):
+            mine = rows(carry, k * seeds, (k + 1) * seeds)
+            for i in group:
+                point = pts[i]
+                run = sweep / "points" / point.name
+                own = dict(
+                    summary,
+                    last_metrics=_slice_row(
+                        summary["last_metrics"], k * seeds, (k + 1) * seeds, n
+                    ),
+                    sweep={"stage_rows": n, "rows": [k * seeds, (k + 1) * seeds]},
+                )
+                own.update(spec.save(point.cfg, run, mine, built.context, own))
+                update_summary(run, stage, own)
+                _copy_metrics(work, tag, run, stage, k * seeds, (k + 1) * seeds, n)
+        update_summary(work, tag, {"settings": [list(g) for g in part]})
+    src = sweep / "points" / pts[0].name
+    for part in spec.parts:  # what the build trained first (FCP's population), in g0
+        for p in pts[1:]:
+            for sub in ("models", "checkpoints"):
+                dst = sweep / "points" / p.name / sub / part
+                if (src / sub / part).is_dir() and not dst.exists():
+                    shutil.copytree(src / sub / part, dst)
+
+
+def _copy_metrics(work: Path, tag: str, run: Path, stage: str, a: int, b: int, n: int):
+    path = work / "metrics.jsonl"
+    if not path.is_file():
+        return
+    with open(run / "metrics.jsonl", "a") as out:
+        for line in path.read_text().splitlines():
+            try:
+                r = json.loads(line)
+            except ValueError:
+                continue
+            if r.get("stage") == tag:
+                out.write(json.dumps(_slice_row(dict(r, stage=stage), a, b, n)) + "\n")
+
+
+def copy_shared(stage: str, src: Path, dst: Path) -> None:
+    """A stage trained once (in src) into another point's run directory."""
+    spec = KITCHEN[stage]
+    records = json.loads((src / "summary.json").read_text())["stages"]
+    for part in (stage, *spec.parts):
+        for sub in ("models", "checkpoints"):
+            if (src / sub / part).is_dir():
+                if (dst / sub / part).exists():
+                    shutil.rmtree(dst / sub / part)
+                shutil.copytree(src / sub / part, dst / sub / part)
+    update_summary(dst, stage, dict(records[stage], copied_from=str(src)))
+    metrics = src / "metrics.jsonl"
+    if metrics.is_file():
+        names = {stage, *spec.parts}
+        rows = [
+            r
+            for r in metrics.read_text().splitlines()
+            if r.strip() and json.loads(r).get("stage") in names
+        ]
+        with open(dst / "metrics.jsonl", "a") as out:
+            out.write("".join(r + "\n" for r in rows))
+
+
+def prepare(sweep: Path, base, grid: Grid, pts, stages, resume: bool, force: bool):
+    """Write (or, with resume, check) the sweep record and every point's run
+    directory."""
+    record = {
+        "grid": {f: list(v) for f, v in zip(grid.fields, grid.values, strict=True)},
+        "points": [{"name": p.name, "values": p.values} for p in pts],
+        "stages": list(stages),
+        "base": to_dict(base),
+    }
+    record = json.loads(json.dumps(record))  # as sweep.json holds it
+    path = sweep / SWEEP_FILE
+    if not resume and sweep.exists() and any(sweep.iterdir()):
+        if not force:
+            raise UsageError(
+                f"{sweep} already holds results; pass --resume to continue that "
+                "sweep or --force to replace it"
+            )
+        shutil.rmtree(sweep)
+    if resume:
+        if not path.is_file():
+            raise UsageError(f"--resume: {sweep} holds no sweep ({SWEEP_FILE})")
+        old = json.loads(path.read_text())
+        if old["grid"] != record["grid"] or old["base"] != record["base"]:
+            raise UsageError(
+                f"--resume: {sweep} is a sweep over another grid or config; give "
+                "the same --grid and --set, or another --out"
+            )
+    for p in pts:
+        prepare_run_dir(sweep / "points" / p.name, p.cfg, resume, False)
+    if not resume:
+        checkpoint.write_json(str(path), record)
+
+
+def reusable(stage: str, src: Path | None, src_cfg, base) -> bool:
+    """Whether run `src` (--from) holds `stage` finished with what it reads unchanged
+    in `base` (a population Stage counts as the record of its own)."""
+    if src is None or src_cfg is None:
+        return False
+    changed = [k for k, _, _ in changed_fields(as_json(src_cfg), as_json(base))]
+    if stage in zsc.POPULATIONS_BY_NAME:
+        spec = zsc.POPULATIONS_BY_NAME[stage]
+        if not (src / "models" / stage).is_dir():
+            return False
+        return not any(StageSet(spec).reads(stage, k, UNREAD_FIELDS) for k in changed)
+    return stage_done(src, stage) and not any(
+        KITCHEN.reads(stage, k, UNREAD_FIELDS) for k in changed
+    )
+
+
+def needed(stages, src: Path | None, src_cfg, base) -> list[str]:
+    """The stages that `stages` need and do not train, each to be copied from run
+    `src` (UsageError when src lacks one or trained it with other inputs)."""
+    out = [
+        n
+        for n in KITCHEN.names
+        if n not in stages and any(n in KITCHEN[s].needs for s in stages)
+    ]
+    for stage in out:
+        if not reusable(stage, src, src_cfg, base):
+            raise UsageError(
+                f"stage {stage} is needed and not in --stages: add it, or give "
+                "--from a run that finished it with the same inputs"
+            )
+    return out
+
+
+def run(
+    sweep: Path,
+    base,
+    grid: Grid,
+    stages,
+    resume: bool,
+    log,
+    max_batch=None,
+    src: Path | None = None,
+    src_cfg=None,
+):
+    """Train the sweep's stages in pipeline order (a stage they need, finished in run
+    `src` with the same inputs, is copied from it into every point); write
+    sweep.csv."""
+    pts = points(base, grid)
+    for stage in needed(stages, src, src_cfg, base):
+        for p in pts:
+            dst = sweep / "points" / p.name
+            if not (resume and stage_done(dst, stage)):
+                copy_shared(stage, src, dst)
+    for stage in stages:
+        for part in KITCHEN[stage].parts:  # e.g. FCP's population, if src has it
+            if reusable(part, src, src_cfg, base):
+                for p in pts:
+                    dst = sweep / "points" / p.name / "models" / part
+                    if not dst.exists():
+                        shutil.copytree(src / "models" / part, dst)
+        groups = settings(stage, pts, grid.fields)
+        if len(groups) == 1:  # no grid field reaches it: once, then copied
+            first = sweep / "points" / pts[0].name
+            if reusable(stage, src, src_cfg, base):
+                origin = src
+            else:
+                origin = first
+                if not (resume and stage_done(first, stage)):
+                    log(f"== {stage}: shared by the {len(pts)} points")
+                    summary = train_stage(
+                        KITCHEN[stage], pts[0].cfg, first, resume, log
+                    )
+                    update_summary(first, stage, summary)
+            for p in pts:
+                dst = sweep / "points" / p.name
+                if dst != origin and not (resume and stage_done(dst, stage)):
+                    copy_shared(stage, origin, dst)
+            continue
+        log(f"== {stage}: {len(groups)} settings x {base.seeds} seeds in one program")
+        train_swept(stage, sweep, pts, groups, resume, log, max_batch)
+    write_table(sweep, pts, grid, stages)
+    return pts
+
+
+def write_table(sweep: Path, pts, grid: Grid, stages) -> Path:
+    """sweep.csv: per point and seed, the field values, each learner stage's parameter
+    digest of that seed and its final training return."""
+    rows = []
+    for p in pts:
+        run = sweep / "points" / p.name
+        summ = json.loads((run / "summary.json").read_text())["stages"]
+        for s in range(p.cfg.seeds):
+            row = {"point": p.name, **p.values, "seed": s}
+            for stage in stages:
+                if not KITCHEN[stage].method or stage not in summ:
+                    continue
+                row[f"{stage}_digest"] = seed_digest(run, stage, s)
+                ret = summ[stage].get("final_mean_return")
+                if isinstance(ret, list) and len(ret) > s:
+                    row[f"{stage}_return"] = ret[s]
+                else:
+                    last = summ[stage].get("last_metrics", {})
+                    team = last.get("team_reward_per_episode")
+                    row[f"{stage}_return"] = team[s] if team else ""
+            rows.append(row)
+    path = sweep / "sweep.csv"
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
+def seed_digest(run: Path, stage: str, seed: int) -> str:
+    """The parameter digest of one seed's learner of a trained stage."""
+    tree = checkpoint.restore_raw(str(run / "models" / stage), 0)
+    return digest(jax.tree.map(lambda x: np.asarray(x)[seed], tree))

@@ -1,0 +1,146 @@
+"""Sweeps (train.py --grid, pipeline.sweep): every setting of a stage through one
+compiled program, each grid point a run directory equal to its standalone run, and bad
+grids refused before anything is written."""
+
+import csv
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import train
+from jaxtrust.methods import trustor
+from jaxtrust.pipeline import config
+from jaxtrust.pipeline import sweep as sweeps
+from jaxtrust.pipeline.cli import load_run
+from jaxtrust.pipeline.config import apply_overrides
+from jaxtrust.rl import checkpoint
+
+
+def _leaves(run, stage):
+    tree = checkpoint.restore_raw(str(run / "models" / stage), 0)
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+def _pomdp_from(src, out, *args) -> int:
+    base = ["--from", str(src), "--out", str(out), "--stages", "pomdp", "--no-eval"]
+    return train.main(base + list(args))
+
+
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["--grid", "trustor.ppo.lr="], "no values"),
+        (["--grid", "trustor.ppo.num_envs=8,16"], "not a field that enters"),
+        (["--grid", "trustor.ppo.nope=1,2"], "unknown config field"),
+        (["--grid", "trustor.ppo.lr=fast,slow"], "not a valid float"),
+        (["--grid", "trustor.ppo.lr=-1,1"], "out of range"),
+        (["--grid", "trustor.ppo.lr=1e-3,1e-3"], "a value given twice"),
+        (["--grid", "trustor.ppo.lr=1,2", "--grid", "trustor.ppo.lr=3"], "twice"),
+        (["--max-batch", "2"], "an option of --grid"),
+        (["--grid", "trustor.ppo.lr=1e-3,3e-4", "--max-batch", "0"], "at least 1"),
+        (
+            ["--grid", "trustor.ppo.lr=1e-3,3e-4", "--stages", "pomdp"],
+            "needs stage trustees",
+        ),
+    ],
+)
+def test_a_bad_grid_exits_2_with_one_line_before_anything_is_written(
+    tmp_path, capsys, args, says
+):
+    out = tmp_path / "sweep"
+    base = ["--preset", "tiny", "--out", str(out), "--no-eval"]
+    assert train.main(base + args) == 2
+    err = capsys.readouterr().err.strip()
+    assert says in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+def test_the_points_and_the_settings_each_stage_trains():
+    cfg = config.preset("tiny")
+    grid = sweeps.parse_grid(
+        ["trustor.ppo.lr=1e-3,3e-4", "zsc.learner_ppo.ent_coef=0.0,0.1"], cfg
+    )
+    pts = sweeps.points(cfg, grid)
+    assert [p.name for p in pts] == ["g0", "g1", "g2", "g3"]
+    assert pts[1].values == {"trustor.ppo.lr": 1e-3, "zsc.learner_ppo.ent_coef": 0.1}
+    assert pts[1].cfg == apply_overrides(
+        cfg, ["trustor.ppo.lr=1e-3", "zsc.learner_ppo.ent_coef=0.1"]
+    )
+    # the co-play learners read trustor.ppo, FCP and MEP zsc.learner_ppo, trustees
+    # neither: 2, 2 and 1 settings
+    assert sweeps.settings("pomdp", pts, grid.fields) == [[0, 1], [2, 3]]
+    assert sweeps.settings("fcp", pts, grid.fields) == [[0, 2], [1, 3]]
+    assert sweeps.settings("trustees", pts, grid.fields) == [[0, 1, 2, 3]]
+    hyp = sweeps.stage_hypers("fcp", [pts[0].cfg, pts[1].cfg])
+    np.testing.assert_array_equal(hyp.ent_coef, np.float32([0.0, 0.1]))
+
+
+def test_a_sweep_trains_every_setting_in_one_compilation_and_its_points_are_runs(
+    tiny_run, tmp_path, monkeypatch, capsys
+):
+    traces = []
+    make_train = trustor.make_train
+
+    def counting(*a, **kw):
+        init, chunk = make_train(*a, **kw)
+
+        def traced(rs, hyper=None):
+            traces.append(1)  # runs once per trace of the program's chunk
+            return chunk(rs, hyper)
+
+        return init, traced
+
+    monkeypatch.setattr(trustor, "make_train", counting)
+    out = tmp_path / "sweep"
+    args = ["--from", str(tiny_run), "--out", str(out), "--stages", "pomdp"]
+    grid = [
+        "--grid",
+        "trustor.ppo.lr=1e-3,3e-4",
+        "--grid",
+        "trustor.ppo.ent_coef=0,0.05",
+    ]
+    assert train.main(args + grid + ["--max-batch", "1", "--no-eval"]) == 0
+    assert len(traces) == 1  # four settings, four runs, one compilation
+    record = json.loads((out / "sweep.json").read_text())
+    assert [p["name"] for p in record["points"]] == ["g0", "g1", "g2", "g3"]
+    with open(out / "sweep.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 8  # points x seeds
+    assert len({r["pomdp_digest"] for r in rows}) == 8
+    for p in record["points"]:
+        run = out / "points" / p["name"]
+        cfg = load_run(run)
+        assert cfg.trustor.ppo.lr == p["values"]["trustor.ppo.lr"]
+        # the stage the grid does not reach is the source run's
+        mine, source = _leaves(run, "trustees"), _leaves(tiny_run, "trustees")
+        for a, b in zip(mine, source, strict=True):
+            np.testing.assert_array_equal(a, b)
+    # --resume skips what is done: no training, no compilation
+    traces.clear()
+    again = args + grid + ["--max-batch", "1", "--no-eval", "--resume"]
+    assert train.main(again) == 0 and not traces
+    assert "already done; skipped" in capsys.readouterr().err
+
+    # a point is its standalone run, bit for bit (one setting at a time: the
+    # standalone program's shapes)
+    alone = tmp_path / "alone"
+    sets = ["--set", "trustor.ppo.lr=3e-4", "--set", "trustor.ppo.ent_coef=0.05"]
+    assert _pomdp_from(tiny_run, alone, *sets) == 0
+    point = out / "points" / "g3"
+    assert load_run(point) == load_run(alone)
+    for a, b in zip(_leaves(point, "pomdp"), _leaves(alone, "pomdp"), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+    # all settings side by side in one vmapped program: the same learners up to the
+    # float rounding of the larger batch
+    wide = tmp_path / "wide"
+    assert _pomdp_from(tiny_run, wide, *grid) == 0
+    for name in ("g0", "g3"):
+        for a, b in zip(
+            _leaves(wide / "points" / name, "pomdp"),
+            _leaves(out / "points" / name, "pomdp"),
+            strict=True,
+        ):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
