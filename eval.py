@@ -430,6 +430,12 @@ def main(argv=None) -> int:
         "--inference", action="store_true", help="held-out ABI inference report"
     )
     p.add_argument(
+        "--reference",
+        default=None,
+        metavar="FIELD=V,...",
+        help="a sweep's reference point for the paired tests (default g0)",
+    )
+    p.add_argument(
         "--episodes",
         type=int,
         default=None,
@@ -517,6 +523,23 @@ def main(argv=None) -> int:
     try:
         if args.episodes is not None and args.episodes <= 0:
             raise UsageError("--episodes must be positive")
+        from jaxtrust.pipeline import sweep_report
+
+        if sweep_report.is_sweep(run):  # train.py --grid: every point, docs/SWEEPS.md
+            for flag, on in (
+                ("--trustees", args.trustees),
+                ("--inference", args.inference),
+                ("--belief", args.belief != "inferred"),
+                ("--layout", args.layout is not None),
+                ("--partners", args.partners is not None),
+                ("--sample", args.sample),
+                ("--layouts", args.layouts is not None),
+            ):
+                if on:
+                    raise UsageError(f"{flag} is not an option of a sweep's evaluation")
+            return sweep_report.main(run, args.episodes or 10, args.reference)
+        if args.reference is not None:
+            raise UsageError("--reference is an option of a sweep's evaluation")
         from jaxtrust.coins.evaluate import is_coin_run
 
         if is_coin_run(run):  # Fig. 20: jaxtrust.coins.evaluate

@@ -1,6 +1,7 @@
-"""Benchmarks: ``python -m jaxtrust.bench env|train|coplay|gated [--json]`` (train and
-gated: bench/ppo.py, coplay: bench/coplay.py; ``coplay --seeds N [--run runs/NAME]
-[--compare]``; ``gated [--minibatch-size ROWS]``).
+"""Benchmarks: ``python -m jaxtrust.bench env|train|coplay|gated|sweep [--json]``
+(train and gated: bench/ppo.py, coplay: bench/coplay.py, sweep: bench/sweep.py;
+``coplay --seeds N [--run runs/NAME] [--compare]``; ``gated [--minibatch-size ROWS]``;
+``sweep --points 8 [--learner pomdp] [--seeds 1]``).
 
 env: 4096 kitchens vmapped, a lax.scan of 1000 steps of random high-level actions,
 timed after compilation (best of 5 runs), the environment axis sharded over one XLA
@@ -148,11 +149,19 @@ def bench_gated(rows: int | None = None, **_) -> dict:
     return bench(**({} if rows is None else {"rows": rows}))
 
 
+def bench_sweep(points: int = 8, seeds: int = 1, learner: str = "pomdp", **_) -> dict:
+    """A sweep's wall time three ways, compile included (jaxtrust.bench.sweep)."""
+    from jaxtrust.bench.sweep import bench_sweep as bench
+
+    return bench(points=points, seeds=seeds, learner=learner)
+
+
 BENCHES = {
     "env": bench_env,
     "train": bench_train,
     "coplay": bench_coplay,
     "gated": bench_gated,
+    "sweep": bench_sweep,
 }
 CODEGEN_FLAGS = {"env": ENV_XLA_FLAGS}  # XLA flags each benchmark runs with
 
@@ -204,6 +213,15 @@ def main(argv=None) -> int:
         "trustpomdp_continuous, pomdp, fcp, mep (default: all)",
     )
     parser.add_argument(
+        "--points", type=int, default=8, help="sweep: grid points (default 8)"
+    )
+    parser.add_argument(
+        "--learner",
+        default="pomdp",
+        help="sweep: the co-play learner swept (trustpomdp, "
+        "trustpomdp_continuous, pomdp; default pomdp)",
+    )
+    parser.add_argument(
         "--default-codegen",
         action="store_true",
         help="run without the benchmark's XLA code generation flags",
@@ -226,6 +244,15 @@ def main(argv=None) -> int:
 
             return fail("--minibatch-size must be at least 1")
         kw = {"rows": args.minibatch_size}
+    if args.which == "sweep":
+        from jaxtrust.methods.trustor import METHODS
+        from jaxtrust.pipeline.cli import fail
+
+        if args.points < 1 or args.seeds < 1:
+            return fail("--points and --seeds must be at least 1")
+        if args.learner not in METHODS:
+            return fail(f"--learner {args.learner}: one of {', '.join(METHODS)}")
+        kw = dict(points=args.points, seeds=args.seeds, learner=args.learner)
     if args.which == "coplay":
         from pathlib import Path
 

@@ -51,6 +51,18 @@ def random_snapshots(cfg, key=None):
     return jax.tree.map(lambda x: np.asarray(x).reshape((k, nf) + x.shape[1:]), flat)
 
 
+def random_env(cfg, _run_dir, with_belief: bool):
+    """trustor.build's make_env with randomly initialised trustee networks and belief
+    model in place of a run's (the cost does not depend on what they learned)."""
+    tnet = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
+    pool = jax.vmap(tnet.init, in_axes=(0, None))(
+        jax.random.split(jax.random.key(0), len(population.PROFILES)),
+        jnp.zeros(kitchen.OBS_DIM),
+    )
+    model = trust_model.init_params(jax.random.key(1), cfg.inference)
+    return pool_env(cfg, pool, model, with_belief)
+
+
 def coplay_flops_per_step(ppo: PPOConfig, env, params) -> float:
     """XLA's FLOPs per env step of one seed of a co-play learner: one vectorised
     rollout step (the game, the partners, the belief, the learner's forward pass) per
@@ -104,20 +116,7 @@ def bench_coplay(
     implementations and times both, interleaved, with their ratio.
     """
     if run is None:
-        cfg = config.preset("fast", layout)
-
-        def make_env(cfg, _, with_belief):
-            tnet = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
-            pool = jax.vmap(tnet.init, in_axes=(0, None))(
-                jax.random.split(jax.random.key(0), len(population.PROFILES)),
-                jnp.zeros(kitchen.OBS_DIM),
-            )
-            return pool_env(
-                cfg,
-                pool,
-                trust_model.init_params(jax.random.key(1), cfg.inference),
-                with_belief,
-            )
+        cfg, make_env = config.preset("fast", layout), random_env
     else:
         cfg, make_env = load_run(Path(run)), trustee_env
     cfg = config.apply_overrides(
@@ -148,7 +147,7 @@ def bench_coplay(
             )
             rs = init()
             t0 = time.perf_counter()
-            step = chunk.lower(rs).compile()
+            step = chunk.compile(rs)
             out[f"{tag}{method}_compile_s"] = time.perf_counter() - t0
             rs, _ = step(rs)
             jax.block_until_ready(rs)

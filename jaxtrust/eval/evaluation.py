@@ -90,6 +90,7 @@ def evaluate_method(
     greedy: bool = True,
     behaviour: bool = False,
     labelled: bool = False,
+    agents=None,
 ):
     """Team reward per episode, float [seeds, partners, episodes]. `greedy` learners
     take their most likely action (then the episodes of one seed and partner are all
@@ -99,8 +100,14 @@ def evaluate_method(
     partners, episodes], "belief": the inferred (A, B, I) means at the episode's last
     step [seeds, partners, episodes, 3], or None for a method without a belief}) from
     the same rollout. With `labelled`, a belief method's belief values are the
-    partners' stated B and I labels once it has evidence (coplay.LabelledKitchen)."""
-    net, agents = load_agents(cfg, run_dir, method)
+    partners' stated B and I labels once it has evidence (coplay.LabelledKitchen).
+    `agents` [rows, 1, ...] (rows a multiple of cfg.seeds: a sweep's points, each its
+    seeds) are played in place of the run's learners, row r with seed r % seeds's key,
+    and the rows come out in place of the seeds."""
+    if agents is None:
+        net, agents = load_agents(cfg, run_dir, method)
+    else:
+        net = network_of(method_ppo(cfg, method), kitchen.NUM_HL_ACTIONS)
     labels = partners.belief_labels(names) if labelled else None
     env, params = rule_env(
         cfg, run_dir, method, partners.policy_table(names), len(names), labels
@@ -132,6 +139,8 @@ def evaluate_method(
         )
 
     keys = jax.random.split(jax.random.key(seed), cfg.seeds)
+    rows = jax.tree.leaves(agents)[0].shape[0]
+    keys = keys[np.arange(rows) % cfg.seeds]
     out = jax.device_get(jax.jit(jax.vmap(one))(agents, keys))
     if not behaviour:
         return np.asarray(out)

@@ -265,6 +265,7 @@ def prepare(sweep: Path, base, grid: Grid, pts, stages, resume: bool, force: boo
     """Write (or, with resume, check) the sweep record and every point's run
     directory."""
     record = {
+        "fields": list(grid.fields),  # in --grid order (the last varies fastest)
         "grid": {f: list(v) for f, v in zip(grid.fields, grid.values, strict=True)},
         "points": [{"name": p.name, "values": p.values} for p in pts],
         "stages": list(stages),
@@ -283,7 +284,7 @@ def prepare(sweep: Path, base, grid: Grid, pts, stages, resume: bool, force: boo
         if not path.is_file():
             raise UsageError(f"--resume: {sweep} holds no sweep ({SWEEP_FILE})")
         old = json.loads(path.read_text())
-        if old["grid"] != record["grid"] or old["base"] != record["base"]:
+        if any(old.get(k) != record[k] for k in ("fields", "grid", "base")):
             raise UsageError(
                 f"--resume: {sweep} is a sweep over another grid or config; give "
                 "the same --grid and --set, or another --out"

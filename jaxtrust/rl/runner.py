@@ -55,6 +55,11 @@ class BoundChunk(NamedTuple):
     def rebind(self, inputs) -> BoundChunk:
         return self._replace(inputs=inputs)
 
+    def compile(self, carry) -> BoundChunk:
+        """The chunk compiled ahead of time for `carry` (a jitted fn's lower and
+        compile), its inputs bound."""
+        return self._replace(fn=self.fn.lower(carry, self.inputs).compile())
+
 
 class Built(NamedTuple):
     """A stage's built program, its metrics reader (``describe(metrics) -> (row,

@@ -144,3 +144,30 @@ def test_a_sweep_trains_every_setting_in_one_compilation_and_its_points_are_runs
             strict=True,
         ):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
+
+    # the sweep's evaluation: every point in one rollout, per point the replicates
+    import eval as evaluate
+    from jaxtrust.eval import evaluation
+
+    assert evaluate.main(["--run", str(out), "--episodes", "1"]) == 0
+    grid = json.loads((out / "results.json").read_text())["grid"]
+    rows = grid["methods"]["pomdp"]
+    assert [r["point"] for r in rows] == ["g0", "g1", "g2", "g3"]
+    assert sorted(r["rank"] for r in rows) == [1, 2, 3, 4]
+    assert grid["reference"] == "g0" and "vs_reference" not in rows[0]
+    for r in rows[1:]:
+        assert r["vs_reference"]["p_holm"] >= r["vs_reference"]["p"]
+    # a point's replicates are its learners evaluated as a run of their own
+    g3 = out / "points" / "g3"
+    alone = evaluation.evaluate_method(load_run(g3), g3, "pomdp", 1)
+    np.testing.assert_allclose(
+        rows[3]["per_replicate"], alone.mean(axis=(1, 2)), atol=1e-3
+    )
+    figs = sorted(p.name for p in (out / "figures").iterdir())
+    assert figs == [
+        "sweep_pomdp_trustor.ppo.lr_trustor.ppo.ent_coef.png",
+        "sweep_trustor.ppo.ent_coef.png",
+        "sweep_trustor.ppo.lr.png",
+    ]
+    assert "| g3 |" in (out / "sweep.md").read_text()
+    assert evaluate.main(["--run", str(out), "--reference", "trustor.ppo.lr=1"]) == 2

@@ -1,0 +1,258 @@
+"""The evaluation of a sweep (``eval.py --run SWEEP``): every grid point's learners
+against the rule-based partners, one vmapped rollout per method over all points and
+seeds, and per point the mean and 95% CI over replicates, its rank and a paired test
+against a reference point.
+
+The statistical unit is the replicate: one seed's learner, its value the mean team
+reward over the partners (the C.2 list, as a method's mean) and episodes. Points are
+compared with the reference by a paired t-test over the seeds they share
+(``scipy.stats.ttest_rel``; with 4 replicates a Wilcoxon signed-rank test cannot go
+below p = 0.125), Holm-adjusted over the points of a method. Writes SWEEP/results.json
+(a ``grid`` section), SWEEP/sweep.md, SWEEP/sweep_episodes.csv and PNG figures in
+SWEEP/figures/ (a line plot per swept field; with two or more fields, a heatmap per
+pair, averaged over the others).
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+from scipy import stats as sps
+
+from jaxtrust.eval import evaluation, figures, stats
+from jaxtrust.kitchen import partners
+from jaxtrust.pipeline import provenance
+from jaxtrust.pipeline.cli import UsageError, load_run
+from jaxtrust.pipeline.sweep import SWEEP_FILE
+
+UNIT = "replicate: one seed's learner, the mean over partners and episodes"
+
+
+def is_sweep(run: Path) -> bool:
+    return (Path(run) / SWEEP_FILE).is_file()
+
+
+def reference_of(record: dict, spec: str | None) -> str:
+    """The point named by --reference FIELD=V,... (every field given must match; the
+    default: g0), UsageError for an unknown field or no or several matches."""
+    pts = record["points"]
+    if not spec:
+        return pts[0]["name"]
+    want = {}
+    for part in spec.split(","):
+        field, eq, value = part.partition("=")
+        if not eq or field.strip() not in record["grid"]:
+            raise UsageError(
+                f"--reference {part!r}: give FIELD=VALUE with FIELD one of "
+                f"{', '.join(record['fields'])}"
+            )
+        want[field.strip()] = value.strip()
+    hits = [
+        p["name"]
+        for p in pts
+        if all(np.isclose(float(p["values"][f]), float(v)) for f, v in want.items())
+    ]
+    if len(hits) != 1:
+        raise UsageError(
+            f"--reference {spec}: matches {len(hits)} points, not one (give a value "
+            "for every swept field)"
+        )
+    return hits[0]
+
+
+def evaluate(sweep: Path, episodes: int, seed: int = 0) -> dict:
+    """{method: rewards [points, seeds, partners, episodes]} of every method all points
+    trained, the points' agents stacked into one rollout per method."""
+    record = json.loads((sweep / SWEEP_FILE).read_text())
+    runs = [sweep / "points" / p["name"] for p in record["points"]]
+    cfgs = [load_run(r) for r in runs]
+    methods = [
+        m
+        for m in evaluation.trained_methods(runs[0])
+        if all(m in evaluation.trained_methods(r) for r in runs)
+    ]
+    if not methods:
+        raise UsageError(f"{sweep}: no method is trained in every point")
+    out = {}
+    for m in methods:
+        if evaluation.uses_belief(m):  # one belief model serves all: it must be one
+            digests = {
+                json.loads((r / "summary.json").read_text())["stages"]["inference"][
+                    "digest"
+                ]
+                for r in runs
+            }
+            if len(digests) > 1:
+                raise UsageError(f"{sweep}: the points' inference models differ")
+        agents = [
+            evaluation.load_agents(c, r, m)[1] for c, r in zip(cfgs, runs, strict=True)
+        ]
+        stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *agents)
+        rew = evaluation.evaluate_method(
+            cfgs[0], runs[0], m, episodes, seed=seed, agents=stacked
+        )
+        out[m] = rew.reshape((len(runs), cfgs[0].seeds) + rew.shape[1:])
+    return out
+
+
+def summarise(record: dict, rewards: dict, reference: str) -> dict:
+    """The results.json ``grid`` section (module docstring)."""
+    names = [p["name"] for p in record["points"]]
+    ref = names.index(reference)
+    methods = {}
+    for m, rew in rewards.items():
+        reps = rew.mean(axis=(2, 3))  # [points, seeds]
+        means = reps.mean(1)
+        rank = np.argsort(np.argsort(-means, kind="stable"), kind="stable") + 1
+        rows, ps = [], []
+        for k, p in enumerate(record["points"]):
+            row = {
+                "point": p["name"],
+                "values": p["values"],
+                "mean": round(float(means[k]), 3),
+                "per_replicate": [round(float(x), 3) for x in reps[k]],
+                "rank": int(rank[k]),
+            }
+            if reps.shape[1] >= 2:
+                _, lo, hi = stats.mean_ci(reps[k])
+                row.update(ci_low=round(lo, 3), ci_high=round(hi, 3))
+            if k != ref:
+                d = reps[k] - reps[ref]
+                if reps.shape[1] >= 2 and np.any(d != d[0]):
+                    t = sps.ttest_rel(reps[k], reps[ref])
+                    tv, pv = float(t.statistic), float(t.pvalue)
+                else:  # no spread of the differences: no test
+                    tv, pv = 0.0, 1.0
+                row["vs_reference"] = {
+                    "mean_diff": round(float(d.mean()), 3),
+                    "t": round(tv, 4),
+                    "p": pv,
+                }
+                ps.append((len(rows), pv))
+            rows.append(row)
+        if ps:
+            for (i, _), q in zip(ps, stats.holm([p for _, p in ps]), strict=True):
+                rows[i]["vs_reference"]["p_holm"] = float(q)
+        methods[m] = rows
+    return {
+        "fields": list(record["fields"]),
+        "values": record["grid"],
+        "reference": reference,
+        "unit": UNIT,
+        "test": "paired t-test over replicates against the reference, Holm over points",
+        "methods": methods,
+    }
+
+
+def markdown(grid: dict, episodes: int) -> str:
+    lines = [
+        "# Sweep evaluation",
+        "",
+        f"Against the rule-based partners ({len(partners.EVAL_PARTNERS)} entries, "
+        f"{episodes} episodes each). Unit: {grid['unit']}. Test: {grid['test']}; "
+        f"reference point {grid['reference']}.",
+        "",
+    ]
+    for m, rows in grid["methods"].items():
+        lines += [
+            f"## {m}",
+            "",
+            "| point | " + " | ".join(grid["fields"]) + " | mean | 95% CI | rank "
+            "| diff to reference | p (Holm) |",
+            "|---|" + "---|" * len(grid["fields"]) + "---:|---|---:|---:|---:|",
+        ]
+        for r in rows:
+            ci = f"{r['ci_low']:.1f} to {r['ci_high']:.1f}" if "ci_low" in r else "-"
+            vs = r.get("vs_reference")
+            diff = f"{vs['mean_diff']:+.1f}" if vs else "(reference)"
+            p = f"{vs['p_holm']:.3g}" if vs else "-"
+            vals = " | ".join(f"{r['values'][f]:g}" for f in grid["fields"])
+            lines.append(
+                f"| {r['point']} | {vals} | {r['mean']:.1f} | {ci} | {r['rank']} "
+                f"| {diff} | {p} |"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def draw(grid: dict, out: Path) -> list[Path]:
+    """A line plot (mean and CI against the value) per field and method set, and for
+    two or more fields a heatmap of each pair per method (mean over the other
+    fields)."""
+    out.mkdir(parents=True, exist_ok=True)
+    fields = grid["fields"]
+    paths = []
+    for f in fields:
+        fig = figures._figure((640, 400))
+        ax = fig.add_subplot()
+        for m, rows in grid["methods"].items():
+            xs = sorted({float(r["values"][f]) for r in rows})
+            mean = [
+                np.mean([r["mean"] for r in rows if float(r["values"][f]) == x])
+                for x in xs
+            ]
+            ax.plot(xs, mean, marker="o", label=m)
+        if all(x > 0 for x in xs) and max(xs) / min(xs) >= 10:
+            ax.set_xscale("log")
+        ax.set_xlabel(f)
+        ax.set_ylabel("team reward per episode (mean over replicates)")
+        ax.legend()
+        paths.append(figures._save(fig, out / f"sweep_{f}.png"))
+    for a, b in itertools.combinations(fields, 2):
+        for m, rows in grid["methods"].items():
+            xa = sorted({float(r["values"][a]) for r in rows})
+            xb = sorted({float(r["values"][b]) for r in rows})
+            z = np.array(
+                [
+                    [
+                        np.mean(
+                            [
+                                r["mean"]
+                                for r in rows
+                                if float(r["values"][a]) == u
+                                and float(r["values"][b]) == v
+                            ]
+                        )
+                        for u in xa
+                    ]
+                    for v in xb
+                ]
+            )
+            fig = figures._figure((640, 480))
+            ax = fig.add_subplot()
+            im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
+            ax.set_xticks(range(len(xa)), [f"{u:g}" for u in xa])
+            ax.set_yticks(range(len(xb)), [f"{v:g}" for v in xb])
+            ax.set_xlabel(a)
+            ax.set_ylabel(b)
+            ax.set_title(m)
+            fig.colorbar(im, ax=ax, label="team reward per episode")
+            paths.append(figures._save(fig, out / f"sweep_{m}_{a}_{b}.png"))
+    return paths
+
+
+def main(sweep: Path, episodes: int, reference: str | None) -> int:
+    """eval.py --run SWEEP: evaluate, write the files, print the table."""
+    record = json.loads((sweep / SWEEP_FILE).read_text())
+    ref = reference_of(record, reference)
+    rewards = evaluate(sweep, episodes)
+    grid = summarise(record, rewards, ref)
+    results = {"grid": grid, "meta": {"episodes": episodes, **provenance.collect()}}
+    (sweep / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    text = markdown(grid, episodes)
+    (sweep / "sweep.md").write_text(text + "\n")
+    draw(grid, sweep / "figures")
+    names = [p["name"] for p in record["points"]]
+    with open(sweep / "sweep_episodes.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["point", "method", "seed", "partner", "episode", "team_reward"])
+        for m, rew in rewards.items():
+            for (k, s, q, e), x in np.ndenumerate(rew):
+                w.writerow([names[k], m, s, partners.EVAL_PARTNERS[q], e, float(x)])
+    print(text)
+    return 0
