@@ -102,6 +102,14 @@ def parse_args(argv):
         "run directory OUT/points/gK (jaxtrust.pipeline.sweep)",
     )
     p.add_argument(
+        "--populations",
+        type=int,
+        default=None,
+        metavar="P",
+        help="a sweep over P replicate trustee populations (each with its inference "
+        "model and learners; --grid population=0,...,P-1)",
+    )
+    p.add_argument(
         "--max-batch",
         type=int,
         default=None,
@@ -249,7 +257,7 @@ def main(argv=None) -> int:
     from jaxtrust.pipeline import config
     from jaxtrust.pipeline.cli import UsageError, fail, run_stages
 
-    if args.grid or args.max_batch is not None:
+    if args.grid or args.max_batch is not None or args.populations is not None:
         return sweep_main(args)
     try:
         # touches no XLA backend, so the config can choose its flags
@@ -331,6 +339,15 @@ def sweep_main(args) -> int:
 
     src = src_cfg = None
     try:
+        if args.populations is not None:
+            if args.populations < 1:
+                raise UsageError("--populations must be at least 1")
+            if any(g.partition("=")[0].strip() == "population" for g in args.grid):
+                raise UsageError(
+                    "give --populations or --grid population=..., not both"
+                )
+            pops = ",".join(str(k) for k in range(args.populations))
+            args.grid = [f"population={pops}", *args.grid]
         if not args.grid:
             raise UsageError("--max-batch is an option of --grid")
         if args.max_batch is not None and args.max_batch < 1:

@@ -29,7 +29,15 @@ from jaxtrust.rl import checkpoint
 from jaxtrust.rl.coplay import Belief, NetPartners, PoolParams, shaping_schedule
 from jaxtrust.rl.devices import jit_over_seeds, seed_devices
 from jaxtrust.rl.ppo import Hyper, RunnerState, hyper_of, make_train, network_of
-from jaxtrust.rl.runner import BoundChunk, Built, Program, Stage, digest, train_stage
+from jaxtrust.rl.runner import (
+    BoundChunk,
+    BoundInit,
+    Built,
+    Program,
+    Stage,
+    digest,
+    train_stage,
+)
 from jaxtrust.trust import belief as online_belief
 from jaxtrust.trust import model as trust_model
 from jaxtrust.trust import population, trustees
@@ -181,7 +189,7 @@ def build(cfg, method: str, run_dir: Path, make_env=None, hypers: Hyper | None =
     steps = ppo.updates_per_chunk * ppo.batch_size * n
     return Learner(
         Program(
-            lambda: v_init(keys, params),
+            BoundInit(v_init, (keys, params)),
             BoundChunk(v_chunk, hyp),
             ppo.num_chunks,
             steps,
@@ -313,7 +321,7 @@ def stage_of(method: str) -> Stage:
         _build_of(method),
         _save_of(method),
         needs=("trustees", "inference") if belief else ("trustees",),
-        reads=("layout", "seed", "seeds", "trustee")
+        reads=("layout", "seed", "seeds", "population", "trustee")
         + (("inference",) if belief else ())
         + ("trustor",),
         ignores=ignored_fields(method),

@@ -49,7 +49,15 @@ from jaxtrust.rl.ppo import (
     make_train,
     network_of,
 )
-from jaxtrust.rl.runner import BoundChunk, Built, Program, Stage, digest, train_stage
+from jaxtrust.rl.runner import (
+    BoundChunk,
+    BoundInit,
+    Built,
+    Program,
+    Stage,
+    digest,
+    train_stage,
+)
 
 
 @struct.dataclass
@@ -291,7 +299,7 @@ def build_learner(cfg, method: str, snaps, hypers: Hyper | None = None):
     steps = ppo.updates_per_chunk * ppo.batch_size * n
     return Learner(
         Program(
-            lambda: v_init(keys, params),
+            BoundInit(v_init, (keys, params)),
             BoundChunk(v_chunk, hyp),
             ppo.num_chunks,
             steps,

@@ -77,6 +77,11 @@ class RunConfig:
     zsc: ZSCConfig = field(default_factory=ZSCConfig)
     # seeds of every trained method, trained side by side under vmap
     seeds: int = ranged(1, ge=1)
+    # which replicate trustee population (an "ABI seed"): 0 is the paper's single
+    # population; p > 0 folds p into the trustee and inference stages' keys
+    # (population.replicate_key), so the trustees, their inference model and the
+    # learners on them form replicate p (train.py --populations)
+    population: int = ranged(0, ge=0)
     # compile with XLA's backend optimisation off (devices.FAST_COMPILE_FLAGS): programs
     # compile 3-5x faster and run 2-3x slower; the tiny preset's choice, whose runs
     # are compilation. train.py and eval.py apply it when they start XLA

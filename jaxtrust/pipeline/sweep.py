@@ -48,7 +48,11 @@ HYPER_SECTIONS = {
     "trustor.ppo": ("trustpomdp", "trustpomdp_continuous", "pomdp"),
     "zsc.learner_ppo": ("fcp", "mep"),
 }
-SWEEPABLE = tuple(f"{sec}.{h}" for sec in HYPER_SECTIONS for h in Hyper._fields)
+HYPER_STAGES = tuple(s for ss in HYPER_SECTIONS.values() for s in ss)
+# the replicate trustee population (--populations P is --grid population=0,...,P-1)
+SWEEPABLE = ("population",) + tuple(
+    f"{sec}.{h}" for sec in HYPER_SECTIONS for h in Hyper._fields
+)
 
 
 class Grid(NamedTuple):
@@ -139,22 +143,27 @@ def stage_hypers(stage: str, cfgs) -> Hyper:
 
 
 def _builder(stage: str):
-    """build(cfg, run_dir, resume, log, hypers) -> (Built, rows) of a learner stage."""
+    """build(cfg, run_dir, resume, log, hypers) -> (Built, rows, params_of) of a
+    learner stage; params_of(cfg, run_dir) gives the env params of another point's
+    trained stages (another replicate population), None where they are shared."""
 
     def build(cfg, run_dir, resume, log, hypers):
         if stage in trustor.METHODS:
             program, env, params = trustor.build(cfg, stage, run_dir, hypers=hypers)
             horizon = int(params.env.max_steps)
-            return (
-                Built(program, lambda m: trustor.describe(m, horizon), (env, params)),
-                trustor.rows,
-            )
+
+            def params_of(cfg, run_dir):
+                return trustor.trustee_env(cfg, run_dir, trustor.METHODS[stage][1])[1]
+
+            describe = lambda m: trustor.describe(m, horizon)  # noqa: E731
+            return Built(program, describe, (env, params)), trustor.rows, params_of
         mep = stage == "mep"
         done = (run_dir / "models" / zsc.POPULATIONS[mep].name).is_dir()  # copied
         snaps, pop = zsc.train_population(cfg, run_dir, resume or done, mep, log)
         program, _, params = zsc.build_learner(cfg, stage, snaps, hypers=hypers)
         horizon = int(params.env.max_steps)
-        return Built(program, lambda m: trustor.describe(m, horizon), pop), zsc.rows
+        built = Built(program, lambda m: trustor.describe(m, horizon), pop)
+        return built, zsc.rows, None
 
     return build
 
@@ -167,54 +176,71 @@ def _slice_row(row: dict, start: int, stop: int, n: int) -> dict:
     }
 
 
+def train_each(stage: str, sweep: Path, pts, groups, resume: bool, log) -> None:
+    """A reached stage whose settings cannot be rows of one program (the trustees and
+    the inference model of replicate populations: their data differ in size): each
+    setting trained as its standalone run, in its first point, copied into the
+    others."""
+    for group in groups:
+        first = sweep / "points" / pts[group[0]].name
+        if not (resume and stage_done(first, stage)):
+            log(f"== {stage}: the setting of {pts[group[0]].name}")
+            summary = train_stage(KITCHEN[stage], pts[group[0]].cfg, first, resume, log)
+            update_summary(first, stage, summary)
+        for i in group[1:]:
+            dst = sweep / "points" / pts[i].name
+            if not (resume and stage_done(dst, stage)):
+                copy_shared(stage, first, dst)
+
+
 def train_swept(stage: str, sweep: Path, pts, groups, resume: bool, log, max_batch):
-    """Train a stage that the grid reaches: its settings (groups of points) in batches
-    of at most max_batch settings, each batch one run of the stage's program, G x seeds
+    """Train a learner stage that the grid reaches: its settings (groups of points)
+    in batches of at most max_batch settings of one replicate population, each batch
+    one run of the stage's program (built once, its inputs rebound), settings x seeds
     rows; then each setting's learners, summary and metrics go to its points."""
     spec, build = KITCHEN[stage], _builder(stage)
-    first = pts[groups[0][0]].cfg
-    seeds = first.seeds
+    seeds = pts[groups[0][0]].cfg.seeds
     batch = max_batch or len(groups)
     work = sweep / "stages" / stage
     work.mkdir(parents=True, exist_ok=True)
-    built = rows = None
-    for b0 in range(0, len(groups), batch):
-        part = groups[b0 : b0 + batch]
-        real = len(part)
-        padded = part + [part[-1]] * (batch - real)  # the last batch padded
-        tag = f"{stage}_b{b0 // batch}"
-        if resume and stage_done(work, tag):
-            log(f"[{stage}] settings {b0}-{b0 + real - 1} already done; skipped")
-            continue
-        hypers = stage_hypers(stage, [pts[g[0]].cfg for g in padded])
-        if built is None:  # built once: every batch runs the same compiled program
-            # the stages it needs sit in every point; the first's serve the build
-            built, rows = build(
-                first, sweep / "points" / pts[0].name, resume, log, hypers
+    by_pop: dict = {}  # a batch's rows share one population's pool and belief model
+    for g in groups:
+        by_pop.setdefault(pts[g[0]].cfg.population, []).append(g)
+    built = rows = params_of = None
+    b = 0
+    for pgroups in by_pop.values():
+        home = sweep / "points" / pts[pgroups[0][0]].name
+        params = None
+        for b0 in range(0, len(pgroups), batch):
+            part = pgroups[b0 : b0 + batch]
+            padded = part + [part[-1]] * (batch - len(part))  # the last one padded
+            tag, b = f"{stage}_b{b}", b + 1
+            if resume and stage_done(work, tag):
+                log(f"[{stage}] batch {tag} already done; skipped")
+                continue
+            hypers = stage_hypers(stage, [pts[g[0]].cfg for g in padded])
+            if built is None:  # built once: every batch runs the same compiled program
+                cfg0 = pts[part[0][0]].cfg
+                built, rows, params_of = build(cfg0, home, resume, log, hypers)
+            context = built.context
+            row_hypers = jax.tree.map(lambda h: np.repeat(h, seeds), hypers)
+            program = built.program._replace(
+                chunk=built.program.chunk.rebind(row_hypers)
             )
-        program = built.program._replace(
-            chunk=built.program.chunk.rebind(
-                jax.tree.map(lambda h: np.repeat(h, seeds), hypers)
-            )
-        )
-        carry, summary = run_stage(work, tag, program, resume, built.describe, log)
-        n = batch * seeds
-        for k, group in enumerate(part):
-            mine = rows(carry, k * seeds, (k + 1) * seeds)
-            for i in group:
-                point = pts[i]
-                run = sweep / "points" / point.name
-                own = dict(
-                    summary,
-                    last_metrics=_slice_row(
-                        summary["last_metrics"], k * seeds, (k + 1) * seeds, n
-                    ),
-                    sweep={"stage_rows": n, "rows": [k * seeds, (k + 1) * seeds]},
-                )
-                own.update(spec.save(point.cfg, run, mine, built.context, own))
-                update_summary(run, stage, own)
-                _copy_metrics(work, tag, run, stage, k * seeds, (k + 1) * seeds, n)
-        update_summary(work, tag, {"settings": [list(g) for g in part]})
+            if params_of is not None:  # this population's pool and belief model
+                if params is None:
+                    params = params_of(pts[part[0][0]].cfg, home)
+                keys, _ = built.program.init.inputs
+                program = program._replace(init=program.init.rebind(keys, params))
+                context = (built.context[0], params)
+            carry, summary = run_stage(work, tag, program, resume, built.describe, log)
+            _deliver(stage, spec, sweep, pts, part, carry, summary, context, rows)
+            for k, group in enumerate(part):
+                for i in group:
+                    run = sweep / "points" / pts[i].name
+                    a, z = k * seeds, (k + 1) * seeds
+                    _copy_metrics(work, tag, run, stage, a, z, batch * seeds)
+            update_summary(work, tag, {"settings": [list(g) for g in part]})
     src = sweep / "points" / pts[0].name
     for part in spec.parts:  # what the build trained first (FCP's population), in g0
         for p in pts[1:]:
@@ -222,6 +248,25 @@ def train_swept(stage: str, sweep: Path, pts, groups, resume: bool, log, max_bat
                 dst = sweep / "points" / p.name / sub / part
                 if (src / sub / part).is_dir() and not dst.exists():
                     shutil.copytree(src / sub / part, dst)
+
+
+def _deliver(stage, spec, sweep, pts, part, carry, summary, context, rows) -> None:
+    """Each setting's rows of a batch saved, as its standalone run would, into its
+    points."""
+    seeds = pts[part[0][0]].cfg.seeds
+    n = len(jax.tree.leaves(carry.agents)[0])  # the batch's rows (padding included)
+    for k, group in enumerate(part):
+        a, b = k * seeds, (k + 1) * seeds
+        mine = rows(carry, a, b)
+        for i in group:
+            run = sweep / "points" / pts[i].name
+            own = dict(
+                summary,
+                last_metrics=_slice_row(summary["last_metrics"], a, b, n),
+                sweep={"stage_rows": n, "rows": [a, b]},
+            )
+            own.update(spec.save(pts[i].cfg, run, mine, context, own))
+            update_summary(run, stage, own)
 
 
 def _copy_metrics(work: Path, tag: str, run: Path, stage: str, a: int, b: int, n: int):
@@ -372,6 +417,9 @@ def run(
                 dst = sweep / "points" / p.name
                 if dst != origin and not (resume and stage_done(dst, stage)):
                     copy_shared(stage, origin, dst)
+            continue
+        if stage not in HYPER_STAGES:
+            train_each(stage, sweep, pts, groups, resume, log)
             continue
         log(f"== {stage}: {len(groups)} settings x {base.seeds} seeds in one program")
         train_swept(stage, sweep, pts, groups, resume, log, max_batch)

@@ -61,6 +61,20 @@ class BoundChunk(NamedTuple):
         return self._replace(fn=self.fn.lower(carry, self.inputs).compile())
 
 
+class BoundInit(NamedTuple):
+    """``init() = fn(*inputs)``: a compiled init with its inputs (keys, env params)
+    bound; ``rebind`` gives the same compiled program others of the same shapes."""
+
+    fn: Callable
+    inputs: tuple
+
+    def __call__(self):
+        return self.fn(*self.inputs)
+
+    def rebind(self, *inputs) -> BoundInit:
+        return self._replace(inputs=inputs)
+
+
 class Built(NamedTuple):
     """A stage's built program, its metrics reader (``describe(metrics) -> (row,
     progress text)``) and whatever its ``save`` needs besides the carry."""

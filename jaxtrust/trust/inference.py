@@ -24,7 +24,7 @@ from jaxtrust.rl.runner import (
     digest,
     train_stage,
 )
-from jaxtrust.trust import inference_data, inference_report, trustees
+from jaxtrust.trust import inference_data, inference_report, population, trustees
 from jaxtrust.trust.config import InferenceConfig
 from jaxtrust.trust.model import (
     MODEL_DIR,
@@ -116,7 +116,9 @@ def _compiled(icfg: InferenceConfig, n: int, features: int = PARTNER_FEATURES):
 
 
 def _stage_key(cfg):
-    return jax.random.fold_in(jax.random.key(cfg.seed), 4)
+    return population.replicate_key(
+        cfg, jax.random.fold_in(jax.random.key(cfg.seed), 4)
+    )
 
 
 def collect(cfg, run_dir: Path, split: str):
@@ -206,7 +208,7 @@ SPEC = Stage(
     _build,
     _save,
     needs=("trustees",),
-    reads=("layout", "seed", "trustee", "inference"),
+    reads=("layout", "seed", "population", "trustee", "inference"),
 )
 
 

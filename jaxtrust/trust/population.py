@@ -184,3 +184,10 @@ def ability_action(key, logits: jax.Array, high_ability, beta: float) -> jax.Arr
     greedy = jnp.argmax(logits, axis=-1)
     noisy = jax.random.categorical(key, beta * logits, axis=-1)
     return jnp.where(high_ability, greedy, noisy).astype(jnp.int32)
+
+
+def replicate_key(cfg, key):
+    """`key` of replicate population cfg.population: unchanged for 0 (a config without
+    the field, such as the coin game's, counts as 0), else with it folded in."""
+    p = getattr(cfg, "population", 0)
+    return key if p == 0 else jax.random.fold_in(key, p)

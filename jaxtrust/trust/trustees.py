@@ -39,7 +39,7 @@ def build(cfg):
     first = jax.tree.map(lambda x: x[0], params)
     init, chunk = make_train(ppo, ShapedKitchen(), first)
     n = len(population.PROFILES)
-    keys = jax.random.split(jax.random.key(cfg.seed), n)
+    keys = jax.random.split(population.replicate_key(cfg, jax.random.key(cfg.seed)), n)
     v_init = jax.jit(jax.vmap(init))
     num_chunks = max(1, ppo.num_updates // ppo.updates_per_chunk)
     steps = ppo.updates_per_chunk * ppo.batch_size * n
@@ -85,7 +85,7 @@ def _save(cfg, run_dir: Path, carry, context, summary) -> dict:
     )
 
 
-SPEC = Stage(STAGE, _build, _save, reads=("layout", "seed", "trustee"))
+SPEC = Stage(STAGE, _build, _save, reads=("layout", "seed", "population", "trustee"))
 
 
 def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:

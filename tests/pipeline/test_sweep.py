@@ -171,3 +171,39 @@ def test_a_sweep_trains_every_setting_in_one_compilation_and_its_points_are_runs
     ]
     assert "| g3 |" in (out / "sweep.md").read_text()
     assert evaluate.main(["--run", str(out), "--reference", "trustor.ppo.lr=1"]) == 2
+
+
+def test_replicate_populations_are_new_trustees_each_a_standalone_run(
+    tiny_run, tmp_path
+):
+    out = tmp_path / "pops"
+    args = ["--preset", "tiny", "--seeds", "2", "--out", str(out), "--no-eval"]
+    stages = ["--stages", "trustees,inference,pomdp"]
+    assert train.main(args + stages + ["--populations", "2"]) == 0
+    g0, g1 = out / "points" / "g0", out / "points" / "g1"
+    assert load_run(g1).population == 1 and load_run(g0).population == 0
+    # population 0 is the single population of a run without --populations
+    for a, b in zip(
+        _leaves(g0, "trustees"), _leaves(tiny_run, "trustees"), strict=True
+    ):
+        np.testing.assert_array_equal(a, b)
+    # population 1: other trustees, and those of a standalone run with population=1
+    assert any(
+        not np.array_equal(a, b)
+        for a, b in zip(_leaves(g0, "trustees"), _leaves(g1, "trustees"), strict=True)
+    )
+    alone = tmp_path / "alone"
+    assert (
+        train.main(
+            ["--preset", "tiny", "--seeds", "2", "--out", str(alone), "--no-eval"]
+            + ["--stages", "trustees", "--set", "population=1"]
+        )
+        == 0
+    )
+    for a, b in zip(_leaves(g1, "trustees"), _leaves(alone, "trustees"), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # each population's learners trained beside its own trustees and belief model
+    summ = [json.loads((g / "summary.json").read_text())["stages"] for g in (g0, g1)]
+    assert summ[0]["inference"]["digest"] != summ[1]["inference"]["digest"]
+    assert summ[0]["pomdp"]["digest"] != summ[1]["pomdp"]["digest"]
+    assert train.main(args + ["--populations", "0"]) == 2
