@@ -49,10 +49,34 @@ HYPER_SECTIONS = {
     "zsc.learner_ppo": ("fcp", "mep"),
 }
 HYPER_STAGES = tuple(s for ss in HYPER_SECTIONS.values() for s in ss)
-# the replicate trustee population (--populations P is --grid population=0,...,P-1)
-SWEEPABLE = ("population",) + tuple(
+# fields that enter a stage's program as arrays: one compilation trains every setting
+# (the replicate population: --populations P is --grid population=0,...,P-1)
+INPUT_FIELDS = ("population",) + tuple(
     f"{sec}.{h}" for sec in HYPER_SECTIONS for h in Hyper._fields
 )
+# fields that set no shape but are not inputs of the programs that read them: each
+# setting trains with a program of its own (a compilation each)
+PER_SETTING_FIELDS = (
+    tuple(
+        f"trustee.{f}"
+        for f in (
+            "alpha_high_b",
+            "beta_high_b",
+            "alpha_low_b",
+            "beta_low_b",
+            "delta_high_i",
+            "delta_low_i",
+            "shaping_scale",
+            "solo_bonus",
+            "helper_chain_bonus",
+            "low_ability_beta",
+        )
+    )
+    + tuple(f"trustee.ppo.{h}" for h in Hyper._fields)
+    + ("trustor.gate_noise", "trustor.solo_bonus", "trustor.solo_potential")
+    + ("trustor.own_credit", "zsc.mep_alpha")
+)
+SWEEPABLE = INPUT_FIELDS + PER_SETTING_FIELDS
 
 
 class Grid(NamedTuple):
@@ -89,9 +113,9 @@ def parse_grid(specs, base) -> Grid:
             apply_overrides(base, [f"{field}={v}"])
         if field not in SWEEPABLE:
             raise UsageError(
-                f"--grid {field}: not a field that enters a program as an array "
-                f"(network sizes, env counts, rollout lengths and minibatches set "
-                f"shapes); sweepable: {', '.join(SWEEPABLE)}"
+                f"--grid {field}: not sweepable (network sizes, env counts, rollout "
+                "lengths, minibatches and budgets set shapes; sweepable: "
+                f"{', '.join(SWEEPABLE)})"
             )
         fields.append(field)
         values.append(vals)
@@ -193,43 +217,61 @@ def train_each(stage: str, sweep: Path, pts, groups, resume: bool, log) -> None:
                 copy_shared(stage, first, dst)
 
 
-def train_swept(stage: str, sweep: Path, pts, groups, resume: bool, log, max_batch):
+def train_swept(
+    stage: str, sweep: Path, pts, groups, fields, resume: bool, log, max_batch
+):
     """Train a learner stage that the grid reaches: its settings (groups of points)
-    in batches of at most max_batch settings of one replicate population, each batch
-    one run of the stage's program (built once, its inputs rebound), settings x seeds
-    rows; then each setting's learners, summary and metrics go to its points."""
+    in batches of at most max_batch settings, each batch one run of the stage's
+    program, settings x seeds rows; then each setting's learners, summary and metrics
+    go to its points. The settings of a batch differ only in the stage's Hyper fields
+    (its program's inputs). The program is built once and its inputs rebound for
+    every batch; a batch of another replicate population rebinds that population's
+    pool and belief model too, and one that differs in another swept field the stage
+    reads (not an input of its program) builds and compiles its own."""
     spec, build = KITCHEN[stage], _builder(stage)
     seeds = pts[groups[0][0]].cfg.seeds
-    batch = max_batch or len(groups)
+    inputs = {f"{hyper_section(stage)}.{h}" for h in Hyper._fields}
+    other = [
+        f for f in fields if f not in inputs and KITCHEN.reads(stage, f, UNREAD_FIELDS)
+    ]
+    by_key: dict = {}  # settings that may share a batch: the same other fields
+    for g in groups:
+        by_key.setdefault(tuple(pts[g[0]].values[f] for f in other), []).append(g)
+    batch = max_batch or max(len(v) for v in by_key.values())
     work = sweep / "stages" / stage
     work.mkdir(parents=True, exist_ok=True)
-    by_pop: dict = {}  # a batch's rows share one population's pool and belief model
-    for g in groups:
-        by_pop.setdefault(pts[g[0]].cfg.population, []).append(g)
-    built = rows = params_of = None
+    built = rows = params_of = built_key = None
     b = 0
-    for pgroups in by_pop.values():
-        home = sweep / "points" / pts[pgroups[0][0]].name
+    for key, kgroups in by_key.items():
+        home = sweep / "points" / pts[kgroups[0][0]].name
         params = None
-        for b0 in range(0, len(pgroups), batch):
-            part = pgroups[b0 : b0 + batch]
+        for b0 in range(0, len(kgroups), batch):
+            part = kgroups[b0 : b0 + batch]
             padded = part + [part[-1]] * (batch - len(part))  # the last one padded
             tag, b = f"{stage}_b{b}", b + 1
             if resume and stage_done(work, tag):
                 log(f"[{stage}] batch {tag} already done; skipped")
                 continue
             hypers = stage_hypers(stage, [pts[g[0]].cfg for g in padded])
-            if built is None:  # built once: every batch runs the same compiled program
-                cfg0 = pts[part[0][0]].cfg
+            cfg0 = pts[part[0][0]].cfg
+            rebind = built is not None and params_of is not None
+            rebind = rebind and all(
+                x == y
+                for f, x, y in zip(other, key, built_key, strict=True)
+                if f != "population"
+            )
+            if not rebind and key != built_key:  # a program of its own
+                log(f"[{stage}] building the program of {home.name}'s settings")
                 built, rows, params_of = build(cfg0, home, resume, log, hypers)
+                built_key = key
             context = built.context
             row_hypers = jax.tree.map(lambda h: np.repeat(h, seeds), hypers)
             program = built.program._replace(
                 chunk=built.program.chunk.rebind(row_hypers)
             )
-            if params_of is not None:  # this population's pool and belief model
+            if key != built_key:  # another population: its pool and belief model
                 if params is None:
-                    params = params_of(pts[part[0][0]].cfg, home)
+                    params = params_of(cfg0, home)
                 keys, _ = built.program.init.inputs
                 program = program._replace(init=program.init.rebind(keys, params))
                 context = (built.context[0], params)
@@ -241,13 +283,13 @@ def train_swept(stage: str, sweep: Path, pts, groups, resume: bool, log, max_bat
                     a, z = k * seeds, (k + 1) * seeds
                     _copy_metrics(work, tag, run, stage, a, z, batch * seeds)
             update_summary(work, tag, {"settings": [list(g) for g in part]})
-    src = sweep / "points" / pts[0].name
-    for part in spec.parts:  # what the build trained first (FCP's population), in g0
-        for p in pts[1:]:
-            for sub in ("models", "checkpoints"):
-                dst = sweep / "points" / p.name / sub / part
-                if (src / sub / part).is_dir() and not dst.exists():
-                    shutil.copytree(src / sub / part, dst)
+        for part in spec.parts:  # what the build trained first (FCP's population)
+            for g in kgroups:
+                for i in g:
+                    for sub in ("models", "checkpoints"):
+                        dst = sweep / "points" / pts[i].name / sub / part
+                        if (home / sub / part).is_dir() and not dst.exists():
+                            shutil.copytree(home / sub / part, dst)
 
 
 def _deliver(stage, spec, sweep, pts, part, carry, summary, context, rows) -> None:
@@ -421,8 +463,8 @@ def run(
         if stage not in HYPER_STAGES:
             train_each(stage, sweep, pts, groups, resume, log)
             continue
-        log(f"== {stage}: {len(groups)} settings x {base.seeds} seeds in one program")
-        train_swept(stage, sweep, pts, groups, resume, log, max_batch)
+        log(f"== {stage}: {len(groups)} settings x {base.seeds} seeds")
+        train_swept(stage, sweep, pts, groups, grid.fields, resume, log, max_batch)
     write_table(sweep, pts, grid, stages)
     return pts
 

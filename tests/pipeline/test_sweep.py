@@ -32,7 +32,7 @@ def _pomdp_from(src, out, *args) -> int:
     "args, says",
     [
         (["--grid", "trustor.ppo.lr="], "no values"),
-        (["--grid", "trustor.ppo.num_envs=8,16"], "not a field that enters"),
+        (["--grid", "trustor.ppo.num_envs=8,16"], "not sweepable"),
         (["--grid", "trustor.ppo.nope=1,2"], "unknown config field"),
         (["--grid", "trustor.ppo.lr=fast,slow"], "not a valid float"),
         (["--grid", "trustor.ppo.lr=-1,1"], "out of range"),
@@ -196,12 +196,14 @@ def test_replicate_populations_are_new_trustees_each_a_standalone_run(
     assert (
         train.main(
             ["--preset", "tiny", "--seeds", "2", "--out", str(alone), "--no-eval"]
-            + ["--stages", "trustees", "--set", "population=1"]
+            + ["--stages", "trustees,pomdp", "--set", "population=1"]
         )
         == 0
     )
-    for a, b in zip(_leaves(g1, "trustees"), _leaves(alone, "trustees"), strict=True):
-        np.testing.assert_array_equal(a, b)
+    for stage in ("trustees", "pomdp"):  # pomdp: one setting per population's batch
+        mine, theirs = _leaves(g1, stage), _leaves(alone, stage)
+        for a, b in zip(mine, theirs, strict=True):
+            np.testing.assert_array_equal(a, b)
     # each population's learners trained beside its own trustees and belief model
     summ = [json.loads((g / "summary.json").read_text())["stages"] for g in (g0, g1)]
     assert summ[0]["inference"]["digest"] != summ[1]["inference"]["digest"]
