@@ -102,6 +102,13 @@ def parse_args(argv):
         "run directory OUT/points/gK (jaxtrust.pipeline.sweep)",
     )
     p.add_argument(
+        "--ablation",
+        default=None,
+        metavar="NAME",
+        help="a named sweep: gates, abi or baselines (docs/SWEEPS.md), with its "
+        "stages unless --stages names others",
+    )
+    p.add_argument(
         "--populations",
         type=int,
         default=None,
@@ -257,7 +264,8 @@ def main(argv=None) -> int:
     from jaxtrust.pipeline import config
     from jaxtrust.pipeline.cli import UsageError, fail, run_stages
 
-    if args.grid or args.max_batch is not None or args.populations is not None:
+    sweeping = args.grid or args.ablation or args.populations is not None
+    if sweeping or args.max_batch is not None:
         return sweep_main(args)
     try:
         # touches no XLA backend, so the config can choose its flags
@@ -339,6 +347,16 @@ def sweep_main(args) -> int:
 
     src = src_cfg = None
     try:
+        if args.ablation is not None:
+            if args.ablation not in sweeps.ABLATIONS:
+                raise UsageError(
+                    f"--ablation {args.ablation}: one of {', '.join(sweeps.ABLATIONS)}"
+                )
+            ablation = sweeps.ABLATIONS[args.ablation]
+            args.grid = [*ablation.grid, *args.grid]
+            if "stages" not in args.given:
+                args.stages = ",".join(ablation.stages)
+                args.given = args.given | {"stages"}
         if args.populations is not None:
             if args.populations < 1:
                 raise UsageError("--populations must be at least 1")

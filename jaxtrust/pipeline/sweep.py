@@ -75,8 +75,48 @@ PER_SETTING_FIELDS = (
     + tuple(f"trustee.ppo.{h}" for h in Hyper._fields)
     + ("trustor.gate_noise", "trustor.solo_bonus", "trustor.solo_potential")
     + ("trustor.own_credit", "zsc.mep_alpha")
+    + ("trustor.ppo.gate_init", "trustor.ppo.gate_shared", "trustor.ppo.gate_prior")
 )
 SWEEPABLE = INPUT_FIELDS + PER_SETTING_FIELDS
+
+
+class Ablation(NamedTuple):
+    """A named grid (train.py --ablation NAME): its --grid values and the stages it
+    trains by default (docs/SWEEPS.md lists every point)."""
+
+    grid: tuple[str, ...]
+    stages: tuple[str, ...]
+
+
+ABLATIONS = {
+    # the gate options of the belief learners (binary and continuous): gate noise x
+    # the heads' initialisation; POMDP, reading no gate field, trains once beside them
+    "gates": Ablation(
+        ("trustor.gate_noise=0,0.2,0.4", "trustor.ppo.gate_init=independent,tied"),
+        ("trustees", "inference", "trustpomdp", "trustpomdp_continuous", "pomdp"),
+    ),
+    # Eq. 2's partner-credit weight of the helpers, Eq. 3's bad-lettuce weight of the
+    # low-integrity trustees and Eq. 1's Boltzmann beta of the low-ability ones, around
+    # the paper's values (0, 20, 0.3); read the traits with eval.py --trustees per point
+    "abi": Ablation(
+        (
+            "trustee.alpha_high_b=0,0.5,1",
+            "trustee.delta_low_i=0,20,40",
+            "trustee.low_ability_beta=0.1,0.3,1",
+        ),
+        ("trustees",),
+    ),
+    # FCP's and MEP's learner: learning rate x entropy bonus at the preset's budget (the
+    # question whether the baselines were under-tuned); choose by sweep.csv's training
+    # return on the self-play population, never by the evaluation partners
+    "baselines": Ablation(
+        (
+            "zsc.learner_ppo.lr=1e-4,3e-4,1e-3",
+            "zsc.learner_ppo.ent_coef=0.01,0.02,0.05",
+        ),
+        ("fcp", "mep"),
+    ),
+}
 
 
 class Grid(NamedTuple):

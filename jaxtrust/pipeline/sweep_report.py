@@ -30,6 +30,17 @@ from jaxtrust.pipeline import provenance
 from jaxtrust.pipeline.cli import UsageError, load_run
 from jaxtrust.pipeline.sweep import SWEEP_FILE
 
+# the PPOConfig fields that make the network (ppo.network_of)
+NETWORK_FIELDS = (
+    "network",
+    "hidden",
+    "activation",
+    "backbone",
+    "gate_prior",
+    "gate_init",
+    "gate_shared",
+    "gate_impl",
+)
 UNIT = "replicate: one seed's learner, the mean over partners and episodes"
 
 
@@ -92,11 +103,24 @@ def evaluate(sweep: Path, episodes: int, seed: int = 0) -> dict:
         agents = [
             evaluation.load_agents(c, r, m)[1] for c, r in zip(cfgs, runs, strict=True)
         ]
-        stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *agents)
-        rew = evaluation.evaluate_method(
-            cfgs[0], runs[0], m, episodes, seed=seed, agents=stacked
-        )
-        out[m] = rew.reshape((len(runs), cfgs[0].seeds) + rew.shape[1:])
+        # points whose learners are one network (a grid over gate_shared or
+        # gate_prior has several) share a rollout
+        nets: dict = {}
+        for k, c in enumerate(cfgs):
+            ppo = evaluation.method_ppo(c, m)
+            net = tuple(getattr(ppo, f) for f in NETWORK_FIELDS)
+            nets.setdefault(net, []).append(k)
+        rew = [None] * len(runs)
+        for ks in nets.values():
+            mine = [agents[k] for k in ks]
+            stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *mine)
+            r = evaluation.evaluate_method(
+                cfgs[ks[0]], runs[ks[0]], m, episodes, seed=seed, agents=stacked
+            )
+            r = r.reshape((len(ks), cfgs[0].seeds) + r.shape[1:])
+            for j, k in enumerate(ks):
+                rew[k] = r[j]
+        out[m] = np.stack(rew)
     return out
 
 

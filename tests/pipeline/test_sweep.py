@@ -39,6 +39,7 @@ def _pomdp_from(src, out, *args) -> int:
         (["--grid", "trustor.ppo.lr=1e-3,1e-3"], "a value given twice"),
         (["--grid", "trustor.ppo.lr=1,2", "--grid", "trustor.ppo.lr=3"], "twice"),
         (["--max-batch", "2"], "an option of --grid"),
+        (["--ablation", "nope"], "one of gates, abi, baselines"),
         (["--grid", "trustor.ppo.lr=1e-3,3e-4", "--max-batch", "0"], "at least 1"),
         (
             ["--grid", "trustor.ppo.lr=1e-3,3e-4", "--stages", "pomdp"],
@@ -75,6 +76,26 @@ def test_the_points_and_the_settings_each_stage_trains():
     assert sweeps.settings("trustees", pts, grid.fields) == [[0, 1, 2, 3]]
     hyp = sweeps.stage_hypers("fcp", [pts[0].cfg, pts[1].cfg])
     np.testing.assert_array_equal(hyp.ent_coef, np.float32([0.0, 0.1]))
+
+
+@pytest.mark.parametrize(
+    "name, settings",
+    [
+        ("gates", {"trustpomdp": 6, "trustpomdp_continuous": 6, "pomdp": 1}),
+        ("abi", {"trustees": 27, "inference": 27, "pomdp": 27, "fcp": 1}),
+        ("baselines", {"fcp": 9, "mep": 9, "trustpomdp": 1, "trustees": 1}),
+    ],
+)
+def test_each_named_ablation_is_a_valid_grid_that_reaches_its_stages(name, settings):
+    cfg = config.preset("tiny")
+    ablation = sweeps.ABLATIONS[name]
+    grid = sweeps.parse_grid(list(ablation.grid), cfg)
+    pts = sweeps.points(cfg, grid)
+    for stage, n in settings.items():
+        assert len(sweeps.settings(stage, pts, grid.fields)) == n
+    # the stages it trains are those its fields reach, with what they need
+    for stage in ablation.stages:
+        assert all(need in ablation.stages for need in sweeps.KITCHEN[stage].needs)
 
 
 def test_a_sweep_trains_every_setting_in_one_compilation_and_its_points_are_runs(
