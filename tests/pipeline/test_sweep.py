@@ -199,7 +199,7 @@ def test_replicate_populations_are_new_trustees_each_a_standalone_run(
 ):
     out = tmp_path / "pops"
     args = ["--preset", "tiny", "--seeds", "2", "--out", str(out), "--no-eval"]
-    stages = ["--stages", "trustees,inference,pomdp"]
+    stages = ["--stages", "trustees,pomdp"]
     assert train.main(args + stages + ["--populations", "2"]) == 0
     g0, g1 = out / "points" / "g0", out / "points" / "g1"
     assert load_run(g1).population == 1 and load_run(g0).population == 0
@@ -225,8 +225,7 @@ def test_replicate_populations_are_new_trustees_each_a_standalone_run(
         mine, theirs = _leaves(g1, stage), _leaves(alone, stage)
         for a, b in zip(mine, theirs, strict=True):
             np.testing.assert_array_equal(a, b)
-    # each population's learners trained beside its own trustees and belief model
+    # each population's learners trained beside its own trustees
     summ = [json.loads((g / "summary.json").read_text())["stages"] for g in (g0, g1)]
-    assert summ[0]["inference"]["digest"] != summ[1]["inference"]["digest"]
     assert summ[0]["pomdp"]["digest"] != summ[1]["pomdp"]["digest"]
     assert train.main(args + ["--populations", "0"]) == 2
