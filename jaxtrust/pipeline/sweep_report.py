@@ -44,6 +44,16 @@ NETWORK_FIELDS = (
 UNIT = "replicate: one seed's learner, the mean over partners and episodes"
 
 
+def _matches(value, given: str) -> bool:
+    """Whether a point's value of a field is the --reference value `given`."""
+    if _is_number(value):
+        try:
+            return bool(np.isclose(float(value), float(given)))
+        except ValueError:
+            return False
+    return str(value).lower() == given.lower()
+
+
 def is_sweep(run: Path) -> bool:
     return (Path(run) / SWEEP_FILE).is_file()
 
@@ -66,7 +76,7 @@ def reference_of(record: dict, spec: str | None) -> str:
     hits = [
         p["name"]
         for p in pts
-        if all(np.isclose(float(p["values"][f]), float(v)) for f, v in want.items())
+        if all(_matches(p["values"][f], v) for f, v in want.items())
     ]
     if len(hits) != 1:
         raise UsageError(
@@ -195,13 +205,29 @@ def markdown(grid: dict, episodes: int) -> str:
             vs = r.get("vs_reference")
             diff = f"{vs['mean_diff']:+.1f}" if vs else "(reference)"
             p = f"{vs['p_holm']:.3g}" if vs else "-"
-            vals = " | ".join(f"{r['values'][f]:g}" for f in grid["fields"])
+            vals = " | ".join(_fmt(r["values"][f]) for f in grid["fields"])
             lines.append(
                 f"| {r['point']} | {vals} | {r['mean']:.1f} | {ci} | {r['rank']} "
                 f"| {diff} | {p} |"
             )
         lines.append("")
     return "\n".join(lines)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _fmt(v) -> str:
+    """A swept value as the tables and figures show it (numbers in %g)."""
+    return f"{v:g}" if _is_number(v) else str(v)
+
+
+def _levels(rows, field: str) -> list:
+    """The distinct values of a swept field in the rows, numbers in order, others
+    (a gate option's names, booleans) as the grid gave them."""
+    vals = list(dict.fromkeys(r["values"][field] for r in rows))
+    return sorted(vals) if all(_is_number(v) for v in vals) else vals
 
 
 def draw(grid: dict, out: Path) -> list[Path]:
@@ -215,22 +241,23 @@ def draw(grid: dict, out: Path) -> list[Path]:
         fig = figures._figure((640, 400))
         ax = fig.add_subplot()
         for m, rows in grid["methods"].items():
-            xs = sorted({float(r["values"][f]) for r in rows})
+            xs = _levels(rows, f)
             mean = [
-                np.mean([r["mean"] for r in rows if float(r["values"][f]) == x])
-                for x in xs
+                np.mean([r["mean"] for r in rows if r["values"][f] == x]) for x in xs
             ]
-            ax.plot(xs, mean, marker="o", label=m)
-        if all(x > 0 for x in xs) and max(xs) / min(xs) >= 10:
+            numeric = all(_is_number(x) for x in xs)
+            ax.plot(xs if numeric else range(len(xs)), mean, marker="o", label=m)
+        if numeric and all(x > 0 for x in xs) and max(xs) / min(xs) >= 10:
             ax.set_xscale("log")
+        if not numeric:
+            ax.set_xticks(range(len(xs)), [_fmt(x) for x in xs])
         ax.set_xlabel(f)
         ax.set_ylabel("team reward per episode (mean over replicates)")
         ax.legend()
         paths.append(figures._save(fig, out / f"sweep_{f}.png"))
     for a, b in itertools.combinations(fields, 2):
         for m, rows in grid["methods"].items():
-            xa = sorted({float(r["values"][a]) for r in rows})
-            xb = sorted({float(r["values"][b]) for r in rows})
+            xa, xb = _levels(rows, a), _levels(rows, b)
             z = np.array(
                 [
                     [
@@ -238,8 +265,7 @@ def draw(grid: dict, out: Path) -> list[Path]:
                             [
                                 r["mean"]
                                 for r in rows
-                                if float(r["values"][a]) == u
-                                and float(r["values"][b]) == v
+                                if r["values"][a] == u and r["values"][b] == v
                             ]
                         )
                         for u in xa
@@ -250,8 +276,8 @@ def draw(grid: dict, out: Path) -> list[Path]:
             fig = figures._figure((640, 480))
             ax = fig.add_subplot()
             im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
-            ax.set_xticks(range(len(xa)), [f"{u:g}" for u in xa])
-            ax.set_yticks(range(len(xb)), [f"{v:g}" for v in xb])
+            ax.set_xticks(range(len(xa)), [_fmt(u) for u in xa])
+            ax.set_yticks(range(len(xb)), [_fmt(v) for v in xb])
             ax.set_xlabel(a)
             ax.set_ylabel(b)
             ax.set_title(m)

@@ -229,3 +229,43 @@ def test_replicate_populations_are_new_trustees_each_a_standalone_run(
     summ = [json.loads((g / "summary.json").read_text())["stages"] for g in (g0, g1)]
     assert summ[0]["pomdp"]["digest"] != summ[1]["pomdp"]["digest"]
     assert train.main(args + ["--populations", "0"]) == 2
+
+
+def test_a_sweep_report_over_named_options_draws_and_tabulates_them(tmp_path):
+    """gate_init's values are names: the table, the reference and the figures take
+    them as they are (no training: a record and rewards made up here)."""
+    from jaxtrust.pipeline import sweep_report
+
+    record = {
+        "fields": ["trustor.gate_noise", "trustor.ppo.gate_init"],
+        "grid": {},
+        "points": [
+            {
+                "name": f"g{k}",
+                "values": {"trustor.gate_noise": n, "trustor.ppo.gate_init": i},
+            }
+            for k, (n, i) in enumerate(
+                [
+                    (0.0, "independent"),
+                    (0.0, "tied"),
+                    (0.2, "independent"),
+                    (0.2, "tied"),
+                ]
+            )
+        ],
+    }
+    record["grid"] = {f: [] for f in record["fields"]}
+    rewards = {"trustpomdp": np.arange(4 * 3 * 2 * 1, dtype=float).reshape(4, 3, 2, 1)}
+    ref = sweep_report.reference_of(
+        record, "trustor.gate_noise=0.2,trustor.ppo.gate_init=tied"
+    )
+    assert ref == "g3"
+    grid = sweep_report.summarise(record, rewards, ref)
+    assert [r["rank"] for r in grid["methods"]["trustpomdp"]] == [4, 3, 2, 1]
+    assert "| g1 | 0 | tied |" in sweep_report.markdown(grid, 1)
+    paths = sweep_report.draw(grid, tmp_path)
+    assert {p.name for p in paths} == {
+        "sweep_trustor.gate_noise.png",
+        "sweep_trustor.ppo.gate_init.png",
+        "sweep_trustpomdp_trustor.gate_noise_trustor.ppo.gate_init.png",
+    }
