@@ -32,7 +32,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from jaxtrust.rl.devices import FAST_COMPILE_FLAGS, use_all_cores
+from jaxtrust.rl.devices import start_devices, start_mesh, use_mesh
 
 PAPER_LAYOUTS = (
     "resource_asymmetry",
@@ -122,6 +122,14 @@ def parse_args(argv):
         default=None,
         metavar="K",
         help="with --grid: train at most K settings of a stage at once",
+    )
+    p.add_argument(
+        "--mesh",
+        default=None,
+        metavar="replicate=R,env=E",
+        help="the learner stages' device mesh: R devices over the rows (grid "
+        "points x populations x seeds), E over each row's envs (default: the "
+        "visible devices that divide the rows; docs/SCALING.md)",
     )
     p.add_argument(
         "--from",
@@ -263,14 +271,26 @@ def main(argv=None) -> int:
     from jaxtrust.kitchen.layout import LayoutError
     from jaxtrust.pipeline import config
     from jaxtrust.pipeline.cli import UsageError, fail, run_stages
+    from jaxtrust.pipeline.sweep import HYPER_STAGES, learner_ppo
+    from jaxtrust.rl.devices import MeshError
 
     sweeping = args.grid or args.ablation or args.populations is not None
     if sweeping or args.max_batch is not None:
         return sweep_main(args)
     try:
         # touches no XLA backend, so the config can choose its flags
+        spec = start_mesh(args.mesh)
         runs, branch = plan_branch(args) if args.from_run else (plan(args), None)
-        use_all_cores(extra_flags=FAST_COMPILE_FLAGS if runs[0][1].fast_compile else ())
+        start_devices(spec, runs[0][1].fast_compile)
+        use_mesh(
+            spec,
+            [
+                (cfg.seeds, learner_ppo(cfg, s).num_envs, s)
+                for _, cfg, stages in runs
+                for s in stages
+                if s in HYPER_STAGES
+            ],
+        )
         if args.demo:
             import json
 
@@ -294,7 +314,7 @@ def main(argv=None) -> int:
                 + (f"; left out, add to --stages to train: {left}" if left else ""),
                 file=sys.stderr,
             )
-    except (LayoutError, config.ConfigError, UsageError) as exc:
+    except (LayoutError, config.ConfigError, UsageError, MeshError) as exc:
         return fail(str(exc))
 
     from jaxtrust.pipeline.stages import KITCHEN
@@ -343,10 +363,12 @@ def sweep_main(args) -> int:
         fail,
         select_stages,
     )
+    from jaxtrust.rl.devices import MeshError
     from jaxtrust.rl.runner import StageError
 
     src = src_cfg = None
     try:
+        spec = start_mesh(args.mesh)
         if args.ablation is not None:
             if args.ablation not in sweeps.ABLATIONS:
                 raise UsageError(
@@ -394,9 +416,18 @@ def sweep_main(args) -> int:
         out = Path(args.out or f"runs/{Path(base.layout).stem}_sweep")
         if src is not None and out.resolve() == src.resolve():
             raise UsageError("--from: --out must be another directory than the run")
-        use_all_cores(extra_flags=FAST_COMPILE_FLAGS if base.fast_compile else ())
+        start_devices(spec, base.fast_compile)
+        use_mesh(
+            spec,
+            [
+                (rows, sweeps.learner_ppo(base, s).num_envs, s)
+                for s, rows in sweeps.learner_rows(
+                    stages, pts, grid, args.max_batch
+                ).items()
+            ],
+        )
         sweeps.prepare(out, base, grid, pts, stages, args.resume, args.force)
-    except (LayoutError, config.ConfigError, UsageError) as exc:
+    except (LayoutError, config.ConfigError, UsageError, MeshError) as exc:
         return fail(str(exc))
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
     log(

@@ -152,8 +152,8 @@ def devices_matmul_gflops(devices: int, n: int = 2048, repeats: int = 5) -> floa
     f = jit_over_seeds(
         lambda x: jnp.einsum("bij,bjk->bik", x, x),
         devices,
-        ins=lambda b, s: (b,),
-        outs=lambda b, s: b,
+        ins=lambda lay: (lay.rows,),
+        outs=lambda lay: lay.rows,
     )
     f(a).block_until_ready()
     best = min(best_time(lambda: f(a).block_until_ready()) for _ in range(repeats))

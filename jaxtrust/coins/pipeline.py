@@ -33,7 +33,7 @@ from jaxtrust.pipeline.cli import (
     select_stages,
 )
 from jaxtrust.pipeline.config import ConfigError, apply_overrides
-from jaxtrust.rl.devices import FAST_COMPILE_FLAGS, use_all_cores
+from jaxtrust.rl.devices import start_devices, start_mesh, use_mesh
 from jaxtrust.rl.runner import StageError, train_stage
 
 
@@ -74,8 +74,17 @@ def main(args) -> int:
     try:
         if args.demo:
             raise UsageError("--demo plays the kitchen; the coin game has no demo")
+        spec = start_mesh(args.mesh)
         out, cfg, stages = plan(args)
-        use_all_cores(extra_flags=FAST_COMPILE_FLAGS if cfg.fast_compile else ())
+        start_devices(spec, cfg.fast_compile)
+        use_mesh(
+            spec,
+            [
+                (cfg.seeds, cfg.trustor.ppo.num_envs, s)
+                for s in stages
+                if s in COINS.methods
+            ],
+        )
         prepare_run_dir(out, cfg, args.resume, args.force)
     except (LayoutError, ConfigError, UsageError, ValueError) as exc:
         return fail(str(exc))

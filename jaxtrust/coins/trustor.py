@@ -18,7 +18,7 @@ import numpy as np
 
 from jaxtrust.coins import coplay, game, population, stage
 from jaxtrust.methods import trustor
-from jaxtrust.rl.devices import seed_devices
+from jaxtrust.rl.devices import mesh_record, seed_devices
 from jaxtrust.rl.ppo import network_of
 from jaxtrust.rl.runner import Built, Stage, digest, train_stage
 
@@ -114,6 +114,7 @@ def _save_of(method: str):
             digest=digest(agents),
             seeds=cfg.seeds,
             seed_devices=seed_devices(cfg.seeds),
+            mesh=mesh_record(cfg.seeds, cfg.trustor.ppo.num_envs),
             final_mean_return=[round(float(x), 2) for x in rets.mean((1, 2))],
             return_per_member={
                 n: [round(float(x), 2) for x in rets[:, i].mean(-1)]

@@ -27,7 +27,7 @@ from jaxtrust.methods.coplay import (
 )
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.coplay import Belief, NetPartners, PoolParams, shaping_schedule
-from jaxtrust.rl.devices import jit_over_seeds, seed_devices
+from jaxtrust.rl.devices import jit_over_seeds, mesh_record, seed_devices
 from jaxtrust.rl.ppo import Hyper, RunnerState, hyper_of, make_train, network_of
 from jaxtrust.rl.runner import (
     BoundChunk,
@@ -175,16 +175,23 @@ def build(cfg, method: str, run_dir: Path, make_env=None, hypers: Hyper | None =
     # belief.belief_step's fast path runs the model only for the envs whose partner
     # put something down, which needs unbatched model parameters
     axes = RunnerState(*([0] * 6), env_params=None)
-    # the seeds over the host devices, the shared pool and model on each
-    state = lambda b, shared: RunnerState(*([b] * 6), env_params=shared)  # noqa: E731
+    # the rows over the mesh's replicate devices (each row's envs over its env
+    # devices), the shared pool and model on each
+    state = lambda lay: RunnerState(  # noqa: E731
+        lay.rows, lay.envs, lay.envs, lay.envs, lay.rows, lay.rows, lay.shared
+    )
     v_init = jit_over_seeds(
-        jax.vmap(init, in_axes=(0, None), out_axes=axes), n, outs=state
+        jax.vmap(init, in_axes=(0, None), out_axes=axes),
+        n,
+        outs=state,
+        num_envs=ppo.num_envs,
     )
     v_chunk = jit_over_seeds(
         jax.vmap(chunk, in_axes=(axes, 0), out_axes=(axes, 0)),
         n,
-        ins=lambda b, s: (state(b, s), b),
-        outs=lambda b, s: (state(b, s), b),
+        ins=lambda lay: (state(lay), lay.rows),
+        outs=lambda lay: (state(lay), lay.rows),
+        num_envs=ppo.num_envs,
     )
     steps = ppo.updates_per_chunk * ppo.batch_size * n
     return Learner(
@@ -197,6 +204,11 @@ def build(cfg, method: str, run_dir: Path, make_env=None, hypers: Hyper | None =
         env,
         params,
     )
+
+
+def rows_in(tree) -> int:
+    """The leading (row) size of a stacked pytree."""
+    return int(jax.tree.leaves(tree)[0].shape[0])
 
 
 def rows(carry: RunnerState, start: int, stop: int) -> RunnerState:
@@ -285,7 +297,8 @@ def _save_of(method: str):
         return dict(
             digest=digest(agents),
             seeds=cfg.seeds,
-            seed_devices=seed_devices(cfg.seeds),
+            seed_devices=seed_devices(rows_in(agents)),
+            mesh=mesh_record(rows_in(agents), method_ppo(cfg, method).num_envs),
             final_mean_return=[round(float(x), 2) for x in rets.mean(1)],
             return_per_trustee={
                 n: [round(float(x), 2) for x in rets[:, k]] for k, n in enumerate(names)

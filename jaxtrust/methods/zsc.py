@@ -32,6 +32,7 @@ from jaxtrust.methods.coplay import Learner, PoolKitchen, rollout
 from jaxtrust.methods.trustor import (
     describe,
     ignored_fields,
+    rows_in,
     rows_of,
     save_agents,
     schedule_of,
@@ -41,9 +42,10 @@ from jaxtrust.methods.trustor import (
 )
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.coplay import NetPartners, PoolParams
-from jaxtrust.rl.devices import jit_over_seeds, seed_devices
+from jaxtrust.rl.devices import jit_over_seeds, mesh_record, seed_devices
 from jaxtrust.rl.ppo import (
     Hyper,
+    RunnerState,
     agent_params_like,
     make_components,
     make_train,
@@ -291,10 +293,21 @@ def build_learner(cfg, method: str, snaps, hypers: Hyper | None = None):
         run_chunk = chunk
     keys, hyp = rows_of(cfg, seed_keys(cfg, method), hypers, ppo)
     n = keys.shape[0]
-    every = lambda b, s: b  # noqa: E731  every leaf of the learners' state has the row axis
-    v_init = jit_over_seeds(jax.vmap(init, in_axes=(0, None)), n, outs=every)
+    # every leaf of the learners' state has the row axis (over the mesh's replicate
+    # devices); each row's envs over its env devices
+    state = lambda lay: RunnerState(  # noqa: E731
+        lay.rows, lay.envs, lay.envs, lay.envs, lay.rows, lay.rows, lay.rows
+    )
+    chunk_outs = lambda lay: (state(lay), lay.rows)  # noqa: E731
+    v_init = jit_over_seeds(
+        jax.vmap(init, in_axes=(0, None)), n, outs=state, num_envs=ppo.num_envs
+    )
     v_chunk = jit_over_seeds(
-        jax.vmap(run_chunk), n, ins=lambda b, s: (b, b), outs=every
+        jax.vmap(run_chunk),
+        n,
+        ins=chunk_outs,
+        outs=chunk_outs,
+        num_envs=ppo.num_envs,
     )
     steps = ppo.updates_per_chunk * ppo.batch_size * n
     return Learner(
@@ -335,7 +348,8 @@ def _save_of(method: str):
         return dict(
             digest=digest(agents),
             seeds=cfg.seeds,
-            seed_devices=seed_devices(cfg.seeds),
+            seed_devices=seed_devices(rows_in(agents)),
+            mesh=mesh_record(rows_in(agents), cfg.zsc.learner_ppo.num_envs),
             population=pop_summary,
         )
 

@@ -257,6 +257,41 @@ def train_each(stage: str, sweep: Path, pts, groups, resume: bool, log) -> None:
                 copy_shared(stage, first, dst)
 
 
+def batching(stage: str, pts, groups, fields, max_batch):
+    """How train_swept batches a learner stage's settings: (the swept fields it reads
+    that are not inputs of its program, {their values: settings}, settings per
+    batch)."""
+    inputs = {f"{hyper_section(stage)}.{h}" for h in Hyper._fields}
+    other = [
+        f for f in fields if f not in inputs and KITCHEN.reads(stage, f, UNREAD_FIELDS)
+    ]
+    by_key: dict = {}  # settings that may share a batch: the same other fields
+    for g in groups:
+        by_key.setdefault(tuple(pts[g[0]].values[f] for f in other), []).append(g)
+    return other, by_key, max_batch or max(len(v) for v in by_key.values())
+
+
+def learner_ppo(cfg, stage: str):
+    """The PPOConfig a learner stage trains with."""
+    return _get(cfg, hyper_section(stage))
+
+
+def learner_rows(stages, pts, grid: Grid, max_batch) -> dict[str, int]:
+    """The rows of each learner stage's program in the sweep (a batch's settings x
+    seeds; the seeds where no swept field reaches it)."""
+    out = {}
+    for stage in stages:
+        if stage not in HYPER_STAGES:
+            continue
+        seeds = pts[0].cfg.seeds
+        groups = settings(stage, pts, grid.fields)
+        if len(groups) == 1:
+            out[stage] = seeds
+        else:
+            out[stage] = batching(stage, pts, groups, grid.fields, max_batch)[2] * seeds
+    return out
+
+
 def train_swept(
     stage: str, sweep: Path, pts, groups, fields, resume: bool, log, max_batch
 ):
@@ -270,14 +305,7 @@ def train_swept(
     reads (not an input of its program) builds and compiles its own."""
     spec, build = KITCHEN[stage], _builder(stage)
     seeds = pts[groups[0][0]].cfg.seeds
-    inputs = {f"{hyper_section(stage)}.{h}" for h in Hyper._fields}
-    other = [
-        f for f in fields if f not in inputs and KITCHEN.reads(stage, f, UNREAD_FIELDS)
-    ]
-    by_key: dict = {}  # settings that may share a batch: the same other fields
-    for g in groups:
-        by_key.setdefault(tuple(pts[g[0]].values[f] for f in other), []).append(g)
-    batch = max_batch or max(len(v) for v in by_key.values())
+    other, by_key, batch = batching(stage, pts, groups, fields, max_batch)
     work = sweep / "stages" / stage
     work.mkdir(parents=True, exist_ok=True)
     built = rows = params_of = built_key = None

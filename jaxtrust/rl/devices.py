@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import os
 import sys
+from typing import Any, NamedTuple
+
+import numpy as np
 
 # XLA:CPU code generation for the kitchen's many small integer and table-lookup
 # fusions (docs/PERFORMANCE.md): the LLVM loop emitters vectorise them along the env
@@ -67,6 +70,144 @@ def use_all_cores(count: int | None = None, extra_flags=()) -> None:
     os.environ["XLA_FLAGS"] = " ".join(flags)
 
 
+class MeshError(ValueError):
+    """A --mesh that the devices or the program's sizes cannot take."""
+
+
+class MeshSpec(NamedTuple):
+    """The learner programs' device mesh: `replicate` devices over the row axis
+    (grid points x populations x seeds; None: as many of the visible devices as
+    divide it), `env` devices over each row's environments."""
+
+    replicate: int | None = None
+    env: int = 1
+
+
+_MESH = MeshSpec()
+
+
+def parse_mesh(text: str) -> MeshSpec:
+    """MeshSpec of 'replicate=R,env=E' (either part may be left out; MeshError for
+    anything else)."""
+    sizes: dict[str, int] = {}
+    for part in (p.strip() for p in text.split(",")):
+        name, eq, value = part.partition("=")
+        name = name.strip()
+        if not eq or name not in MeshSpec._fields:
+            raise MeshError(
+                f"--mesh {text!r}: give replicate=R and/or env=E (got {part!r})"
+            )
+        if name in sizes:
+            raise MeshError(f"--mesh {text!r}: {name} given twice")
+        try:
+            sizes[name] = int(value)
+        except ValueError:
+            raise MeshError(
+                f"--mesh {name}={value.strip()!r} is not an integer"
+            ) from None
+        if sizes[name] < 1:
+            raise MeshError(f"--mesh {name}={sizes[name]} must be at least 1")
+    return MeshSpec(**sizes)
+
+
+def set_mesh(spec: MeshSpec) -> None:
+    """Use `spec` for the learner programs built from now on in this process."""
+    global _MESH
+    _MESH = spec
+
+
+def current_mesh() -> MeshSpec:
+    return _MESH
+
+
+def check_mesh(spec: MeshSpec, rows: int, num_envs: int, what: str = "") -> None:
+    """MeshError, naming both numbers, where `spec` does not divide a program of
+    `rows` rows of `num_envs` envs, or asks for more devices than are visible."""
+    import jax
+
+    where = f" ({what})" if what else ""
+    if spec.replicate is not None and rows % spec.replicate:
+        raise MeshError(
+            f"--mesh replicate={spec.replicate} does not divide the {rows} learner "
+            f"rows{where}"
+        )
+    if num_envs % spec.env:
+        raise MeshError(
+            f"--mesh env={spec.env} does not divide num_envs={num_envs}{where}"
+        )
+    want = (spec.replicate or 1) * spec.env
+    if want > jax.device_count():
+        raise MeshError(
+            f"--mesh replicate={spec.replicate or 1},env={spec.env} needs {want} "
+            f"devices; {jax.device_count()} are visible"
+        )
+
+
+def start_mesh(text: str | None) -> MeshSpec | None:
+    """The parsed --mesh (MeshError for a bad one), or None without one."""
+    return None if text is None else parse_mesh(text)
+
+
+def start_devices(spec: MeshSpec | None, fast_compile: bool) -> None:
+    """One host device per core, and at least as many as the mesh asks for, before
+    JAX starts (use_all_cores); fast_compile adds FAST_COMPILE_FLAGS."""
+    want = 0 if spec is None else (spec.replicate or 1) * spec.env
+    use_all_cores(
+        max(want, os.cpu_count() or 1),
+        extra_flags=FAST_COMPILE_FLAGS if fast_compile else (),
+    )
+
+
+def use_mesh(spec: MeshSpec | None, programs) -> None:
+    """Check the mesh against every learner program [(rows, num_envs, stage)]
+    (MeshError naming the numbers) and use it from now on."""
+    if spec is None:
+        return
+    for rows, num_envs, stage in programs:
+        check_mesh(spec, rows, num_envs, stage)
+    set_mesh(spec)
+
+
+class Layout(NamedTuple):
+    """The shardings of a learner program's arrays: `rows` splits the leading row
+    axis over 'replicate'; `envs` also splits axis 1 (each row's envs) over 'env';
+    `shared` is replicated."""
+
+    rows: Any
+    envs: Any
+    shared: Any
+
+    @property
+    def replicate(self) -> int:
+        return self.rows.mesh.shape["replicate"]
+
+    @property
+    def env(self) -> int:
+        return self.rows.mesh.shape["env"]
+
+
+def layout(n: int, num_envs: int | None = None, spec: MeshSpec | None = None):
+    """The Layout of a program of n rows (of num_envs envs each) under `spec`
+    (default: set_mesh's), or None where it runs on one device. Without an explicit
+    replicate size the rows go over the most visible devices that divide n."""
+    import jax
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    spec = _MESH if spec is None else spec
+    check_mesh(spec, n, num_envs if num_envs is not None else spec.env)
+    devs = jax.devices()
+    rep = spec.replicate
+    if rep is None:
+        room = len(devs) // spec.env
+        rep = max(d for d in range(1, room + 1) if n % d == 0)
+    if rep * spec.env == 1:
+        return None
+    grid = np.array(devs[: rep * spec.env]).reshape(rep, spec.env)
+    mesh = Mesh(grid, ("replicate", "env"))
+    named = lambda *axes: NamedSharding(mesh, PartitionSpec(*axes))  # noqa: E731
+    return Layout(named("replicate"), named("replicate", "env"), named())
+
+
 def batch_sharding(n: int):
     """A sharding that splits a leading axis of size n over the devices that divide
     it."""
@@ -78,40 +219,33 @@ def batch_sharding(n: int):
     return NamedSharding(Mesh(devs[:k], ("batch",)), PartitionSpec("batch"))
 
 
-def seed_shardings(n: int):
-    """(batched, replicated) shardings for a leading seed axis of size n split over the
-    host devices, or None when it cannot be split (one device, or n not divisible by
-    any device count above 1). The seeds of a method are independent programs, so
+def jit_over_seeds(fn, n: int, ins=None, outs=None, num_envs: int | None = None):
+    """jax.jit(fn), with its rows (seeds, or grid points x seeds) split over the
+    devices of the current mesh (layout): ins / outs map a Layout to fn's in_ /
+    out_shardings (None: unspecified). The rows are independent programs, so
     splitting them costs no communication: on the 2-core CPU two seeds of the
     trustpomdp learner train 2.0x as fast split as on one device
-    (docs/PERFORMANCE.md)."""
-    from jax.sharding import NamedSharding, PartitionSpec
-
-    batched = batch_sharding(n)
-    if batched.mesh.size == 1:
-        return None
-    return batched, NamedSharding(batched.mesh, PartitionSpec())
-
-
-def jit_over_seeds(fn, n: int, ins=None, outs=None):
-    """jax.jit(fn), with the seed axis split over the host devices when it splits
-    (seed_shardings): ins / outs map (batched, shared) to fn's in_ / out_shardings
-    (None: unspecified)."""
+    (docs/PERFORMANCE.md). Split envs (MeshSpec.env) make XLA average the gradients
+    and statistics over the env devices (docs/SCALING.md)."""
     import jax
 
-    split = seed_shardings(n)
-    if split is None:
+    lay = layout(n, num_envs)
+    if lay is None:
         return jax.jit(fn)
-    kw = {
-        k: f(*split) for k, f in (("in_shardings", ins), ("out_shardings", outs)) if f
-    }
+    kw = {k: f(lay) for k, f in (("in_shardings", ins), ("out_shardings", outs)) if f}
     return jax.jit(fn, **kw)
 
 
-def seed_devices(n: int) -> int:
-    """How many host devices a seed axis of size n is split over (seed_shardings)."""
-    split = seed_shardings(n)
-    return 1 if split is None else split[0].mesh.size
+def seed_devices(n: int, num_envs: int | None = None) -> int:
+    """How many devices the rows of a program of n rows are split over."""
+    lay = layout(n, num_envs)
+    return 1 if lay is None else lay.replicate
+
+
+def mesh_record(n: int, num_envs: int | None = None) -> dict:
+    """The mesh a program of n rows runs on, for its stage summary."""
+    lay = layout(n, num_envs)
+    return {"replicate": 1, "env": 1} if lay is None else dict(lay.rows.mesh.shape)
 
 
 def shard_batch(tree, n: int):

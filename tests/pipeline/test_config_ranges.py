@@ -313,7 +313,6 @@ def no_xla(monkeypatch):
 
     from jaxtrust.rl import devices
 
-    monkeypatch.setattr(train, "use_all_cores", boom)
     monkeypatch.setattr(devices, "use_all_cores", boom)
 
 

@@ -96,38 +96,55 @@ def test_a_seed_is_reproducible_in_a_branch(tiny_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_seeds_split_over_two_devices_train_as_on_one(tiny_run, tmp_path):
-    """The pomdp stage retrained in a process with two host devices (its two seeds split
-    over them) gives the one-device run's learners up to float rounding, and its models
-    load in this one-device process."""
+def test_mesh_splits_seeds_and_envs_and_trains_as_on_one(tiny_run, tmp_path):
+    """The trustpomdp stage retrained in a process with four host devices under
+    --mesh replicate=2,env=2 (its two seeds over two devices, each seed's envs over
+    two more, the belief's sorted put-downs included) gives the one-device run's
+    learners up to float rounding, and its models load in this one-device process."""
     import os
     import subprocess
     import sys
 
     again = tmp_path / "split"
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    cmd = [sys.executable, "train.py", "--from", str(tiny_run), "--out", str(again)]
     subprocess.run(
-        [
-            sys.executable,
-            "train.py",
-            "--from",
-            str(tiny_run),
-            "--out",
-            str(again),
-            "--stages",
-            "pomdp",
-            "--no-eval",
-        ],
+        [*cmd, "--stages", "trustpomdp", "--no-eval", "--mesh", "replicate=2,env=2"],
         cwd=Path(train.__file__).parent,
         env=env,
         check=True,
         capture_output=True,
     )
-    split = json.loads((again / "summary.json").read_text())["stages"]["pomdp"]
-    one = json.loads((tiny_run / "summary.json").read_text())["stages"]["pomdp"]
-    assert split["seed_devices"] == 2 and one["seed_devices"] == 1
-    for a, b in zip(_leaves(tiny_run, "pomdp"), _leaves(again, "pomdp"), strict=True):
+    split = json.loads((again / "summary.json").read_text())["stages"]["trustpomdp"]
+    one = json.loads((tiny_run / "summary.json").read_text())["stages"]["trustpomdp"]
+    assert split["mesh"] == {"replicate": 2, "env": 2} and split["seed_devices"] == 2
+    assert one["mesh"] == {"replicate": 1, "env": 1}
+    for a, b in zip(
+        _leaves(tiny_run, "trustpomdp"), _leaves(again, "trustpomdp"), strict=True
+    ):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)  # seeds not mixed up
+
+
+def test_bad_mesh_stops_before_anything_is_written(tmp_path, capsys):
+    out = tmp_path / "run"
+    base = ["--preset", "tiny", "--seeds", "2", "--out", str(out), "--no-eval"]
+    for mesh, says in (
+        ("replicate=3", "replicate=3 does not divide the 2 learner rows"),
+        ("env=3", "env=3 does not divide num_envs="),
+        ("replicate=2,env=16", "needs 32 devices"),
+        ("batch=2", "give replicate=R and/or env=E"),
+    ):
+        assert train.main([*base, "--mesh", mesh]) == 2
+        err = capsys.readouterr().err
+        assert says in err and "Traceback" not in err and len(err.splitlines()) == 1
+        assert not out.exists()
+    # a sweep's learner programs have a batch's settings x seeds rows
+    grid = ["--grid", "trustor.ppo.lr=1e-4,3e-4"]
+    assert train.main([*base, *grid, "--mesh", "replicate=3"]) == 2
+    assert "replicate=3 does not divide the 4 learner rows (trustpomdp)" in (
+        capsys.readouterr().err
+    )
+    assert not out.exists()
 
 
 @pytest.mark.slow
