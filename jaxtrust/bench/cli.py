@@ -1,6 +1,7 @@
 """Benchmarks: ``python -m jaxtrust.bench env|train|coplay|gated|sweep [--json]``
 (train and gated: bench/ppo.py, coplay: bench/coplay.py, sweep: bench/sweep.py;
-``coplay --seeds N [--run runs/NAME] [--compare]``; ``gated [--minibatch-size ROWS]``;
+``coplay --seeds N [--run runs/NAME] [--compare] [--mesh M ...]``;
+``gated [--minibatch-size ROWS]``;
 ``sweep --points 8 [--learner pomdp] [--seeds 1]``).
 
 env: 4096 kitchens vmapped, a lax.scan of 1000 steps of random high-level actions,
@@ -127,6 +128,7 @@ def bench_coplay(
     run: str | None = None,
     compare: bool = False,
     learners=None,
+    meshes=None,
     **_,
 ) -> dict:
     """Co-play training throughput per learner, fast preset (jaxtrust.bench.ppo)."""
@@ -139,6 +141,7 @@ def bench_coplay(
         run=run,
         compare=compare,
         learners=learners or LEARNERS,
+        meshes=meshes,
     )
 
 
@@ -213,6 +216,14 @@ def main(argv=None) -> int:
         "trustpomdp_continuous, pomdp, fcp, mep (default: all)",
     )
     parser.add_argument(
+        "--mesh",
+        action="append",
+        default=None,
+        metavar="replicate=R,env=E",
+        help="coplay: time the learners under this device mesh (repeatable: "
+        "each mesh interleaved with the others; docs/SCALING.md)",
+    )
+    parser.add_argument(
         "--points", type=int, default=8, help="sweep: grid points (default 8)"
     )
     parser.add_argument(
@@ -279,9 +290,20 @@ def main(argv=None) -> int:
         except UsageError as exc:
             return fail(str(exc))
         kw.update(
-            seeds=args.seeds, run=args.run, compare=args.compare, learners=learners
+            seeds=args.seeds,
+            run=args.run,
+            compare=args.compare,
+            learners=learners,
+            meshes=args.mesh,
         )
-    res = BENCHES[args.which](layout=args.layout, **kw)
+    from jaxtrust.rl.devices import MeshError
+
+    try:
+        res = BENCHES[args.which](layout=args.layout, **kw)
+    except MeshError as exc:  # raised before anything compiles
+        from jaxtrust.pipeline.cli import fail
+
+        return fail(str(exc))
     if args.json:
         print(json.dumps(res))
     else:

@@ -23,7 +23,14 @@ from jaxtrust.pipeline import config
 from jaxtrust.pipeline.cli import load_run
 from jaxtrust.pipeline.provenance import cpu_model
 from jaxtrust.rl import checkpoint
-from jaxtrust.rl.devices import seed_devices
+from jaxtrust.rl.devices import (
+    check_mesh,
+    current_mesh,
+    mesh_record,
+    parse_mesh,
+    seed_devices,
+    set_mesh,
+)
 from jaxtrust.rl.ppo import (
     PPOConfig,
     init_agent_params,
@@ -95,6 +102,7 @@ def bench_coplay(
     run: str | None = None,
     compare: bool = False,
     learners=LEARNERS,
+    meshes=None,
     **_,
 ) -> dict:
     """Co-play training throughput of the fast preset's learners (TrustPOMDP, its
@@ -113,7 +121,9 @@ def bench_coplay(
     compilation, every learner in turn within each repeat. Each learner's XLA FLOPs
     per env step are set against the measured matrix-product rate of the devices its
     seeds run on. `compare` also builds every learner with the REFERENCE
-    implementations and times both, interleaved, with their ratio.
+    implementations and times both, interleaved, with their ratio. `meshes` (--mesh
+    texts, rl.devices.parse_mesh) builds and times every learner under each mesh,
+    interleaved, its keys prefixed "[MESH] ".
     """
     if run is None:
         cfg, make_env = config.preset("fast", layout), random_env
@@ -126,6 +136,14 @@ def bench_coplay(
             f"zsc.learner_ppo.updates_per_chunk={updates}",
         ],
     )
+    for mesh in meshes or ():  # MeshError before anything compiles
+        for method in learners:
+            ppo = (
+                zsc.learner_ppo(cfg)
+                if method in ("fcp", "mep")
+                else trustor.method_ppo(cfg, method)
+            )
+            check_mesh(parse_mesh(mesh), seeds, ppo.num_envs, method)
     snaps = {m: _run_snapshots(cfg, run, m) for m in ("fcp", "mep") if m in learners}
     variants = {"": cfg}
     if compare:
@@ -140,29 +158,40 @@ def bench_coplay(
         "compare": compare,
     }
     jobs = []
-    for method in learners:
-        for tag, vcfg in variants.items():
-            init, chunk, steps, ppo, env, params = _coplay_learner(
-                vcfg, method, run, make_env, snaps
-            )
-            rs = init()
-            t0 = time.perf_counter()
-            step = chunk.compile(rs)
-            out[f"{tag}{method}_compile_s"] = time.perf_counter() - t0
-            rs, _ = step(rs)
-            jax.block_until_ready(rs)
-            flops = coplay_flops_per_step(ppo, env, params)
-            out[f"{tag}{method}_flops_per_step"] = flops
-            jobs.append((tag, method, step, rs, steps))
-            print(
-                f"[bench coplay] {tag}{method}: compiled in "
-                f"{out[f'{tag}{method}_compile_s']:.1f} s",
-                file=sys.stderr,
-                flush=True,
-            )
+    before = current_mesh()
+    for mesh in meshes or [None]:
+        if mesh is not None:
+            set_mesh(parse_mesh(mesh))
+        where = "" if mesh is None else f"[{mesh}] "
+        out[f"{where}mesh"] = mesh_record(seeds, cfg.trustor.ppo.num_envs)
+        for method in learners:
+            for vtag, vcfg in variants.items():
+                tag = where + vtag
+                init, chunk, steps, ppo, env, params = _coplay_learner(
+                    vcfg, method, run, make_env, snaps
+                )
+                rs = init()
+                t0 = time.perf_counter()
+                step = chunk.compile(rs)
+                out[f"{tag}{method}_compile_s"] = time.perf_counter() - t0
+                rs, _ = step(rs)
+                jax.block_until_ready(rs)
+                flops = coplay_flops_per_step(ppo, env, params)
+                out[f"{tag}{method}_flops_per_step"] = flops
+                used = mesh_record(seeds, ppo.num_envs)
+                jobs.append(
+                    (tag, method, step, rs, steps, used["replicate"] * used["env"])
+                )
+                print(
+                    f"[bench coplay] {tag}{method}: compiled in "
+                    f"{out[f'{tag}{method}_compile_s']:.1f} s",
+                    file=sys.stderr,
+                    flush=True,
+                )
+    set_mesh(before)
     best: dict = {}
     for r in range(repeats):  # interleaved: every variant of every learner each round
-        for tag, method, step, rs, _ in jobs:
+        for tag, method, step, rs, _, _ in jobs:
             t = best_time(lambda: jax.block_until_ready(step(rs)))  # noqa: B023
             best[tag, method] = min(best.get((tag, method), float("inf")), t)
         print(
@@ -170,13 +199,14 @@ def bench_coplay(
             file=sys.stderr,
             flush=True,
         )
-    rate = devices_matmul_gflops(seed_devices(seeds))
-    for tag, method, _, _, steps in jobs:
+    rates = {n: devices_matmul_gflops(n) for n in {j[5] for j in jobs}}
+    for tag, method, _, _, steps, n in jobs:
         sps = steps / best[tag, method]  # all seeds' steps
         out[f"{tag}{method}_steps_per_s"] = sps
         out[f"{tag}{method}_flop_fraction"] = (
-            out[f"{tag}{method}_flops_per_step"] * sps / 1e9 / rate
+            out[f"{tag}{method}_flops_per_step"] * sps / 1e9 / rates[n]
         )
+    rate = rates[max(rates)]
     if compare:
         for method in learners:
             out[f"{method}_speedup"] = (

@@ -325,7 +325,11 @@ def test_bench_coplay_refuses_bad_input_before_compiling(tmp_path, capsys):
     assert bench.main(["coplay", "--run", str(tmp_path)]) == 2
     assert bench.main(["coplay", "--learners", "pomdp,trustpomdpp"]) == 2
     assert bench.main(["gated", "--minibatch-size", "0"]) == 2
+    assert bench.main(["coplay", "--mesh", "env=3"]) == 2
+    assert bench.main(["coplay", "--mesh", "replicate=0"]) == 2
     err = capsys.readouterr().err
+    assert "env=3 does not divide num_envs=256 (trustpomdp)" in err
+    assert "replicate=0 must be at least 1" in err
     assert "--seeds must be at least 1" in err and "not a run directory" in err
     assert "unknown learner 'trustpomdpp'" in err and "--minibatch-size" in err
 
