@@ -5,6 +5,7 @@ updates) and one JSON line:
 
     python mesh_run.py DIR train:NAME:MESH ...   # 4 rows under MESH (replicate=R,env=E)
     python mesh_run.py DIR alone:NAME            # each row as a program of its own
+    python mesh_run.py DIR layout:NAME:MESH      # only the mesh a program would get
     python mesh_run.py DIR save:NAME:MESH        # and the carry as DIR/NAME.ckpt
     python mesh_run.py DIR resume:NAME:MESH:FROM # DIR/FROM.ckpt restored (as
                                                  # NAME.restored.npz), one more chunk
@@ -67,6 +68,9 @@ def job(out: Path, spec: str) -> dict:
     mode, name, *rest = spec.split(":")
     devices.set_mesh(devices.parse_mesh(rest[0] if rest else "replicate=1"))
     keys = jax.random.split(jax.random.key(0), ROWS)
+    if mode == "layout":  # the mesh a 4-row program gets, nothing compiled
+        lay = devices.layout(ROWS, CFG.num_envs)
+        return {"job": spec, "mesh": dict(lay.rows.mesh.shape)}
     if mode == "alone":
         init1, chunk1 = programs(1)
         rows = [params_of(chunk1(init1(keys[i : i + 1]))[0]) for i in range(ROWS)]

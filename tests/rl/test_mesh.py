@@ -100,7 +100,7 @@ def test_rows_and_envs_sharded_match_one_device_and_resume_anywhere(tmp_path):
         "train:rep4:replicate=4",
         "train:env4:env=4",
         "save:both:replicate=2,env=2",
-        "train:default:env=1",
+        "layout:default:env=1",
     )
     one = _run(tmp_path, 1, "alone:alone", "train:one", "resume:r1:replicate=1:both")
     two = _run(tmp_path, 2, "resume:r2:replicate=2:both")
