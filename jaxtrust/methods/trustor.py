@@ -28,7 +28,14 @@ from jaxtrust.methods.coplay import (
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.coplay import Belief, NetPartners, PoolParams, shaping_schedule
 from jaxtrust.rl.devices import jit_over_seeds, mesh_record, seed_devices
-from jaxtrust.rl.ppo import Hyper, RunnerState, hyper_of, make_train, network_of
+from jaxtrust.rl.ppo import (
+    Hyper,
+    RunnerState,
+    carry_shardings,
+    hyper_of,
+    make_train,
+    network_of,
+)
 from jaxtrust.rl.runner import (
     BoundChunk,
     BoundInit,
@@ -177,9 +184,7 @@ def build(cfg, method: str, run_dir: Path, make_env=None, hypers: Hyper | None =
     axes = RunnerState(*([0] * 6), env_params=None)
     # the rows over the mesh's replicate devices (each row's envs over its env
     # devices), the shared pool and model on each
-    state = lambda lay: RunnerState(  # noqa: E731
-        lay.rows, lay.envs, lay.envs, lay.envs, lay.rows, lay.rows, lay.shared
-    )
+    state = lambda lay: carry_shardings(lay, lay.shared)  # noqa: E731
     v_init = jit_over_seeds(
         jax.vmap(init, in_axes=(0, None), out_axes=axes),
         n,

@@ -45,8 +45,8 @@ from jaxtrust.rl.coplay import NetPartners, PoolParams
 from jaxtrust.rl.devices import jit_over_seeds, mesh_record, seed_devices
 from jaxtrust.rl.ppo import (
     Hyper,
-    RunnerState,
     agent_params_like,
+    carry_shardings,
     make_components,
     make_train,
     network_of,
@@ -295,9 +295,7 @@ def build_learner(cfg, method: str, snaps, hypers: Hyper | None = None):
     n = keys.shape[0]
     # every leaf of the learners' state has the row axis (over the mesh's replicate
     # devices); each row's envs over its env devices
-    state = lambda lay: RunnerState(  # noqa: E731
-        lay.rows, lay.envs, lay.envs, lay.envs, lay.rows, lay.rows, lay.rows
-    )
+    state = carry_shardings
     chunk_outs = lambda lay: (state(lay), lay.rows)  # noqa: E731
     v_init = jit_over_seeds(
         jax.vmap(init, in_axes=(0, None)), n, outs=state, num_envs=ppo.num_envs

@@ -78,6 +78,21 @@ class RunnerState(NamedTuple):
     env_params: Any
 
 
+def carry_shardings(lay, env_params=None) -> RunnerState:
+    """A RunnerState of the shardings of a rows-stacked carry under a
+    devices.Layout: the envs' arrays over (replicate, env), the rest over replicate;
+    env_params as given (default: with the rows)."""
+    return RunnerState(
+        lay.rows,
+        lay.envs,
+        lay.envs,
+        lay.envs,
+        lay.rows,
+        lay.rows,
+        lay.rows if env_params is None else env_params,
+    )
+
+
 def _global_norm(tree) -> jax.Array:
     return jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree.leaves(tree)))
 

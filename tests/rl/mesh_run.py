@@ -26,7 +26,7 @@ from test_ppo import CFG as TOY  # noqa: E402
 from toy_env import ToyEnv  # noqa: E402
 
 from jaxtrust.rl import checkpoint, devices  # noqa: E402
-from jaxtrust.rl.ppo import RunnerState, make_train  # noqa: E402
+from jaxtrust.rl.ppo import carry_shardings, make_train  # noqa: E402
 
 ROWS = 4
 UPDATES = 3
@@ -40,9 +40,7 @@ def programs(rows: int = ROWS):
     """(init, chunk) of `rows` toy learners, jitted over the current mesh."""
     env = ToyEnv(num_agents=2, max_steps=8)
     init, chunk = make_train(CFG, env, env.default_params())
-    state = lambda lay: RunnerState(  # noqa: E731
-        lay.rows, lay.envs, lay.envs, lay.envs, lay.rows, lay.rows, lay.rows
-    )
+    state = carry_shardings
     v_init = devices.jit_over_seeds(
         jax.vmap(init),
         rows,
