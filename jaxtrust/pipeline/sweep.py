@@ -40,6 +40,7 @@ from jaxtrust.pipeline.stages import KITCHEN, UNREAD_FIELDS
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.ppo import Hyper
 from jaxtrust.rl.runner import Built, StageSet, digest, run_stage, train_stage
+from jaxtrust.trust import trustees
 
 SWEEP_FILE = "sweep.json"
 # the PPO sections whose Hyper fields a stage takes as arrays, and the stages they
@@ -181,10 +182,13 @@ def points(base, grid: Grid) -> list[Point]:
     return out
 
 
-def settings(stage: str, pts: list[Point], fields) -> list[list[int]]:
-    """Points grouped by the values of the swept fields `stage` reads: one list of
+def settings(
+    stage: str, pts: list[Point], fields, program: bool = False
+) -> list[list[int]]:
+    """Points grouped by the values of the swept fields `stage` reads (with
+    `program`: that its program reads, less those only its save reads): one list of
     point indices per distinct setting, in order of first appearance."""
-    read = [f for f in fields if KITCHEN.reads(stage, f, UNREAD_FIELDS)]
+    read = [f for f in fields if KITCHEN.reads(stage, f, UNREAD_FIELDS, program)]
     groups: dict = {}
     for i, p in enumerate(pts):
         groups.setdefault(tuple(p.values[f] for f in read), []).append(i)
@@ -241,8 +245,8 @@ def _slice_row(row: dict, start: int, stop: int, n: int) -> dict:
 
 
 def train_each(stage: str, sweep: Path, pts, groups, resume: bool, log) -> None:
-    """A reached stage whose settings cannot be rows of one program (the trustees and
-    the inference model of replicate populations: their data differ in size): each
+    """A reached stage whose settings cannot be rows of one program (the inference
+    model of replicate populations: their data differ in size): each
     setting trained as its standalone run, in its first point, copied into the
     others."""
     for group in groups:
@@ -255,6 +259,79 @@ def train_each(stage: str, sweep: Path, pts, groups, resume: bool, log) -> None:
             dst = sweep / "points" / pts[i].name
             if not (resume and stage_done(dst, stage)):
                 copy_shared(stage, first, dst)
+
+
+def train_trustees(sweep: Path, pts, fields, resume: bool, log, max_batch) -> None:
+    """The trustee stage of a grid: its training settings (points grouped by the swept
+    fields its program reads; Eq. 1's low-ability beta is read only after training)
+    K = max_batch at a time (default: all) as rows of one program (trustees.build:
+    settings x profiles), built and compiled once and its inputs (keys, reward
+    weights, shaping, PPO values) rebound for every batch, the last one padded with a
+    repeated setting. Each setting's rows are saved into each of its points with
+    that point's config, as its standalone run would save them."""
+    spec = KITCHEN[trustees.STAGE]
+    groups = settings(trustees.STAGE, pts, fields, program=True)
+    batch = max_batch or len(groups)
+    work = sweep / "stages" / trustees.STAGE
+    work.mkdir(parents=True, exist_ok=True)
+    built = None
+    for b, b0 in enumerate(range(0, len(groups), batch)):
+        part = groups[b0 : b0 + batch]
+        tag = f"{trustees.STAGE}_b{b}"
+        if resume and stage_done(work, tag):
+            log(f"[{trustees.STAGE}] batch {tag} already done; skipped")
+            continue
+        cfgs = [pts[g[0]].cfg for g in part + [part[-1]] * (batch - len(part))]
+        fresh = trustees.build(cfgs[0], cfgs)
+        if built is None:
+            built = spec.build(cfgs[0], work, resume, log, cfgs)
+        program = built.program._replace(
+            init=built.program.init.rebind(*fresh.init.inputs),
+            chunk=built.program.chunk.rebind(fresh.chunk.inputs),
+        )
+        carry, summary = run_stage(work, tag, program, resume, built.describe, log)
+        rows = _trustee_metrics(work, tag, batch)
+        for k, group in enumerate(part):
+            mine = trustees.setting_rows(carry, k)
+            for i in group:
+                run = sweep / "points" / pts[i].name
+                own = dict(
+                    summary,
+                    env_steps=summary["env_steps"] // batch,
+                    last_metrics=rows[-1][k] if rows else {},
+                    sweep={
+                        "stage_rows": len(cfgs) * len(trustees.population.PROFILES),
+                        "setting": k,
+                    },
+                )
+                own.update(spec.save(pts[i].cfg, run, mine, built.context, own))
+                update_summary(run, trustees.STAGE, own)
+                with open(run / "metrics.jsonl", "a") as out:
+                    out.write("".join(json.dumps(r[k]) + "\n" for r in rows))
+        update_summary(work, tag, {"settings": [list(g) for g in part]})
+
+
+def _trustee_metrics(work: Path, tag: str, batch: int) -> list[list[dict]]:
+    """The metrics rows of a trustee batch, per chunk one row per setting, as a
+    standalone run of that setting writes them (its own steps)."""
+    out = {}
+    path = work / "metrics.jsonl"
+    for line in path.read_text().splitlines() if path.is_file() else ():
+        try:
+            r = json.loads(line)
+        except ValueError:
+            continue
+        if r.get("stage") != tag:
+            continue
+        common = dict(
+            stage=trustees.STAGE,
+            chunk=r["chunk"],
+            env_steps=r["env_steps"] // batch,
+            wall_s=r["wall_s"],
+        )
+        own = r.get("settings") or [{k: v for k, v in r.items() if k not in common}]
+        out[r["chunk"]] = [dict(x, **common) for x in own]
+    return [out[c] for c in sorted(out)]
 
 
 def batching(stage: str, pts, groups, fields, max_batch):
@@ -527,6 +604,9 @@ def run(
                 dst = sweep / "points" / p.name
                 if dst != origin and not (resume and stage_done(dst, stage)):
                     copy_shared(stage, origin, dst)
+            continue
+        if stage == trustees.STAGE:
+            train_trustees(sweep, pts, grid.fields, resume, log, max_batch)
             continue
         if stage not in HYPER_STAGES:
             train_each(stage, sweep, pts, groups, resume, log)

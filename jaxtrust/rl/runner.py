@@ -92,7 +92,10 @@ class Stage(NamedTuple):
     result depends on; ``ignores``: dotted fields inside those sections it does not
     read (``train.py --from`` copies a finished stage only if nothing it reads
     changed). ``method``: it trains agents that the evaluation plays. ``parts``: other
-    model and checkpoint directories it writes (a population it trains first)."""
+    model and checkpoint directories it writes (a population it trains first).
+    ``save_reads``: dotted fields among those it reads that only its ``save`` reads,
+    not its program (settings that differ only in them share one training, each
+    saved with its own config)."""
 
     name: str
     build: Callable[..., Built]
@@ -102,6 +105,7 @@ class Stage(NamedTuple):
     ignores: tuple[str, ...] = ()
     method: bool = False
     parts: tuple[str, ...] = ()
+    save_reads: tuple[str, ...] = ()
 
 
 class StageSet:
@@ -135,14 +139,20 @@ class StageSet:
     def needs(self) -> dict[str, tuple[str, ...]]:
         return {s.name: s.needs for s in self if s.needs}
 
-    def reads(self, stage: str, field: str, unread: tuple[str, ...] = ()) -> bool:
+    def reads(
+        self,
+        stage: str,
+        field: str,
+        unread: tuple[str, ...] = (),
+        program: bool = False,
+    ) -> bool:
         """Whether `stage` reads the dotted config `field`: not if the stage ignores
-        it or it is in `unread` (fields no stage's result depends on); a top-level
-        field that no stage names counts as read by all."""
+        it or it is in `unread` (fields no stage's result depends on), nor, with
+        `program`, if only its save reads it; a top-level field that no stage names
+        counts as read by all."""
         head = field.split(".")[0]
-        if head in unread or any(
-            field == f or field.startswith(f + ".") for f in self[stage].ignores
-        ):
+        skip = self[stage].ignores + (self[stage].save_reads if program else ())
+        if head in unread or any(field == f or field.startswith(f + ".") for f in skip):
             return False
         if not any(head in s.reads for s in self):
             return True

@@ -13,8 +13,16 @@ import numpy as np
 from jaxtrust.kitchen import env as kitchen
 from jaxtrust.kitchen.constants import PUT_COUNTER_EVENT, Event
 from jaxtrust.rl import checkpoint
-from jaxtrust.rl.ppo import agent_params_like, make_train, network_of
-from jaxtrust.rl.runner import Built, Program, Stage, digest, train_stage
+from jaxtrust.rl.ppo import Hyper, agent_params_like, make_train, network_of
+from jaxtrust.rl.runner import (
+    BoundChunk,
+    BoundInit,
+    Built,
+    Program,
+    Stage,
+    digest,
+    train_stage,
+)
 from jaxtrust.trust import population
 from jaxtrust.trust.rewards import ShapedKitchen, ShapedParams
 
@@ -32,45 +40,82 @@ def stacked_params(cfg) -> ShapedParams:
     )
 
 
-def build(cfg):
-    """The trustee stage's Program."""
+def build(cfg, settings=None):
+    """The trustee stage's Program: the five profile pairs of each setting (a config,
+    default [cfg]; a sweep's settings differ only in program inputs) as rows of one
+    vmapped program, setting-major (row k * 5 + j: setting k's profile j). Each row's
+    key, reward weights and shaping (its env params) and PPO values (ppo.Hyper) are
+    the program's array inputs, so one compilation trains every setting; Eq. 1's
+    low-ability beta is not read here (it acts after training)."""
+    settings = list(settings or [cfg])
     ppo = cfg.trustee.ppo
-    params = stacked_params(cfg)
+    n = len(population.PROFILES)
+    params = jax.tree.map(
+        lambda *xs: jnp.concatenate(xs), *(stacked_params(c) for c in settings)
+    )
     first = jax.tree.map(lambda x: x[0], params)
     init, chunk = make_train(ppo, ShapedKitchen(), first)
-    n = len(population.PROFILES)
-    keys = jax.random.split(population.replicate_key(cfg, jax.random.key(cfg.seed)), n)
-    v_init = jax.jit(jax.vmap(init))
-    num_chunks = max(1, ppo.num_updates // ppo.updates_per_chunk)
-    steps = ppo.updates_per_chunk * ppo.batch_size * n
-    return Program(
-        lambda: v_init(keys, params), jax.jit(jax.vmap(chunk)), num_chunks, steps
+    keys = jnp.concatenate(
+        [
+            jax.random.split(population.replicate_key(c, jax.random.key(c.seed)), n)
+            for c in settings
+        ]
     )
+    hyper = Hyper(
+        *(
+            jnp.asarray(
+                np.repeat([getattr(c.trustee.ppo, h) for c in settings], n),
+                jnp.float32,
+            )
+            for h in Hyper._fields
+        )
+    )
+    num_chunks = max(1, ppo.num_updates // ppo.updates_per_chunk)
+    steps = ppo.updates_per_chunk * ppo.batch_size * n * len(settings)
+    return Program(
+        BoundInit(jax.jit(jax.vmap(init)), (keys, params)),
+        BoundChunk(jax.jit(jax.vmap(chunk)), hyper),
+        num_chunks,
+        steps,
+    )
+
+
+def setting_rows(carry, k: int):
+    """Setting k's five profile rows of a batched trustee carry."""
+    n = len(population.PROFILES)
+    return jax.tree.map(lambda x: x[k * n : (k + 1) * n], carry)
 
 
 def _describe(metrics, horizon: int):
     """Metrics row and progress text: shaped reward per episode (from the chunk's mean
-    reward per step, as whole episodes end only every `horizon` steps) and entropy."""
+    reward per step, as whole episodes end only every `horizon` steps) and entropy. A
+    program of several settings (build) gives {"settings": [each setting's row]}."""
+    n = len(population.PROFILES)
     rate = (
         np.asarray(metrics["mean_reward"]).mean(axis=1) * horizon
-    )  # [profiles, agents]
-    row = {
-        f"reward_per_episode/{p}": [round(float(x), 2) for x in rate[k]]
-        for k, p in enumerate(population.PROFILES)
-    }
-    row["trustee_entropy"] = [
-        round(float(x), 3) for x in np.asarray(metrics["entropy"])[:, -1, 1]
-    ]
+    )  # [settings x profiles, agents]
+    ent = np.asarray(metrics["entropy"])[:, -1, 1]
+    rows = []
+    for s in range(rate.shape[0] // n):
+        r, e = rate[s * n : (s + 1) * n], ent[s * n : (s + 1) * n]
+        row = {
+            f"reward_per_episode/{p}": [round(float(x), 2) for x in r[k]]
+            for k, p in enumerate(population.PROFILES)
+        }
+        row["trustee_entropy"] = [round(float(x), 3) for x in e]
+        rows.append(row)
     extra = " ".join(
         f"{p.replace('_', '')}:{rate[k, 1]:.0f}"
         for k, p in enumerate(population.PROFILES)
     )
-    return row, "trustee reward/episode " + extra
+    if len(rows) == 1:
+        return rows[0], "trustee reward/episode " + extra
+    return {"settings": rows}, f"trustee reward/episode (1 of {len(rows)}) " + extra
 
 
-def _build(cfg, run_dir: Path, resume: bool, log=print) -> Built:
+def _build(cfg, run_dir: Path, resume: bool, log=print, settings=None) -> Built:
     horizon = int(kitchen.make_params(cfg.layout).max_steps)
-    return Built(build(cfg), lambda m: _describe(m, horizon))
+    return Built(build(cfg, settings), lambda m: _describe(m, horizon))
 
 
 def _save(cfg, run_dir: Path, carry, context, summary) -> dict:
@@ -85,7 +130,13 @@ def _save(cfg, run_dir: Path, carry, context, summary) -> dict:
     )
 
 
-SPEC = Stage(STAGE, _build, _save, reads=("layout", "seed", "population", "trustee"))
+SPEC = Stage(
+    STAGE,
+    _build,
+    _save,
+    reads=("layout", "seed", "population", "trustee"),
+    save_reads=("trustee.low_ability_beta", "trustee.eval_episodes"),
+)
 
 
 def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:

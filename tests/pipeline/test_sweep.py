@@ -4,6 +4,7 @@ grids refused before anything is written."""
 
 import csv
 import json
+from unittest.mock import ANY
 
 import jax
 import numpy as np
@@ -16,6 +17,7 @@ from jaxtrust.pipeline import sweep as sweeps
 from jaxtrust.pipeline.cli import load_run
 from jaxtrust.pipeline.config import apply_overrides
 from jaxtrust.rl import checkpoint
+from jaxtrust.trust import trustees
 
 
 def _leaves(run, stage):
@@ -93,6 +95,8 @@ def test_each_named_ablation_is_a_valid_grid_that_reaches_its_stages(name, setti
     pts = sweeps.points(cfg, grid)
     for stage, n in settings.items():
         assert len(sweeps.settings(stage, pts, grid.fields)) == n
+    if name == "abi":  # Eq. 1's beta acts after training: 9 trustee trainings
+        assert len(sweeps.settings("trustees", pts, grid.fields, program=True)) == 9
     # the stages it trains are those its fields reach, with what they need
     for stage in ablation.stages:
         assert all(need in ablation.stages for need in sweeps.KITCHEN[stage].needs)
@@ -194,13 +198,35 @@ def test_a_sweep_trains_every_setting_in_one_compilation_and_its_points_are_runs
     assert evaluate.main(["--run", str(out), "--reference", "trustor.ppo.lr=1"]) == 2
 
 
+def _count_traces(monkeypatch, module):
+    """A list that grows by one every time a program built by module.make_train
+    traces its chunk."""
+    traces = []
+    make_train = module.make_train
+
+    def counting(*a, **kw):
+        init, chunk = make_train(*a, **kw)
+
+        def traced(rs, hyper=None):
+            traces.append(1)
+            return chunk(rs, hyper)
+
+        return init, traced
+
+    monkeypatch.setattr(module, "make_train", counting)
+    return traces
+
+
 def test_replicate_populations_are_new_trustees_each_a_standalone_run(
-    tiny_run, tmp_path
+    tiny_run, tmp_path, monkeypatch
 ):
+    traces = _count_traces(monkeypatch, trustees)
     out = tmp_path / "pops"
     args = ["--preset", "tiny", "--seeds", "2", "--out", str(out), "--no-eval"]
     stages = ["--stages", "trustees,pomdp"]
-    assert train.main(args + stages + ["--populations", "2"]) == 0
+    # one population at a time: the standalone program's shapes
+    assert train.main(args + stages + ["--populations", "2", "--max-batch", "1"]) == 0
+    assert len(traces) == 1  # the two populations' trustees: one compilation
     g0, g1 = out / "points" / "g0", out / "points" / "g1"
     assert load_run(g1).population == 1 and load_run(g0).population == 0
     # population 0 is the single population of a run without --populations
@@ -228,7 +254,48 @@ def test_replicate_populations_are_new_trustees_each_a_standalone_run(
     # each population's learners trained beside its own trustees
     summ = [json.loads((g / "summary.json").read_text())["stages"] for g in (g0, g1)]
     assert summ[0]["pomdp"]["digest"] != summ[1]["pomdp"]["digest"]
+    assert summ[1]["trustees"]["last_metrics"] == json.loads(
+        (alone / "summary.json").read_text()
+    )["stages"]["trustees"]["last_metrics"] | {"wall_s": ANY}
     assert train.main(args + ["--populations", "0"]) == 2
+
+
+def test_trustee_settings_train_as_rows_of_one_program_and_share_what_eq1_reads(
+    tiny_run, tmp_path, monkeypatch
+):
+    """The ABI weights are the trustee program's inputs: the settings of a grid train
+    side by side in one compilation; Eq. 1's beta acts after training, so points that
+    differ only in it share one training and each is saved with its own beta."""
+    traces = _count_traces(monkeypatch, trustees)
+    out = tmp_path / "abi"
+    grid = ["--grid", "trustee.alpha_high_b=0,0.5"]
+    grid += ["--grid", "trustee.low_ability_beta=0.1,1"]
+    args = ["--preset", "tiny", "--out", str(out), "--stages", "trustees", "--no-eval"]
+    assert train.main(args + grid) == 0
+    assert len(traces) == 1
+    runs = [out / "points" / f"g{k}" for k in range(4)]
+    summ = [json.loads((r / "summary.json").read_text())["stages"] for r in runs]
+    assert [s["trustees"]["sweep"] for s in summ] == [
+        {"stage_rows": 10, "setting": k} for k in (0, 0, 1, 1)
+    ]
+    digests = [s["trustees"]["digest"] for s in summ]
+    assert digests[0] == digests[1] != digests[2] == digests[3]
+    assert [load_run(r).trustee.low_ability_beta for r in runs] == [0.1, 1, 0.1, 1]
+    # alpha 0 is the default: the tiny run's trustees, to the float rounding of the
+    # larger batch
+    for a, b in zip(
+        _leaves(runs[0], "trustees"), _leaves(tiny_run, "trustees"), strict=True
+    ):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
+    # each point's metrics are its setting's rows, at its own steps
+    lines = (runs[2] / "metrics.jsonl").read_text().splitlines()
+    last = json.loads(lines[-1])
+    assert (
+        last["stage"] == "trustees"
+        and last["env_steps"] == summ[2]["trustees"]["env_steps"]
+    )
+    assert last == summ[2]["trustees"]["last_metrics"]
+    assert last != summ[0]["trustees"]["last_metrics"]
 
 
 def test_a_sweep_report_over_named_options_draws_and_tabulates_them(tmp_path):
