@@ -50,30 +50,34 @@ HYPER_SECTIONS = {
     "zsc.learner_ppo": ("fcp", "mep"),
 }
 HYPER_STAGES = tuple(s for ss in HYPER_SECTIONS.values() for s in ss)
+# the trustee fields that enter the trustee program as arrays (its rows' reward
+# weights and shaping, trustees.build)
+TRUSTEE_INPUTS = tuple(
+    f"trustee.{f}"
+    for f in (
+        "alpha_high_b",
+        "beta_high_b",
+        "alpha_low_b",
+        "beta_low_b",
+        "delta_high_i",
+        "delta_low_i",
+        "shaping_scale",
+        "solo_bonus",
+        "helper_chain_bonus",
+    )
+) + tuple(f"trustee.ppo.{h}" for h in Hyper._fields)
 # fields that enter a stage's program as arrays: one compilation trains every setting
 # (the replicate population: --populations P is --grid population=0,...,P-1)
-INPUT_FIELDS = ("population",) + tuple(
-    f"{sec}.{h}" for sec in HYPER_SECTIONS for h in Hyper._fields
+INPUT_FIELDS = (
+    ("population",)
+    + TRUSTEE_INPUTS
+    + tuple(f"{sec}.{h}" for sec in HYPER_SECTIONS for h in Hyper._fields)
 )
-# fields that set no shape but are not inputs of the programs that read them: each
-# setting trains with a program of its own (a compilation each)
+# fields that set no shape: Eq. 1's beta, read after the trustees' training (their
+# saved traits and the stages after them); the rest are not inputs of the programs
+# that read them, each setting trained with a program of its own (a compilation each)
 PER_SETTING_FIELDS = (
-    tuple(
-        f"trustee.{f}"
-        for f in (
-            "alpha_high_b",
-            "beta_high_b",
-            "alpha_low_b",
-            "beta_low_b",
-            "delta_high_i",
-            "delta_low_i",
-            "shaping_scale",
-            "solo_bonus",
-            "helper_chain_bonus",
-            "low_ability_beta",
-        )
-    )
-    + tuple(f"trustee.ppo.{h}" for h in Hyper._fields)
+    ("trustee.low_ability_beta",)
     + ("trustor.gate_noise", "trustor.solo_bonus", "trustor.solo_potential")
     + ("trustor.own_credit", "zsc.mep_alpha")
     + ("trustor.ppo.gate_init", "trustor.ppo.gate_shared", "trustor.ppo.gate_prior")
