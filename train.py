@@ -131,6 +131,25 @@ def parse_args(argv):
         "points x populations x seeds), E over each row's envs (default: the "
         "visible devices that divide the rows; docs/SCALING.md)",
     )
+    hosts = p.add_argument_group(
+        "a run over several processes (hosts), docs/SCALING.md: start the same "
+        "command on each, with its --process-id"
+    )
+    hosts.add_argument(
+        "--coordinator",
+        default=None,
+        metavar="HOST:PORT",
+        help="process 0's address, which every process joins",
+    )
+    hosts.add_argument("--num-processes", type=int, default=None, metavar="N")
+    hosts.add_argument("--process-id", type=int, default=None, metavar="I")
+    hosts.add_argument(
+        "--init-timeout",
+        type=int,
+        default=60,
+        metavar="S",
+        help="seconds to wait for every process to join (default 60)",
+    )
     p.add_argument(
         "--from",
         dest="from_run",
@@ -149,6 +168,30 @@ def parse_args(argv):
     args.stages = args.stages or "all"
     args.seed = 0 if args.seed is None else args.seed
     return args
+
+
+def check_processes(args) -> bool:
+    """Whether the run spans several processes (UsageError for --coordinator,
+    --num-processes and --process-id not given together or out of range)."""
+    from jaxtrust.pipeline.cli import UsageError
+
+    given = [args.coordinator, args.num_processes, args.process_id]
+    if all(x is None for x in given):
+        return False
+    if any(x is None for x in given):
+        raise UsageError("--coordinator, --num-processes and --process-id go together")
+    host, colon, port = args.coordinator.rpartition(":")
+    if not colon or not host or not port.isdigit():
+        raise UsageError(f"--coordinator {args.coordinator!r}: give HOST:PORT")
+    if args.num_processes < 1:
+        raise UsageError("--num-processes must be at least 1")
+    if not 0 <= args.process_id < args.num_processes:
+        raise UsageError(
+            f"--process-id {args.process_id} is not in 0..{args.num_processes - 1}"
+        )
+    if args.init_timeout < 1:
+        raise UsageError("--init-timeout must be at least 1")
+    return True
 
 
 def plan(args):
@@ -267,6 +310,8 @@ def main(argv=None) -> int:
 
         if args.from_run:
             return fail("--from is for the kitchen pipeline (not --env coins)")
+        if args.coordinator is not None:
+            return fail("--coordinator is for the kitchen pipeline (not --env coins)")
         return coins_main(args)
     from jaxtrust.kitchen.layout import LayoutError
     from jaxtrust.pipeline import config
@@ -275,6 +320,15 @@ def main(argv=None) -> int:
     from jaxtrust.rl.devices import MeshError
 
     sweeping = args.grid or args.ablation or args.populations is not None
+    try:
+        hosts = check_processes(args)
+        if hosts and (sweeping or args.max_batch is not None):
+            raise UsageError(
+                "--coordinator: a sweep over several processes is not built yet; "
+                "run the sweep in one process"
+            )
+    except UsageError as exc:
+        return fail(str(exc))
     if sweeping or args.max_batch is not None:
         return sweep_main(args)
     try:
@@ -282,6 +336,23 @@ def main(argv=None) -> int:
         spec = start_mesh(args.mesh)
         runs, branch = plan_branch(args) if args.from_run else (plan(args), None)
         start_devices(spec, runs[0][1].fast_compile)
+        if hosts:
+            from jaxtrust.rl.devices import start_processes
+
+            try:
+                start_processes(
+                    args.coordinator,
+                    args.num_processes,
+                    args.process_id,
+                    args.init_timeout,
+                )
+            except Exception as exc:  # jax's own error: unreachable, timed out
+                first = str(exc).strip().splitlines()[0][:200] if str(exc) else ""
+                raise UsageError(
+                    f"--coordinator {args.coordinator}: process {args.process_id} "
+                    f"could not join the {args.num_processes} processes within "
+                    f"{args.init_timeout}s ({type(exc).__name__}: {first})"
+                ) from None
         use_mesh(
             spec,
             [
@@ -339,7 +410,10 @@ def main(argv=None) -> int:
         return fail(str(exc), code=1)
     target = Path(args.out or "runs/all") if args.layout == "all" else runs[0][0]
     trained = [s for s in runs[0][2] if s in KITCHEN.methods]
-    if trained and not args.no_eval:
+    if hosts and trained and not args.no_eval:
+        if args.process_id == 0:
+            print(f"evaluate with: python eval.py --run {target}", file=sys.stderr)
+    elif trained and not args.no_eval:
         import eval as evaluate
 
         code = evaluate.main(["--run", str(target)])

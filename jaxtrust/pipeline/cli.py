@@ -11,7 +11,7 @@ from pathlib import Path
 from jaxtrust.pipeline import provenance
 from jaxtrust.pipeline.config import ConfigError, RunConfig, from_dict, to_dict
 from jaxtrust.pipeline.stages import KITCHEN, UNREAD_FIELDS
-from jaxtrust.rl import checkpoint
+from jaxtrust.rl import checkpoint, devices
 from jaxtrust.rl.runner import StageSet
 
 
@@ -100,11 +100,14 @@ def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> Non
                 f"{out} already holds results; pass --resume to continue "
                 "that run or --force to replace it"
             )
-
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+        devices.barrier(f"checked {out.resolve()}")  # every process has looked
+        if devices.writer():
+            shutil.rmtree(out)
+    if devices.writer():
+        out.mkdir(parents=True, exist_ok=True)
     record = {provenance.KEY: provenance.collect()}
     checkpoint.write_json(str(cfg_path), to_dict(cfg) | record)
+    devices.barrier(f"prepared {out.resolve()}")
 
 
 def load_run(run: Path) -> RunConfig:
@@ -188,6 +191,7 @@ def run_stages(runs, run_stage, resume: bool, log, header=None) -> None:
             summary = run_stage(stage, cfg, out, resume, log)
             summary["stage_wall_s"] = round(time.perf_counter() - ts, 3)
             update_summary(out, stage, summary)
+            devices.barrier(f"{Path(out).resolve()} {stage}")  # its files are there
             log(
                 f"[{stage}] done in {summary['stage_wall_s']:.1f}s (training loop "
                 f"{summary['wall_s']:.1f}s); summary in {out}/summary.json"
@@ -257,7 +261,14 @@ def plan_branch(
 def copy_stages(src: Path, out: Path, branch: dict, game: StageSet = KITCHEN) -> None:
     """Copy the finished stages branch["copy"] of run src into the new run out: models,
     checkpoints (FCP's and MEP's populations with them), summary and metrics rows; write
-    the branch record to out/branch.json."""
+    the branch record to out/branch.json (process 0 of a run over several processes
+    copies, the others wait)."""
+    if devices.writer():
+        _copy_stages(src, out, branch, game)
+    devices.barrier(f"copied {out.resolve()}")
+
+
+def _copy_stages(src: Path, out: Path, branch: dict, game: StageSet) -> None:
     names, records = set(), json.loads((src / "summary.json").read_text())["stages"]
     for stage in branch["copy"]:
         parts = [stage, *game[stage].parts]

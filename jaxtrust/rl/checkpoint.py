@@ -16,6 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from jaxtrust.rl import devices
+
 # orbax writes it inside the tmp dir before the rename
 _STEP_METADATA = "_CHECKPOINT_METADATA"
 _MANAGERS: dict[tuple[str, int | None], ocp.CheckpointManager] = {}
@@ -62,10 +64,17 @@ def _manager(directory: str, max_to_keep: int | None = None) -> ocp.CheckpointMa
     path = os.path.abspath(os.fspath(directory))
     k = (path, max_to_keep)
     if k not in _MANAGERS:
+        # a run over several processes: process 0 writes alone (save), each reads
+        # for itself, so no process waits inside orbax for another
+        me = jax.process_index()
+        alone = ocp.options.MultiprocessingOptions(
+            primary_host=me, active_processes={me}
+        )
         opts = ocp.CheckpointManagerOptions(
             max_to_keep=max_to_keep,
             enable_async_checkpointing=False,
             create=True,
+            **({"multiprocessing_options": alone} if jax.process_count() > 1 else {}),
         )
         with _quiet():
             _MANAGERS[k] = ocp.CheckpointManager(path, options=opts)
@@ -76,12 +85,17 @@ def save(
     directory: str, step: int, pytree: Any, *, max_to_keep: int | None = None
 ) -> None:
     """Write pytree as checkpoint `step` under directory (atomic tmp dir + rename);
-    blocks; step must be new."""
-    mgr = _manager(directory, max_to_keep)
-    with _quiet():
-        mgr.reload()
-        mgr.save(int(step), args=ocp.args.StandardSave(_to_savable(pytree)), force=True)
-        mgr.wait_until_finished()
+    blocks; step must be new. Every process of a run over several calls it with the
+    same (whole) values: process 0 writes, and all return once it has written."""
+    if devices.writer():
+        mgr = _manager(directory, max_to_keep)
+        with _quiet():
+            mgr.reload()
+            mgr.save(
+                int(step), args=ocp.args.StandardSave(_to_savable(pytree)), force=True
+            )
+            mgr.wait_until_finished()
+    devices.barrier(f"saved {os.path.abspath(directory)} {step}")
 
 
 def all_steps(directory: str) -> list[int]:
@@ -137,8 +151,9 @@ def restore(directory: str, step: int, like: Any) -> Any:
     (bit-identical)."""
 
     # onto this process's first device, whatever devices wrote it (a stage that split
-    # its seeds over the host devices is read back by a process with one)
-    here = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    # its seeds over the host devices is read back by a process with one; each process
+    # of a run over several reads it whole)
+    here = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
 
     def abstract(x):
         if _is_key(x):
@@ -178,7 +193,9 @@ def restore_raw(directory: str, step: int) -> Any:
 
 def write_json(path: str, obj: Any) -> None:
     """Atomically write obj as JSON to path (tmp file in the same dir, fsync,
-    os.replace)."""
+    os.replace); in a run over several processes, process 0 alone writes."""
+    if not devices.writer():
+        return
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".json")
@@ -205,6 +222,7 @@ def _json_default(o: Any) -> Any:
 def save_model(directory: str, pytree: Any) -> None:
     """Write a stage's final product as step 0 of `directory`, replacing an earlier one
     (from a try that stopped before its stage was recorded as done)."""
-    if os.path.exists(directory):
+    if os.path.exists(directory) and devices.writer():
         shutil.rmtree(directory)
+    devices.barrier(f"save_model {os.path.abspath(directory)}")
     save(directory, 0, pytree)

@@ -70,6 +70,45 @@ def use_all_cores(count: int | None = None, extra_flags=()) -> None:
     os.environ["XLA_FLAGS"] = " ".join(flags)
 
 
+# this process's place in a run over several processes (start_processes): (index,
+# count); (0, 1) for a run in one process
+_PROCESS = (0, 1)
+
+
+def start_processes(
+    coordinator: str, num_processes: int, process_id: int, timeout: int = 60
+) -> None:
+    """Join a run over `num_processes` processes (one per host, or several on one)
+    through the coordinator at HOST:PORT (process 0 serves it), before JAX's first
+    computation; CPU collectives over gloo. The learner programs' mesh then spans
+    every process's devices; each process runs the whole pipeline, the stages
+    outside the learners on its own devices (the same values everywhere), and only
+    process 0 writes files (writer)."""
+    global _PROCESS
+    import jax
+
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(
+        coordinator, num_processes, process_id, initialization_timeout=timeout
+    )
+    _PROCESS = (process_id, num_processes)
+
+
+def writer() -> bool:
+    """Whether this process writes the run's files: process 0 of a run over several
+    processes, or the only one."""
+    return _PROCESS[0] == 0
+
+
+def barrier(name: str) -> None:
+    """Wait until every process of a run over several gets here (a no-op in one
+    process): what process 0 wrote before it, the others may read after it."""
+    if _PROCESS[1] > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
+
+
 class MeshError(ValueError):
     """A --mesh that the devices or the program's sizes cannot take."""
 
@@ -253,3 +292,24 @@ def shard_batch(tree, n: int):
     import jax
 
     return jax.device_put(tree, batch_sharding(n))
+
+
+def to_host(tree):
+    """The pytree with every array that spans several processes' devices gathered
+    whole onto each process (multihost_utils.process_allgather; a collective, so
+    every process calls it at the same point); typed PRNG keys stay keys. Arrays a
+    process holds whole, as every array of a one-process run, are returned as they
+    are."""
+    import jax
+
+    def one(x):
+        if not isinstance(x, jax.Array) or x.is_fully_addressable:
+            return x
+        from jax.experimental import multihost_utils
+
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            data = multihost_utils.process_allgather(jax.random.key_data(x), tiled=True)
+            return jax.random.wrap_key_data(data, impl=jax.random.key_impl(x))
+        return multihost_utils.process_allgather(x, tiled=True)
+
+    return jax.tree.map(one, tree)

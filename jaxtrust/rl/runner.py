@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -28,6 +29,7 @@ import jax
 import numpy as np
 
 from jaxtrust.rl import checkpoint
+from jaxtrust.rl.devices import to_host, writer
 
 
 class Program(NamedTuple):
@@ -271,10 +273,12 @@ def run_stage(
     progress = Progress(stage, total)
     t0 = time.perf_counter()
     last = {}
-    with open(run_dir / "metrics.jsonl", "a") as mfile:
+    # process 0 alone writes the metrics of a run over several processes
+    metrics_path = run_dir / "metrics.jsonl" if writer() else os.devnull
+    with open(metrics_path, "a") as mfile:
         for c in range(start, num_chunks):
             new, metrics = chunk(carry)
-            metrics = jax.device_get(metrics)
+            metrics = jax.device_get(to_host(metrics))
             finite = np.asarray(metrics["finite"])  # [..., updates in the chunk]
             ok = finite.reshape(-1, finite.shape[-1]).all(axis=0)
             if not ok.all():
@@ -284,7 +288,7 @@ def run_stage(
                     f"(chunk {c + 1}); stopped, and checkpoint {c} stays the latest"
                 )
             carry = new
-            checkpoint.save(str(ckpt_dir), c + 1, carry)
+            checkpoint.save(str(ckpt_dir), c + 1, to_host(carry))
             row, extra = describe(metrics)
             steps = (c + 1) * steps_per_chunk
             last = dict(
@@ -304,4 +308,4 @@ def run_stage(
         "resumed_from": start,
         "last_metrics": last,
     }
-    return carry, summary
+    return to_host(carry), summary

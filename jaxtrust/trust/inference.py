@@ -4,7 +4,6 @@ trustee population's behaviour (trust/inference_data.py), checkpointed and resum
 from __future__ import annotations
 
 import functools
-import shutil
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -178,10 +177,7 @@ def _build(cfg, run_dir: Path, resume: bool, log=print) -> Built:
 def save_model(run_dir: Path, params) -> None:
     """Write both variants' parameters to models/inference (replacing a copy that a
     resumed, finished run wrote: the carry is the same)."""
-    model_dir = run_dir / "models" / STAGE
-    if model_dir.exists():
-        shutil.rmtree(model_dir)
-    checkpoint.save(str(model_dir), 0, params)
+    checkpoint.save_model(str(run_dir / "models" / STAGE), params)
 
 
 def _save(cfg, run_dir: Path, carry, context, summary) -> dict:

@@ -96,33 +96,77 @@ def test_a_seed_is_reproducible_in_a_branch(tiny_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_mesh_splits_seeds_and_envs_and_trains_as_on_one(tiny_run, tmp_path):
-    """The trustpomdp stage retrained in a process with four host devices under
-    --mesh replicate=2,env=2 (its two seeds over two devices, each seed's envs over
-    two more, the belief's sorted put-downs included) gives the one-device run's
-    learners up to float rounding, and its models load in this one-device process."""
+def test_two_processes_split_seeds_and_envs_and_train_as_one(tiny_run, tmp_path):
+    """The trustpomdp stage retrained by two processes on 127.0.0.1, two host devices
+    each, under --mesh replicate=2,env=2 (the two seeds over the processes, each
+    seed's envs over a process's two devices, the belief's sorted put-downs
+    included): both stop by themselves within the time limit, process 0 alone writes
+    (one metrics row per chunk), and the learners are the one-device run's up to
+    float rounding, loadable in this one-device process."""
     import os
+    import socket
     import subprocess
     import sys
 
+    with socket.socket() as sock:  # a free port for the coordinator
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
     again = tmp_path / "split"
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     cmd = [sys.executable, "train.py", "--from", str(tiny_run), "--out", str(again)]
-    subprocess.run(
-        [*cmd, "--stages", "trustpomdp", "--no-eval", "--mesh", "replicate=2,env=2"],
-        cwd=Path(train.__file__).parent,
-        env=env,
-        check=True,
-        capture_output=True,
-    )
+    cmd += ["--stages", "trustpomdp", "--no-eval", "--mesh", "replicate=2,env=2"]
+    cmd += ["--coordinator", f"127.0.0.1:{port}", "--num-processes", "2"]
+    procs = [
+        subprocess.Popen(
+            [*cmd, "--process-id", str(i), "--init-timeout", "60"],
+            cwd=Path(train.__file__).parent,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for i in (0, 1)
+    ]
+    try:
+        outs = [p.communicate(timeout=400)[0] for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert [p.returncode for p in procs] == [0, 0], outs[0][-2000:] + outs[1][-2000:]
     split = json.loads((again / "summary.json").read_text())["stages"]["trustpomdp"]
     one = json.loads((tiny_run / "summary.json").read_text())["stages"]["trustpomdp"]
     assert split["mesh"] == {"replicate": 2, "env": 2} and split["seed_devices"] == 2
     assert one["mesh"] == {"replicate": 1, "env": 1}
+    rows = [json.loads(r) for r in (again / "metrics.jsonl").read_text().splitlines()]
+    chunks = [r["chunk"] for r in rows if r["stage"] == "trustpomdp"]
+    assert chunks == list(range(1, split["chunks"] + 1))
     for a, b in zip(
         _leaves(tiny_run, "trustpomdp"), _leaves(again, "trustpomdp"), strict=True
     ):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)  # seeds not mixed up
+
+
+def test_bad_process_flags_stop_before_anything_is_written(tmp_path, capsys):
+    out = tmp_path / "run"
+    base = ["--preset", "tiny", "--out", str(out), "--no-eval"]
+    join = ["--coordinator", "127.0.0.1:1234", "--num-processes", "2"]
+    for args, says in (
+        (["--coordinator", "127.0.0.1:1234"], "go together"),
+        ([*join, "--process-id", "2"], "--process-id 2 is not in 0..1"),
+        (
+            ["--coordinator", "nohost", "--num-processes", "2", "--process-id", "0"],
+            "give HOST:PORT",
+        ),
+        (
+            [*join, "--process-id", "0", "--grid", "trustor.ppo.lr=1e-4,3e-4"],
+            "a sweep over several processes is not built yet",
+        ),
+        ([*join, "--process-id", "0", "--env", "coins"], "for the kitchen pipeline"),
+    ):
+        assert train.main([*base, *args]) == 2
+        err = capsys.readouterr().err
+        assert says in err and "Traceback" not in err and len(err.splitlines()) == 1
+        assert not out.exists()
 
 
 def test_bad_mesh_stops_before_anything_is_written(tmp_path, capsys):
