@@ -526,8 +526,17 @@ def main(argv=None) -> int:
         from jaxtrust.pipeline import sweep_report
 
         if sweep_report.is_sweep(run):  # train.py --grid: every point, docs/SWEEPS.md
+            if args.trustees:  # docs/SWEEPS.md, "Trustee traits of a sweep"
+                from jaxtrust.pipeline import sweep_traits
+
+                for flag, on in (
+                    ("--inference", args.inference),
+                    ("--reference", args.reference is not None),
+                ):
+                    if on:
+                        raise UsageError(f"{flag} is not an option with --trustees")
+                return sweep_traits.main(run, args.episodes)
             for flag, on in (
-                ("--trustees", args.trustees),
                 ("--inference", args.inference),
                 ("--belief", args.belief != "inferred"),
                 ("--layout", args.layout is not None),

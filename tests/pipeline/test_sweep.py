@@ -297,6 +297,58 @@ def test_trustee_settings_train_as_rows_of_one_program_and_share_what_eq1_reads(
     assert last == summ[2]["trustees"]["last_metrics"]
     assert last != summ[0]["trustees"]["last_metrics"]
 
+    # the sweep's trait report: every point's members, and per governed field a row
+    import eval as evaluate
+
+    assert evaluate.main(["--run", str(out), "--trustees"]) == 0
+    with open(out / "trustee_traits.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4 * 10 and rows[0]["trustee.low_ability_beta"] == "0.1"
+    report = json.loads((out / "trustee_traits.json").read_text())["fields"]
+    assert [r["field"] for r in report] == [
+        "trustee.alpha_high_b",
+        "trustee.low_ability_beta",
+    ]
+    assert report[0]["values"] == [0.0, 0.5] and len(report[0]["per_member"]) == 6
+    assert evaluate.main(["--run", str(out), "--trustees", "--inference"]) == 2
+
+
+def test_the_trait_report_says_whether_each_trait_moves_as_its_equation_says():
+    from jaxtrust.pipeline import sweep_traits
+
+    record = {
+        "fields": ["trustee.delta_low_i", "trustee.shaping_scale"],
+        "points": [
+            {
+                "name": f"g{k}",
+                "values": {"trustee.delta_low_i": d, "trustee.shaping_scale": s},
+            }
+            for k, (d, s) in enumerate(
+                [(0, 1), (0, 2), (20, 1), (20, 2), (40, 1), (40, 2)]
+            )
+        ],
+    }
+
+    def members(bad):  # a low-integrity member and one that the field leaves alone
+        return [
+            {"name": "highA_highB_lowI", "trustee_bad_lettuce": bad},
+            {"name": "highA_highB_highI_1", "trustee_bad_lettuce": 100.0},
+        ]
+
+    rising = {
+        p["name"]: members(p["values"]["trustee.delta_low_i"] / 10)
+        for p in record["points"]
+    }
+    (row,) = sweep_traits.summarise(record, rising)
+    assert row["mean"] == [0.0, 2.0, 4.0] and row["as_expected"] and row["monotone"]
+    assert list(row["per_member"]) == ["highA_highB_lowI"]
+    bumpy = dict(rising, g2=members(9.0), g3=members(9.0))
+    (row,) = sweep_traits.summarise(record, bumpy)
+    assert row["as_expected"] and not row["monotone"]
+    falling = {k: members(-v[0]["trustee_bad_lettuce"]) for k, v in rising.items()}
+    (row,) = sweep_traits.summarise(record, falling)
+    assert not row["as_expected"]
+
 
 def test_a_sweep_report_over_named_options_draws_and_tabulates_them(tmp_path):
     """gate_init's values are names: the table, the reference and the figures take
