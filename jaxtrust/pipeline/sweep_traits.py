@@ -4,7 +4,8 @@ trait its equation governs, averaged over the members it reaches and the other
 fields' values, per value.
 
 - ``trustee.alpha_high_b`` (Eq. 2, the helpers' weight on their own credit): the
-  high-benevolence members' hand-overs (their put-downs on the counter);
+  high-benevolence members' hand-overs (items they put on the counter that their
+  partner takes);
 - ``trustee.delta_low_i`` (Eq. 3, the low-integrity members' weight per violation):
   their bad-lettuce pick-ups;
 - ``trustee.low_ability_beta`` (Eq. 1, softmax(beta * logits)): the low-ability
@@ -44,7 +45,7 @@ class Governs(NamedTuple):
 GOVERNS = {
     "trustee.alpha_high_b": Governs(
         "_highB",
-        "trustee_puts_on_counter",
+        "handovers_to_partner",
         -1,
         "Eq. 2: more weight on its own credit, less on the partner's",
     ),
