@@ -55,3 +55,13 @@ class Runner:
 @pytest.fixture
 def runner():
     return Runner
+
+
+def pytest_collection_modifyitems(config, items):
+    """With pytest-xdist's `--dist loadgroup` (the README's test command): every test
+    file is one group, so that its module fixtures compile once, and tests/pipeline
+    is one, so that its package fixture (the tiny run) trains once."""
+    for item in items:
+        path = item.path.relative_to(config.rootpath)
+        group = "pipeline" if path.parts[:2] == ("tests", "pipeline") else str(path)
+        item.add_marker(pytest.mark.xdist_group(group))
