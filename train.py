@@ -170,6 +170,25 @@ def parse_args(argv):
     return args
 
 
+def join_processes(args) -> None:
+    """Join the run's processes (devices.start_processes; UsageError, one line, where
+    the coordinator cannot be reached in --init-timeout seconds)."""
+    from jaxtrust.pipeline.cli import UsageError
+    from jaxtrust.rl.devices import start_processes
+
+    try:
+        start_processes(
+            args.coordinator, args.num_processes, args.process_id, args.init_timeout
+        )
+    except Exception as exc:  # jax's own error: unreachable, timed out
+        first = str(exc).strip().splitlines()[0][:200] if str(exc) else ""
+        raise UsageError(
+            f"--coordinator {args.coordinator}: process {args.process_id} could not "
+            f"join the {args.num_processes} processes within {args.init_timeout}s "
+            f"({type(exc).__name__}: {first})"
+        ) from None
+
+
 def check_processes(args) -> bool:
     """Whether the run spans several processes (UsageError for --coordinator,
     --num-processes and --process-id not given together or out of range)."""
@@ -322,11 +341,6 @@ def main(argv=None) -> int:
     sweeping = args.grid or args.ablation or args.populations is not None
     try:
         hosts = check_processes(args)
-        if hosts and (sweeping or args.max_batch is not None):
-            raise UsageError(
-                "--coordinator: a sweep over several processes is not built yet; "
-                "run the sweep in one process"
-            )
     except UsageError as exc:
         return fail(str(exc))
     if sweeping or args.max_batch is not None:
@@ -337,22 +351,7 @@ def main(argv=None) -> int:
         runs, branch = plan_branch(args) if args.from_run else (plan(args), None)
         start_devices(spec, runs[0][1].fast_compile)
         if hosts:
-            from jaxtrust.rl.devices import start_processes
-
-            try:
-                start_processes(
-                    args.coordinator,
-                    args.num_processes,
-                    args.process_id,
-                    args.init_timeout,
-                )
-            except Exception as exc:  # jax's own error: unreachable, timed out
-                first = str(exc).strip().splitlines()[0][:200] if str(exc) else ""
-                raise UsageError(
-                    f"--coordinator {args.coordinator}: process {args.process_id} "
-                    f"could not join the {args.num_processes} processes within "
-                    f"{args.init_timeout}s ({type(exc).__name__}: {first})"
-                ) from None
+            join_processes(args)
         use_mesh(
             spec,
             [
@@ -491,6 +490,8 @@ def sweep_main(args) -> int:
         if src is not None and out.resolve() == src.resolve():
             raise UsageError("--from: --out must be another directory than the run")
         start_devices(spec, base.fast_compile)
+        if check_processes(args):
+            join_processes(args)
         use_mesh(
             spec,
             [

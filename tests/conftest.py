@@ -58,10 +58,12 @@ def runner():
 
 
 def pytest_collection_modifyitems(config, items):
-    """With pytest-xdist's `--dist loadgroup` (the README's test command): every test
-    file is one group, so that its module fixtures compile once, and tests/pipeline
-    is one, so that its package fixture (the tiny run) trains once."""
+    """With pytest-xdist's `--dist loadgroup` (pyproject's addopts): every test file is
+    one group, so that its module fixtures compile once, and the tests that read the
+    tiny run (tests/pipeline's package fixture) are one, so that it trains once."""
     for item in items:
         path = item.path.relative_to(config.rootpath)
-        group = "pipeline" if path.parts[:2] == ("tests", "pipeline") else str(path)
+        package = path.parts[:2] == ("tests", "pipeline")
+        tiny = package and "tiny_run" in item.fixturenames
+        group = "tests/pipeline: tiny_run" if tiny else str(path)
         item.add_marker(pytest.mark.xdist_group(group))

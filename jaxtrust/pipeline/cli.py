@@ -59,8 +59,10 @@ def _diff(a: dict, b: dict) -> list[str]:
 
 
 def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> None:
-    """Check the run directory against the request; write config.json for a new run."""
+    """Check the run directory against the request; write config.json for a new run.
+    The processes of a run over several all check before process 0 writes."""
     cfg_path = out / "config.json"
+    devices.barrier(f"check {out.resolve()}")
     if resume:
         if not cfg_path.is_file():
             raise UsageError(f"--resume: {out} holds no run (no config.json)")
@@ -100,9 +102,9 @@ def prepare_run_dir(out: Path, cfg: RunConfig, resume: bool, force: bool) -> Non
                 f"{out} already holds results; pass --resume to continue "
                 "that run or --force to replace it"
             )
-        devices.barrier(f"checked {out.resolve()}")  # every process has looked
-        if devices.writer():
-            shutil.rmtree(out)
+    devices.barrier(f"checked {out.resolve()}")  # every process has looked
+    if devices.writer() and out.exists() and any(out.iterdir()):
+        shutil.rmtree(out)
     if devices.writer():
         out.mkdir(parents=True, exist_ok=True)
     record = {provenance.KEY: provenance.collect()}

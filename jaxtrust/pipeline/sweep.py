@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxtrust.methods import trustor, zsc
@@ -37,7 +38,7 @@ from jaxtrust.pipeline.cli import (
 )
 from jaxtrust.pipeline.config import apply_overrides, to_dict
 from jaxtrust.pipeline.stages import KITCHEN, UNREAD_FIELDS
-from jaxtrust.rl import checkpoint
+from jaxtrust.rl import checkpoint, devices
 from jaxtrust.rl.ppo import Hyper
 from jaxtrust.rl.runner import Built, StageSet, digest, run_stage, train_stage
 from jaxtrust.trust import trustees
@@ -310,8 +311,9 @@ def train_trustees(sweep: Path, pts, fields, resume: bool, log, max_batch) -> No
                 )
                 own.update(spec.save(pts[i].cfg, run, mine, built.context, own))
                 update_summary(run, trustees.STAGE, own)
-                with open(run / "metrics.jsonl", "a") as out:
-                    out.write("".join(json.dumps(r[k]) + "\n" for r in rows))
+                if devices.writer():
+                    with open(run / "metrics.jsonl", "a") as out:
+                        out.write("".join(json.dumps(r[k]) + "\n" for r in rows))
         update_summary(work, tag, {"settings": [list(g) for g in part]})
 
 
@@ -414,7 +416,10 @@ def train_swept(
                 built, rows, params_of = build(cfg0, home, resume, log, hypers)
                 built_key = key
             context = built.context
-            row_hypers = jax.tree.map(lambda h: np.repeat(h, seeds), hypers)
+            # jax arrays: a program over several processes takes no numpy inputs
+            row_hypers = jax.tree.map(
+                lambda h: jnp.asarray(np.repeat(h, seeds)), hypers
+            )
             program = built.program._replace(
                 chunk=built.program.chunk.rebind(row_hypers)
             )
@@ -430,15 +435,17 @@ def train_swept(
                 for i in group:
                     run = sweep / "points" / pts[i].name
                     a, z = k * seeds, (k + 1) * seeds
-                    _copy_metrics(work, tag, run, stage, a, z, batch * seeds)
+                    if devices.writer():
+                        _copy_metrics(work, tag, run, stage, a, z, batch * seeds)
             update_summary(work, tag, {"settings": [list(g) for g in part]})
         for part in spec.parts:  # what the build trained first (FCP's population)
             for g in kgroups:
                 for i in g:
                     for sub in ("models", "checkpoints"):
                         dst = sweep / "points" / pts[i].name / sub / part
-                        if (home / sub / part).is_dir() and not dst.exists():
-                            shutil.copytree(home / sub / part, dst)
+                        if devices.writer() and (home / sub / part).is_dir():
+                            if not dst.exists():
+                                shutil.copytree(home / sub / part, dst)
 
 
 def _deliver(stage, spec, sweep, pts, part, carry, summary, context, rows) -> None:
@@ -475,7 +482,10 @@ def _copy_metrics(work: Path, tag: str, run: Path, stage: str, a: int, b: int, n
 
 
 def copy_shared(stage: str, src: Path, dst: Path) -> None:
-    """A stage trained once (in src) into another point's run directory."""
+    """A stage trained once (in src) into another point's run directory (process 0
+    alone of a run over several processes; the others meet it at the stage's end)."""
+    if not devices.writer():
+        return
     spec = KITCHEN[stage]
     records = json.loads((src / "summary.json").read_text())["stages"]
     for part in (stage, *spec.parts):
@@ -509,13 +519,13 @@ def prepare(sweep: Path, base, grid: Grid, pts, stages, resume: bool, force: boo
     }
     record = json.loads(json.dumps(record))  # as sweep.json holds it
     path = sweep / SWEEP_FILE
-    if not resume and sweep.exists() and any(sweep.iterdir()):
-        if not force:
-            raise UsageError(
-                f"{sweep} already holds results; pass --resume to continue that "
-                "sweep or --force to replace it"
-            )
-        shutil.rmtree(sweep)
+    devices.barrier(f"check {sweep.resolve()}")  # no process has written yet
+    held = sweep.exists() and any(sweep.iterdir())
+    if not resume and held and not force:
+        raise UsageError(
+            f"{sweep} already holds results; pass --resume to continue that "
+            "sweep or --force to replace it"
+        )
     if resume:
         if not path.is_file():
             raise UsageError(f"--resume: {sweep} holds no sweep ({SWEEP_FILE})")
@@ -525,6 +535,9 @@ def prepare(sweep: Path, base, grid: Grid, pts, stages, resume: bool, force: boo
                 f"--resume: {sweep} is a sweep over another grid or config; give "
                 "the same --grid and --set, or another --out"
             )
+    devices.barrier(f"checked {sweep.resolve()}")  # every process has looked
+    if not resume and held and devices.writer():
+        shutil.rmtree(sweep)
     for p in pts:
         prepare_run_dir(sweep / "points" / p.name, p.cfg, resume, False)
     if not resume:
@@ -585,11 +598,14 @@ def run(
             if not (resume and stage_done(dst, stage)):
                 copy_shared(stage, src, dst)
     for stage in stages:
+        # every process here at once: what process 0 wrote for the stage before is
+        # there (a decision to train reads only records written after that training)
+        devices.barrier(f"sweep {sweep.resolve()} {stage}")
         for part in KITCHEN[stage].parts:  # e.g. FCP's population, if src has it
             if reusable(part, src, src_cfg, base):
                 for p in pts:
                     dst = sweep / "points" / p.name / "models" / part
-                    if not dst.exists():
+                    if devices.writer() and not dst.exists():
                         shutil.copytree(src / "models" / part, dst)
         groups = settings(stage, pts, grid.fields)
         if len(groups) == 1:  # no grid field reaches it: once, then copied
@@ -617,7 +633,9 @@ def run(
             continue
         log(f"== {stage}: {len(groups)} settings x {base.seeds} seeds")
         train_swept(stage, sweep, pts, groups, grid.fields, resume, log, max_batch)
-    write_table(sweep, pts, grid, stages)
+    devices.barrier(f"sweep {sweep.resolve()} trained")
+    if devices.writer():
+        write_table(sweep, pts, grid, stages)
     return pts
 
 

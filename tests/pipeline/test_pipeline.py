@@ -97,16 +97,19 @@ def test_a_seed_is_reproducible_in_a_branch(tiny_run, tmp_path):
 
 @pytest.mark.slow
 def test_two_processes_split_seeds_and_envs_and_train_as_one(tiny_run, tmp_path):
-    """The trustpomdp stage retrained by two processes on 127.0.0.1, two host devices
+    """A two-point sweep of the trustpomdp stage (the preset's learning rate and
+    another, one at a time) trained by two processes on 127.0.0.1, two host devices
     each, under --mesh replicate=2,env=2 (the two seeds over the processes, each
     seed's envs over a process's two devices, the belief's sorted put-downs
     included): both stop by themselves within the time limit, process 0 alone writes
-    (one metrics row per chunk), and the learners are the one-device run's up to
-    float rounding, loadable in this one-device process."""
+    (one metrics row per chunk), and the preset's point has the one-device run's
+    learners up to float rounding, loadable in this one-device process."""
     import os
     import socket
     import subprocess
     import sys
+
+    from jaxtrust.pipeline.cli import load_run
 
     with socket.socket() as sock:  # a free port for the coordinator
         sock.bind(("127.0.0.1", 0))
@@ -114,7 +117,9 @@ def test_two_processes_split_seeds_and_envs_and_train_as_one(tiny_run, tmp_path)
     again = tmp_path / "split"
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     cmd = [sys.executable, "train.py", "--from", str(tiny_run), "--out", str(again)]
-    cmd += ["--stages", "trustpomdp", "--no-eval", "--mesh", "replicate=2,env=2"]
+    lr = load_run(tiny_run).trustor.ppo.lr
+    cmd += ["--stages", "trustpomdp", "--mesh", "replicate=2,env=2", "--max-batch", "1"]
+    cmd += ["--grid", f"trustor.ppo.lr={lr},{lr * 3}"]
     cmd += ["--coordinator", f"127.0.0.1:{port}", "--num-processes", "2"]
     procs = [
         subprocess.Popen(
@@ -133,6 +138,8 @@ def test_two_processes_split_seeds_and_envs_and_train_as_one(tiny_run, tmp_path)
         for p in procs:
             p.kill()
     assert [p.returncode for p in procs] == [0, 0], outs[0][-2000:] + outs[1][-2000:]
+    assert len((again / "sweep.csv").read_text().splitlines()) == 1 + 2 * 2
+    again, other = again / "points" / "g0", again / "points" / "g1"
     split = json.loads((again / "summary.json").read_text())["stages"]["trustpomdp"]
     one = json.loads((tiny_run / "summary.json").read_text())["stages"]["trustpomdp"]
     assert split["mesh"] == {"replicate": 2, "env": 2} and split["seed_devices"] == 2
@@ -144,6 +151,12 @@ def test_two_processes_split_seeds_and_envs_and_train_as_one(tiny_run, tmp_path)
         _leaves(tiny_run, "trustpomdp"), _leaves(again, "trustpomdp"), strict=True
     ):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)  # seeds not mixed up
+    assert any(
+        not np.allclose(a, b, rtol=0, atol=1e-5)
+        for a, b in zip(
+            _leaves(again, "trustpomdp"), _leaves(other, "trustpomdp"), strict=True
+        )
+    )
 
 
 def test_bad_process_flags_stop_before_anything_is_written(tmp_path, capsys):
@@ -156,10 +169,6 @@ def test_bad_process_flags_stop_before_anything_is_written(tmp_path, capsys):
         (
             ["--coordinator", "nohost", "--num-processes", "2", "--process-id", "0"],
             "give HOST:PORT",
-        ),
-        (
-            [*join, "--process-id", "0", "--grid", "trustor.ppo.lr=1e-4,3e-4"],
-            "a sweep over several processes is not built yet",
         ),
         ([*join, "--process-id", "0", "--env", "coins"], "for the kitchen pipeline"),
     ):
