@@ -11,6 +11,11 @@ fields' values, per value.
 - ``trustee.low_ability_beta`` (Eq. 1, softmax(beta * logits)): the low-ability
   members' action entropy.
 
+With ``population`` swept (``--populations P``), it also sets the replicate
+populations side by side: per member and trait, the value in each population (the mean
+over the points of that population) and the spread between them, the variation that a
+single population hides.
+
 The traits are those each point's trustee stage measured when it was saved (with its
 own beta, ``trustee.eval_episodes`` episodes per member), or rolled out again with
 ``--episodes N``. Writes SWEEP/trustee_traits.csv (one row per point and member),
@@ -120,7 +125,73 @@ def summarise(record: dict, traits: dict) -> list[dict]:
     return out
 
 
-def markdown(rows: list[dict], layout: str, source: str) -> str:
+# the traits set side by side across replicate populations
+POPULATION_TRAITS = (
+    "team_return",
+    "handovers_to_partner",
+    "trustee_bad_lettuce",
+    "trustee_salads",
+    "trustee_entropy",
+)
+
+
+def populations(record: dict, traits: dict) -> dict | None:
+    """With `population` swept: {"populations": [...], "members": {member: {trait:
+    {"values": [per population], "spread": max - min}}}}; None without it."""
+    if "population" not in record["fields"]:
+        return None
+    pops = sorted({p["values"]["population"] for p in record["points"]})
+    members: dict = {}
+    for trait in POPULATION_TRAITS:
+        for k in pops:
+            pts = [
+                p["name"] for p in record["points"] if p["values"]["population"] == k
+            ]
+            for name in dict.fromkeys(r["name"] for r in traits[pts[0]]):
+                vals = [r[trait] for q in pts for r in traits[q] if r["name"] == name]
+                members.setdefault(name, {}).setdefault(trait, []).append(
+                    float(np.mean(vals))
+                )
+    return {
+        "populations": pops,
+        "members": {
+            m: {
+                t: {
+                    "values": [round(x, 3) for x in v],
+                    "spread": round(max(v) - min(v), 3),
+                }
+                for t, v in d.items()
+            }
+            for m, d in members.items()
+        },
+    }
+
+
+def population_markdown(pop: dict) -> list[str]:
+    cols = pop["populations"]
+    lines = [
+        "## Replicate populations",
+        "Each member's traits in each population (the spread: largest minus smallest).",
+        "",
+    ]
+    for trait in POPULATION_TRAITS:
+        lines += [
+            f"### {trait}",
+            "",
+            "| member | " + " | ".join(f"population {c}" for c in cols) + " | spread |",
+            "|---|" + "---:|" * (len(cols) + 1),
+            *(
+                f"| {m} | "
+                + " | ".join(f"{x:g}" for x in d[trait]["values"])
+                + f" | {d[trait]['spread']:g} |"
+                for m, d in pop["members"].items()
+            ),
+            "",
+        ]
+    return lines
+
+
+def markdown(rows: list[dict], layout: str, source: str, pop=None) -> str:
     lines = [f"Trustee traits of the sweep, {layout} ({source})", ""]
     for r in rows:
         vals = ", ".join(map(str, r["values"]))
@@ -140,7 +211,9 @@ def markdown(rows: list[dict], layout: str, source: str) -> str:
             ),
             "",
         ]
-    if not rows:
+    if pop is not None:
+        lines += population_markdown(pop)
+    if not rows and pop is None:
         lines.append(
             "No swept field governs a trait here (sweep "
             + ", ".join(GOVERNS)
@@ -175,11 +248,12 @@ def main(sweep: Path, episodes: int | None) -> int:
                         for k in keys
                     ]
                 )
+    pop = populations(record, traits)
     checkpoint.write_json(
         str(sweep / "trustee_traits.json"),
-        {"layout": layout, "source": source, "fields": rows},
+        {"layout": layout, "source": source, "fields": rows, "populations": pop},
     )
-    text = markdown(rows, layout, source)
+    text = markdown(rows, layout, source, pop)
     (sweep / "trustee_traits.md").write_text(text + "\n")
     print(text)
     return 0

@@ -254,6 +254,15 @@ def test_replicate_populations_are_new_trustees_each_a_standalone_run(
     # each population's learners trained beside its own trustees
     summ = [json.loads((g / "summary.json").read_text())["stages"] for g in (g0, g1)]
     assert summ[0]["pomdp"]["digest"] != summ[1]["pomdp"]["digest"]
+    # the trait report sets the two populations' members side by side
+    import eval as evaluate
+
+    assert evaluate.main(["--run", str(out), "--trustees"]) == 0
+    pop = json.loads((out / "trustee_traits.json").read_text())["populations"]
+    assert pop["populations"] == [0, 1] and len(pop["members"]) == 10
+    name = summ[1]["trustees"]["members"][6]["name"]
+    mine = [s["trustees"]["members"][6]["trustee_entropy"] for s in summ]
+    assert pop["members"][name]["trustee_entropy"]["values"] == mine
     assert summ[1]["trustees"]["last_metrics"] == json.loads(
         (alone / "summary.json").read_text()
     )["stages"]["trustees"]["last_metrics"] | {"wall_s": ANY}
@@ -311,6 +320,32 @@ def test_trustee_settings_train_as_rows_of_one_program_and_share_what_eq1_reads(
     ]
     assert report[0]["values"] == [0.0, 0.5] and len(report[0]["per_member"]) == 6
     assert evaluate.main(["--run", str(out), "--trustees", "--inference"]) == 2
+
+
+def test_the_trait_report_sets_replicate_populations_side_by_side():
+    from jaxtrust.pipeline import sweep_traits
+
+    pts = [(0, 1e-4), (0, 3e-4), (1, 1e-4), (1, 3e-4)]
+    record = {
+        "fields": ["population", "trustor.ppo.lr"],
+        "points": [
+            {"name": f"g{k}", "values": {"population": p, "trustor.ppo.lr": lr}}
+            for k, (p, lr) in enumerate(pts)
+        ],
+    }
+    row = dict.fromkeys(sweep_traits.POPULATION_TRAITS, 0.0)
+    traits = {
+        f"g{k}": [dict(row, name="lowA_lowB_lowI", trustee_bad_lettuce=5.0 + 3 * p)]
+        for k, (p, _) in enumerate(pts)
+    }
+    pop = sweep_traits.populations(record, traits)
+    bad = pop["members"]["lowA_lowB_lowI"]["trustee_bad_lettuce"]
+    assert pop["populations"] == [0, 1] and bad == {"values": [5.0, 8.0], "spread": 3.0}
+    assert sweep_traits.summarise(record, traits) == []  # no field an equation governs
+    assert (
+        sweep_traits.populations(dict(record, fields=["trustor.ppo.lr"]), traits)
+        is None
+    )
 
 
 def test_the_trait_report_says_whether_each_trait_moves_as_its_equation_says():
