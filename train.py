@@ -329,8 +329,14 @@ def main(argv=None) -> int:
 
         if args.from_run:
             return fail("--from is for the kitchen pipeline (not --env coins)")
-        if args.coordinator is not None:
-            return fail("--coordinator is for the kitchen pipeline (not --env coins)")
+        if any(
+            x is not None
+            for x in (args.coordinator, args.num_processes, args.process_id)
+        ):
+            return fail(
+                "--coordinator, --num-processes and --process-id are for the kitchen "
+                "pipeline (not --env coins)"
+            )
         return coins_main(args)
     from jaxtrust.kitchen.layout import LayoutError
     from jaxtrust.pipeline import config

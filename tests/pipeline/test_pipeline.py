@@ -171,6 +171,7 @@ def test_bad_process_flags_stop_before_anything_is_written(tmp_path, capsys):
             "give HOST:PORT",
         ),
         ([*join, "--process-id", "0", "--env", "coins"], "for the kitchen pipeline"),
+        (["--num-processes", "2", "--env", "coins"], "for the kitchen pipeline"),
     ):
         assert train.main([*base, *args]) == 2
         err = capsys.readouterr().err
