@@ -287,13 +287,15 @@ def train_trustees(sweep: Path, pts, fields, resume: bool, log, max_batch) -> No
             log(f"[{trustees.STAGE}] batch {tag} already done; skipped")
             continue
         cfgs = [pts[g[0]].cfg for g in part + [part[-1]] * (batch - len(part))]
-        fresh = trustees.build(cfgs[0], cfgs)
         if built is None:
             built = spec.build(cfgs[0], work, resume, log, cfgs)
-        program = built.program._replace(
-            init=built.program.init.rebind(*fresh.init.inputs),
-            chunk=built.program.chunk.rebind(fresh.chunk.inputs),
-        )
+            program = built.program
+        else:  # the same compiled program, this batch's inputs
+            keys, params, hyper = trustees.inputs(cfgs)
+            program = built.program._replace(
+                init=built.program.init.rebind(keys, params),
+                chunk=built.program.chunk.rebind(hyper),
+            )
         carry, summary = run_stage(work, tag, program, resume, built.describe, log)
         rows = _trustee_metrics(work, tag, batch)
         for k, group in enumerate(part):

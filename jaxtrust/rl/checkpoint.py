@@ -224,5 +224,4 @@ def save_model(directory: str, pytree: Any) -> None:
     (from a try that stopped before its stage was recorded as done)."""
     if os.path.exists(directory) and devices.writer():
         shutil.rmtree(directory)
-    devices.barrier(f"save_model {os.path.abspath(directory)}")
     save(directory, 0, pytree)

@@ -40,21 +40,14 @@ def stacked_params(cfg) -> ShapedParams:
     )
 
 
-def build(cfg, settings=None):
-    """The trustee stage's Program: the five profile pairs of each setting (a config,
-    default [cfg]; a sweep's settings differ only in program inputs) as rows of one
-    vmapped program, setting-major (row k * 5 + j: setting k's profile j). Each row's
-    key, reward weights and shaping (its env params) and PPO values (ppo.Hyper) are
-    the program's array inputs, so one compilation trains every setting; Eq. 1's
-    low-ability beta is not read here (it acts after training)."""
-    settings = list(settings or [cfg])
-    ppo = cfg.trustee.ppo
+def inputs(settings):
+    """The trustee program's array inputs for `settings` (configs that differ only in
+    them), setting-major rows (row k * 5 + j: setting k's profile j): (keys, env
+    params with each row's reward weights and shaping, ppo.Hyper)."""
     n = len(population.PROFILES)
     params = jax.tree.map(
         lambda *xs: jnp.concatenate(xs), *(stacked_params(c) for c in settings)
     )
-    first = jax.tree.map(lambda x: x[0], params)
-    init, chunk = make_train(ppo, ShapedKitchen(), first)
     keys = jnp.concatenate(
         [
             jax.random.split(population.replicate_key(c, jax.random.key(c.seed)), n)
@@ -70,8 +63,22 @@ def build(cfg, settings=None):
             for h in Hyper._fields
         )
     )
+    return keys, params, hyper
+
+
+def build(cfg, settings=None):
+    """The trustee stage's Program: the five profile pairs of each setting (a config,
+    default [cfg]; a sweep's settings differ only in program inputs) as rows of one
+    vmapped program. Each row's key, reward weights and shaping (its env params) and
+    PPO values are the program's array inputs (`inputs`), so one compilation trains
+    every setting; Eq. 1's low-ability beta is not read here (it acts after
+    training)."""
+    settings = list(settings or [cfg])
+    ppo = cfg.trustee.ppo
+    keys, params, hyper = inputs(settings)
+    init, chunk = make_train(ppo, ShapedKitchen(), jax.tree.map(lambda x: x[0], params))
     num_chunks = max(1, ppo.num_updates // ppo.updates_per_chunk)
-    steps = ppo.updates_per_chunk * ppo.batch_size * n * len(settings)
+    steps = ppo.updates_per_chunk * ppo.batch_size * keys.shape[0]
     return Program(
         BoundInit(jax.jit(jax.vmap(init)), (keys, params)),
         BoundChunk(jax.jit(jax.vmap(chunk)), hyper),
