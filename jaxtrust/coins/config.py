@@ -8,7 +8,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from jaxtrust.coins import infer, stage, trustor
-from jaxtrust.coins.game import load
 from jaxtrust.coins.presets import COIN_PRESETS, CoinConfig, coin_preset, paper_ppo
 from jaxtrust.pipeline.cli import UsageError
 from jaxtrust.pipeline.config import (
@@ -89,6 +88,19 @@ class CoinRunConfig:
                 f"inference.window ({self.inference.window}) must equal "
                 f"coins.belief_window ({self.coins.belief_window})"
             )
+        if self.coins.ego_reward != "auto" and (self.ego_alpha, self.ego_beta) != (
+            1.0,
+            1.0,
+        ):
+            raise ValueError(
+                "set the ego's reward by coins.ego_reward or by ego_alpha/ego_beta, "
+                "not both"
+            )
+
+    @property
+    def ego_weights(self) -> tuple[float, float]:
+        """The ego's Eq. 2 weights (own reward, the partner's)."""
+        return self.coins.ego_weights((self.ego_alpha, self.ego_beta))
 
     @property
     def layout(self) -> str:
@@ -98,9 +110,7 @@ class CoinRunConfig:
 def run_preset(name: str, layout: str | None = None, seed: int = 0) -> CoinRunConfig:
     """The coin pipeline's preset (ValueError for an unknown one)."""
     coins = coin_preset(name, layout, seed=seed)
-    steps = coins.partner_switch_episodes * (
-        coins.max_steps or load(coins.layout).max_steps
-    )
+    steps = stage.stream_steps(coins)
     win = coins.belief_window
     if name == "tiny":
         # the partners' tiny PPO with B.3's gated network
@@ -151,6 +161,19 @@ def run_preset(name: str, layout: str | None = None, seed: int = 0) -> CoinRunCo
         return CoinRunConfig(
             preset=name, seed=seed, seeds=2, coins=coins, inference=inf, trustor=trustor
         )
+    elif name == "repeated":  # fast's learners at twice the steps, 4 seeds
+        fast = run_preset("fast", layout, seed)
+        inf = replace(
+            fast.inference,
+            max_snapshots=steps,
+            train_episodes=48,
+            eval_episodes=8,
+        )
+        ppo = replace(fast.trustor.ppo, total_steps=2 * fast.trustor.ppo.total_steps)
+        trustor = replace(fast.trustor, ppo=ppo)
+        return replace(
+            fast, preset=name, seeds=4, coins=coins, inference=inf, trustor=trustor
+        )
     elif name == "paper":
         inf = coin_inference(win, steps)
         trustor = TrustorConfig(ppo=coin_trustor_ppo(), eval_episodes=20)
@@ -160,6 +183,15 @@ def run_preset(name: str, layout: str | None = None, seed: int = 0) -> CoinRunCo
         )
     return CoinRunConfig(
         preset=name, seed=seed, coins=coins, inference=inf, trustor=trustor
+    )
+
+
+def fit_streams(cfg: CoinRunConfig) -> CoinRunConfig:
+    """cfg with a snapshot at every step of a partner's stream (inference.max_snapshots
+    = stream_steps), as the coin game's inference takes them (coins/infer.py)."""
+    return replace(
+        cfg,
+        inference=replace(cfg.inference, max_snapshots=stage.stream_steps(cfg.coins)),
     )
 
 

@@ -9,9 +9,10 @@ step's move is the partner's evidence), from its last ``belief_window`` = 10 fea
 rows (D.3: "the most recent 10-step observation history"), which may span the end of
 one episode and the start of the next with the same partner.
 
-The ego's reward is Eq. 2 with its own weights (``ego_alpha``, ``ego_beta``; 1, 1 is
-the team reward of D.3). ``play`` is the evaluation rollout: fixed learners against
-fixed members, blocks of five episodes with the belief carried as in training.
+The ego's reward is Eq. 2 with its own weights (CoinRunConfig.ego_weights: 1, 1 is the
+team reward of D.3, 1, 0 its own reward, the repeated game's default). ``play`` is
+the evaluation rollout: fixed learners against fixed members, blocks of five episodes
+with the belief carried as in training.
 """
 
 from __future__ import annotations
@@ -38,13 +39,14 @@ def coin_game(params: game.CoinParams) -> coplay.Game:
         game.NUM_ACTIONS,
         features=lambda info: info["partner_features"][PARTNER],
         update=lambda info: jnp.bool_(True),
-        extra=("team_reward", "own_coin", "stole"),
+        extra=("team_reward", "r_self", "own_coin", "stole", "round"),
     )
 
 
 class PopulationPartners:
     """Pool members that are the coin population (``PoolParams.pool`` holds the
-    PartnerPopulation): trained policy, ability (Eq. 1) and deceptive opening."""
+    PartnerPopulation: trained policy, ability (Eq. 1) and deceptive opening; or the
+    repeated game's RepeatedPopulation of scripted strategies)."""
 
     def __call__(self, key, state: coplay.PoolState, params: PoolParams) -> jax.Array:
         return population.partner_action(
@@ -54,9 +56,10 @@ class PopulationPartners:
 
 def ego_params(cfg, g: game.CoinParams) -> game.CoinParams:
     """The game with the ego's Eq. 2 weights (the partner's reward is not used)."""
+    alpha, beta = cfg.ego_weights
     return g.replace(
-        alpha=jnp.asarray([cfg.ego_alpha, 1.0], jnp.float32),
-        beta=jnp.asarray([cfg.ego_beta, 1.0], jnp.float32),
+        alpha=jnp.asarray([alpha, 1.0], jnp.float32),
+        beta=jnp.asarray([beta, 1.0], jnp.float32),
     )
 
 
@@ -86,12 +89,10 @@ def env_of(cfg, with_belief: bool) -> PoolEnv:
     )
 
 
-def make_env(
-    cfg, pop: population.PartnerPopulation, model=None
-) -> tuple[PoolEnv, PoolParams]:
-    """The co-play environment with population `pop`; with a belief `model` (Beta
-    parameters) the ego reads the six ABI signals (TrustPOMDP)."""
-    ms = population.members()
+def make_env(cfg, pop, model=None) -> tuple[PoolEnv, PoolParams]:
+    """The co-play environment with population `pop` (either kind); with a belief
+    `model` (Beta parameters) the ego reads the six ABI signals (TrustPOMDP)."""
+    ms = stage.members(cfg)
     params = PoolParams(
         env=ego_params(cfg, pop.game),
         pool=pop,
@@ -124,18 +125,24 @@ def play(
     """Each entry of `members` plays `episodes` episodes in a row beside the learner
     (one env each; the belief carried across them as in training; at most
     episodes * max_steps steps, which always holds them). `max_steps` (default: the
-    params', which must then be concrete) is the game's step limit.
+    params', which must then be concrete) is an episode's step limit (all rounds).
 
-    Returns per episode [N, episodes]: ``team`` (team return), ``steps``, ``ego_own``,
-    ``ego_stole``, ``partner_own``, ``partner_stole`` (coins taken: 0 or 1), and
-    ``signals`` [N, episodes, 6], the mean ABI signals the learner saw during the
-    episode (0.5 and 0 without a belief).
+    Returns per episode [N, episodes]: ``team`` (team return), ``ego`` (the ego's own
+    return: its Table 7 rewards, step costs and time-outs), ``steps``, ``ego_own``,
+    ``ego_stole``, ``partner_own``, ``partner_stole`` (coins taken: 0 or 1 a round,
+    summed over the rounds), and ``signals`` [N, episodes, 6], the mean ABI signals
+    the learner saw during the episode (0.5 and 0 without a belief). With several
+    rounds also ``rounds/NAME`` [N, episodes, R] of ego, team and the four coin counts
+    per round.
     """
-    steps = episodes * int(params.env.max_steps if max_steps is None else max_steps)
+    rounds = params.env.rounds
+    horizon = params.env.max_steps * rounds if max_steps is None else max_steps
+    steps = episodes * int(horizon)
 
     def trace(state, new, act, reward, done, info):
         per_step = {
             "team": info["team_reward"],
+            "ego": info["r_self"][:, EGO],
             "steps": jnp.ones_like(done),
             "ego_own": info["own_coin"][:, EGO],
             "ego_stole": info["stole"][:, EGO],
@@ -146,9 +153,10 @@ def play(
             {k: v.astype(jnp.float32) for k, v in per_step.items()},
             state.signals,
             done,
+            info["round"],
         )
 
-    _, (rec, seen, done) = coplay.rollout(
+    _, (rec, seen, done, rnd) = coplay.rollout(
         env,
         apply_fn,
         agent_params,
@@ -166,4 +174,15 @@ def play(
         jnp.einsum("nts,ntk->nks", seen, onehot)
         / jnp.maximum(out["steps"], 1.0)[..., None]
     )
+    if rounds > 1:
+        by_round = jax.nn.one_hot(rnd, rounds, dtype=jnp.float32)  # [N, T, R]
+        for k in (
+            "ego",
+            "team",
+            "ego_own",
+            "ego_stole",
+            "partner_own",
+            "partner_stole",
+        ):
+            out[f"rounds/{k}"] = jnp.einsum("nt,ntk,ntr->nkr", rec[k], onehot, by_round)
     return out

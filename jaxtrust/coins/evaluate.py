@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxtrust.coins import coplay, population, trustor
+from jaxtrust.coins import coplay, stage, trustor
 from jaxtrust.coins.config import METHODS, is_coin_config, load_run
 from jaxtrust.coins.infer import heldout_table
 from jaxtrust.coins.stage import traits_table
@@ -46,16 +46,47 @@ def trained_methods(run: Path) -> list[str]:
 
 
 def evaluate_method(cfg, run: Path, method: str, blocks: int, seed: int = 0) -> dict:
-    """coplay.play records {name: [seeds, 8, blocks * 5, ...]} of a trained method."""
+    """coplay.play records {name: [seeds, 8, blocks * 5, ...]} of a trained method,
+    with ``objective``: the return the learner was trained on (its Eq. 2 weights on
+    its own and the partner's returns)."""
     _, params = coplay.coin_env(cfg, run, method == "trustpomdp")
     _, agents = trustor.load_agents(cfg, run, method)
-    return trustor.member_returns(cfg, method, params, agents, blocks, seed=seed)
+    rec = trustor.member_returns(cfg, method, params, agents, blocks, seed=seed)
+    alpha, beta = cfg.ego_weights
+    rec["objective"] = alpha * rec["ego"] + beta * (rec["team"] - rec["ego"])
+    return rec
 
 
-def records(layout: str, method: str, team: np.ndarray) -> list[dict]:
+def round_table(recs: dict, ms) -> str:
+    """The repeated game round by round: per method and partner type, the share of
+    episodes in which the ego and the partner steal in each round, and the ego's
+    mean own reward in it."""
+    rounds = next(iter(recs.values()))["rounds/ego"].shape[-1]
+    head = " | ".join(f"r{r + 1}" for r in range(rounds))
+    rows = [
+        f"| method | partner | per round | {head} |",
+        "|---|---|---|" + "---:|" * rounds,
+    ]
+    for method, rec in recs.items():
+        for k, m in enumerate(ms):
+            for label, key, fmt in (
+                ("ego steals", "rounds/ego_stole", "{:.2f}"),
+                ("partner steals", "rounds/partner_stole", "{:.2f}"),
+                ("ego reward", "rounds/ego", "{:.1f}"),
+            ):
+                v = rec[key][:, k].mean((0, 1))
+                rows.append(
+                    f"| {method} | {m.name} | {label} | "
+                    + " | ".join(fmt.format(x) for x in v)
+                    + " |"
+                )
+    return "\n".join(rows)
+
+
+def records(layout: str, method: str, team: np.ndarray, ms) -> list[dict]:
     """Flat per-episode rows for results.summarise from team [seeds, members,
-    episodes]."""
-    names = [m.name for m in population.members()]
+    episodes] and the members `ms`."""
+    names = [m.name for m in ms]
     return [
         {
             "layout": layout,
@@ -71,29 +102,32 @@ def records(layout: str, method: str, team: np.ndarray) -> list[dict]:
     ]
 
 
-def partner_cells(recs: dict) -> dict:
-    """{method: {member: {"mean", "ci95", "n"}}}: 95% t-interval over every seed's
-    episodes with that member."""
+def partner_cells(recs: dict, ms, key: str = "team") -> dict:
+    """{method: {member: {"mean", "ci95", "n"}}}: 95% t-interval of `key` (team or
+    ego return) over every seed's episodes with that member."""
     out = {}
     for method, rec in recs.items():
         out[method] = {}
-        for k, m in enumerate(population.members()):
-            x = rec["team"][:, k].reshape(-1)
+        for k, m in enumerate(ms):
+            x = rec[key][:, k].reshape(-1)
             mean, lo, hi = stats.mean_ci(x)
             out[method][m.name] = {"mean": mean, "ci95": [lo, hi], "n": int(x.size)}
     return out
 
 
 def short(name: str) -> str:
-    """'highA_lowB_highI' -> 'A+ B- I+'."""
+    """'highA_lowB_highI' -> 'A+ B- I+' ('highA_highB_highI_tft' -> 'A+ B+ I+ tft')."""
+    parts = name.split("_")
     return " ".join(
-        p[-1] + ("+" if p.startswith("high") else "-") for p in name.split("_")
+        [p[-1] + ("+" if p.startswith("high") else "-") for p in parts[:3]] + parts[3:]
     )
 
 
-def figure(cells: dict, path: Path, size_px=(900, 420)) -> Path:
+def figure(
+    cells: dict, path: Path, ms, size_px=(900, 420), ylabel="team reward per episode"
+) -> Path:
     """Fig. 20: grouped bars of team reward per partner type with 95% CIs."""
-    names = [m.name for m in population.members()]
+    names = [m.name for m in ms]
     methods = list(cells)
     fig = figures._figure(size_px)
     ax = fig.subplots()
@@ -117,7 +151,7 @@ def figure(cells: dict, path: Path, size_px=(900, 420)) -> Path:
         )
     ax.set_xticks(x, [short(n) for n in names], fontsize=8)
     ax.set_xlabel("partner type (ability, benevolence, integrity)")
-    ax.set_ylabel("team reward per episode")
+    ax.set_ylabel(ylabel)
     ax.axhline(0, color="black", lw=0.6)
     ax.legend(fontsize=8)
     fig.subplots_adjust(bottom=0.15, left=0.08, right=0.98, top=0.95)
@@ -128,10 +162,21 @@ def _fmt_ci(c) -> str:
     return f"{c['mean']:.2f} [{c['ci95'][0]:.2f}, {c['ci95'][1]:.2f}]"
 
 
-def comparison(cells: dict, recs: dict) -> tuple[str, dict]:
-    """Per-partner table (TrustPOMDP against POMDP, difference, Mann-Whitney p) and the
-    issue's check: TrustPOMDP >= POMDP on every type, clearly above (CIs apart and
-    p < 0.05) on low-benevolence ones."""
+def expected_above(ms) -> tuple[list[str], str]:
+    """The partner types TrustPOMDP is expected to beat POMDP beside, and their words:
+    the one-shot game's low-benevolence types (D.4), the repeated game's
+    reciprocators and deceivers (where the memoryless policy cannot tell them from
+    the thief before they move)."""
+    if any(m.name.endswith(("_tft", "_grim", "_deceiver")) for m in ms):
+        names = [m.name for m in ms if not m.name.endswith("_thief")]
+        return names, "the reciprocators and the deceivers"
+    return [m.name for m in ms if m.label[1] == 0], "the four low-benevolence types"
+
+
+def comparison(cells: dict, recs: dict, ms, key: str = "team") -> tuple[str, dict]:
+    """Per-partner table of `key` (TrustPOMDP against POMDP, difference, Mann-Whitney
+    p) and the issue's check: TrustPOMDP >= POMDP on every type, clearly above (CIs
+    apart and p < 0.05) on the expected ones (expected_above)."""
     a, b = "trustpomdp", "pomdp"
     if a not in cells or b not in cells:
         return "Both trustpomdp and pomdp are needed for the comparison.", {}
@@ -140,10 +185,10 @@ def comparison(cells: dict, recs: dict) -> tuple[str, dict]:
         "|---|---|---:|---:|---:|---:|",
     ]
     verdict = {"at_least": [], "significantly_below": [], "clearly_above": []}
-    for k, m in enumerate(population.members()):
+    for k, m in enumerate(ms):
         ca, cb = cells[a][m.name], cells[b][m.name]
         test = stats.mann_whitney(
-            recs[a]["team"][:, k].ravel(), recs[b]["team"][:, k].ravel()
+            recs[a][key][:, k].ravel(), recs[b][key][:, k].ravel()
         )
         diff = ca["mean"] - cb["mean"]
         if diff >= 0:
@@ -156,14 +201,15 @@ def comparison(cells: dict, recs: dict) -> tuple[str, dict]:
             f"| {m.name} | {','.join(map(str, m.label))} | {_fmt_ci(ca)} | "
             f"{_fmt_ci(cb)} | {diff:+.2f} | {test['p']:.4f} |"
         )
-    low_b = [m.name for m in population.members() if m.label[1] == 0]
-    verdict["holds"] = len(verdict["at_least"]) == 8 and set(low_b) <= set(
+    expect, words = expected_above(ms)
+    verdict["expected_above"] = expect
+    verdict["holds"] = len(verdict["at_least"]) == len(ms) and set(expect) <= set(
         verdict["clearly_above"]
     )
     text = (
         "\n".join(rows) + "\n\n"
         f"TrustPOMDP's mean is at least POMDP's on {len(verdict['at_least'])} "
-        "of 8 partner "
+        f"of {len(ms)} partner "
         f"types; significantly below (p < {results_io.ALPHA}) on "
         f"{len(verdict['significantly_below'])}"
         + (
@@ -173,13 +219,13 @@ def comparison(cells: dict, recs: dict) -> tuple[str, dict]:
         )
         + "; clearly above (CIs apart, p < 0.05) on "
         f"{', '.join(verdict['clearly_above']) or 'none'}. The issue's expectation "
-        "(at least POMDP everywhere, clearly above on the four low-benevolence types) "
+        f"(at least POMDP everywhere, clearly above beside {words}) "
         + ("holds." if verdict["holds"] else "does not hold.")
     )
     return text, verdict
 
 
-def behaviour(recs: dict) -> str:
+def behaviour(recs: dict, ms) -> str:
     """Who took which coin: shares of episodes per method and partner type."""
     rows = [
         "| method | partner | ego own coin | ego stole | partner own coin "
@@ -187,7 +233,7 @@ def behaviour(recs: dict) -> str:
         "|---|---|---:|---:|---:|---:|---:|",
     ]
     for method, rec in recs.items():
-        for k, m in enumerate(population.members()):
+        for k, m in enumerate(ms):
             v = [
                 float(rec[f][:, k].mean())
                 for f in (
@@ -206,10 +252,10 @@ def behaviour(recs: dict) -> str:
     return "\n".join(rows)
 
 
-def adaptation(recs: dict, k: int) -> str:
+def adaptation(recs: dict, k: int, ms) -> str:
     """Mean team return by episode within a block (1 = first with a new partner), for
     low- and high-benevolence partners; TrustPOMDP's mean B signal in that episode."""
-    lowb = np.array([m.label[1] == 0 for m in population.members()])
+    lowb = np.array([m.label[1] == 0 for m in ms])
     head = " | ".join(f"ep {e + 1}" for e in range(k))
     rows = [f"| method | partners | {head} |", "|---|---|" + "---:|" * k]
     for method, rec in recs.items():
@@ -237,10 +283,14 @@ def stage_sections(run: Path) -> dict:
     path = run / "summary.json"
     stages = json.loads(path.read_text()).get("stages", {}) if path.is_file() else {}
     out = {}
-    if stages.get("coin_partners", {}).get("members"):
-        out["Partner traits (beside the scripted own-coin ego)"] = traits_table(
-            stages["coin_partners"]["members"]
+    rows = stages.get("coin_partners", {}).get("members")
+    if rows:
+        ego = (
+            "the scripted ego of partner training, its mode drawn per round"
+            if "steals_round_1" in rows[0]
+            else "the scripted own-coin ego"
         )
+        out[f"Partner traits (beside {ego})"] = traits_table(rows)
     held = stages.get("inference", {}).get("heldout")
     if held:
         acc = {
@@ -275,6 +325,7 @@ def main(run, episodes: int | None = None) -> int:
     except UsageError as exc:
         return fail(str(exc))
     k = cfg.coins.partner_switch_episodes
+    ms = stage.members(cfg)
     # default: the stage summary's blocks (trustor.eval_episodes), whose compiled
     # rollout train.py's evaluation then reuses
     blocks = math.ceil(episodes / k) if episodes else cfg.trustor.eval_episodes
@@ -282,26 +333,37 @@ def main(run, episodes: int | None = None) -> int:
     recs, rows = {}, []
     for method in methods:
         recs[method] = evaluate_method(cfg, run, method, blocks)
-        rows += records(layout, method, recs[method]["team"])
+        rows += records(layout, method, recs[method]["team"], ms)
         print(
             f"[eval] coins {layout} {method}: mean team reward "
-            f"{recs[method]['team'].mean():.2f} over "
+            f"{recs[method]['team'].mean():.2f}, ego's objective "
+            f"{recs[method]['objective'].mean():.2f} over "
             f"{recs[method]['team'].size} episodes",
             file=sys.stderr,
         )
+    weights = list(cfg.ego_weights)
+    team_only = weights == [1.0, 1.0]
     results = results_io.summarise(rows, methods=METHODS)
-    cells = partner_cells(recs)
-    text, verdict = comparison(cells, recs)
-    results["meta"].update(
+    cells = partner_cells(recs, ms)
+    text, verdict = comparison(cells, recs, ms)
+    meta = dict(
         env="coins",
+        rounds=cfg.coins.rounds,
         episodes_per_partner=blocks * k,
         episodes_per_block=k,
         greedy_learner=True,
-        partners=[m.name for m in population.members()],
-        ego_reward_weights=[cfg.ego_alpha, cfg.ego_beta],
+        partners=[m.name for m in ms],
+        ego_reward_weights=weights,
         per_partner_ci=cells,
         expectation=verdict,
     )
+    if not team_only:  # the learners' own objective decides; the team reward too
+        ocells = partner_cells(recs, ms, "objective")
+        otext, verdict = comparison(ocells, recs, ms, "objective")
+        meta.update(per_partner_ci_objective=ocells, expectation=verdict)
+        meta["expectation_team_reward"] = meta.pop("expectation", None)
+        meta["expectation"] = verdict
+    results["meta"].update(meta)
     results[provenance.KEY] = {
         "evaluation": provenance.collect(),
         "runs": {cfg.layout: provenance.of_run(run)},
@@ -309,20 +371,35 @@ def main(run, episodes: int | None = None) -> int:
     results_io.write_results(run, results, methods=METHODS)
     fig_dir = run / "figures"
     figs = {
-        "coin_team_reward": figure(cells, fig_dir / "coin_team_reward.png"),
+        "coin_team_reward": figure(cells, fig_dir / "coin_team_reward.png", ms),
         "team_reward": figures.team_reward_bars(
             results, fig_dir / "team_reward.png", pooled=False
         ),
     }
-    extra = {
-        "TrustPOMDP against POMDP per partner type (Fig. 20)": text,
-        "Adaptation within a block of five episodes": adaptation(recs, k),
-        "Who takes which coin (share of episodes)": behaviour(recs),
-        **stage_sections(run),
-    }
+    extra = {}
+    if not team_only:
+        figs["coin_ego_objective"] = figure(
+            ocells,
+            fig_dir / "coin_ego_objective.png",
+            ms,
+            ylabel=f"ego's reward per episode (weights {weights[0]:g}, {weights[1]:g})",
+        )
+        extra["TrustPOMDP against POMDP per partner type: the ego's own objective"] = (
+            otext
+        )
+    extra.update(
+        {
+            "TrustPOMDP against POMDP per partner type: team reward (Fig. 20)": text,
+            f"Adaptation within a block of {k} episodes": adaptation(recs, k, ms),
+            "Who takes which coin (share of episodes)": behaviour(recs, ms),
+        }
+    )
+    if cfg.coins.rounds > 1:
+        extra["Round by round"] = round_table(recs, ms)
+    extra.update(stage_sections(run))
     labels = (
         "A,B,I",
-        {m.name: ",".join(str(int(x)) for x in m.label) for m in population.members()},
+        {m.name: ",".join(str(int(x)) for x in m.label) for m in ms},
     )
     path = report.write_report(
         run, results, figs, extra, methods=METHODS, title=TITLE, partner_labels=labels

@@ -11,6 +11,15 @@ makes "each agent gains only 2 points if both steal" true):
     every step                           -0.1 to each agent
     step limit before both coins taken   -1 to each agent (on the last step)
 
+Rounds (``rounds = R``, static; 1 is D.1's one-shot game): a round ends when both
+coins are taken or after ``max_steps`` steps; then, unless it was the R-th, agents
+and coins go back to their start cells (with random_spawn: a fresh draw), the clock
+restarts and a new round begins within the same episode. The state keeps the
+episode's history: who stole in the round so far, in the round before and in any
+earlier round (what partners with memory read), and one uniform number drawn per
+episode (a partner's type that is drawn per episode). The time-out penalty counts
+per round; ``terminated`` / ``truncated`` mark the last round's end.
+
 Movement is simultaneous. An agent that stays (or walks into a wall) keeps its cell;
 two agents moving into the same free cell: a fair coin flip from the step's key lets
 one in, the other stays; swapping cells is blocked; following an agent that moves
@@ -29,8 +38,9 @@ Observation of agent i [OBS_DIM], its own point of view (coordinates divided by
     14 BFS moves own cell -> own coin, 15 own cell -> other's coin,
     16 other agent -> own coin, 17 other agent -> other's coin (over the layout's
        largest finite distance)
-    18 t / max_steps
+    18 t / max_steps (t: steps into the round)
     19: wall mask of the grid's interior (1 = wall), row-major; [(H-2) * (W-2)]
+    last, only with R > 1: the round index / R
 """
 
 from __future__ import annotations
@@ -101,6 +111,7 @@ class CoinParams:
     step_cost: jax.Array  # float32 []
     alpha: jax.Array  # float32 [2] Eq. 2 weight of own reward in what step returns
     beta: jax.Array  # float32 [2] weight of the other's (1, 1: the team reward)
+    rounds: int = struct.field(pytree_node=False, default=1)  # rounds per episode
 
 
 @struct.dataclass
@@ -110,7 +121,12 @@ class CoinState:
     pos: jax.Array  # int32 [2] agents' flat cells
     coin_pos: jax.Array  # int32 [2] coins' flat cells
     coin_present: jax.Array  # bool [2]
-    t: jax.Array  # int32 [] steps since the episode began
+    t: jax.Array  # int32 [] steps since the round began
+    round: jax.Array  # int32 [] rounds finished in this episode
+    stole: jax.Array  # bool [2] agent i took the other's coin in this round
+    stole_last: jax.Array  # bool [2] ... in the round before
+    stole_ever: jax.Array  # bool [2] ... in any earlier round of the episode
+    draw: jax.Array  # float32 [] uniform in [0, 1), drawn at the episode's start
 
 
 def resolve(name_or_path: str | Path) -> Path:
@@ -144,8 +160,8 @@ def load(name_or_path: str | Path) -> Layout:
 
 def make_params(layout: Layout | str, **overrides) -> CoinParams:
     """Build CoinParams from a Layout (or a coin layout name/path); numbers may be
-    overridden: max_steps, random_spawn, own_reward, steal_reward, stolen_penalty,
-    timeout_penalty, step_cost, alpha, beta."""
+    overridden: max_steps (per round), random_spawn, own_reward, steal_reward,
+    stolen_penalty, timeout_penalty, step_cost, alpha, beta, rounds."""
     lay = load(layout) if isinstance(layout, (str, Path)) else layout
     h, w = lay.height, lay.width
     n = h * w
@@ -172,6 +188,7 @@ def make_params(layout: Layout | str, **overrides) -> CoinParams:
         step_cost=-0.1,
         alpha=(1.0, 1.0),
         beta=(1.0, 1.0),
+        rounds=1,
     )
     unknown = set(overrides) - set(numbers)
     if unknown:
@@ -180,8 +197,10 @@ def make_params(layout: Layout | str, **overrides) -> CoinParams:
     floats = {
         k: jnp.asarray(v, jnp.float32)
         for k, v in numbers.items()
-        if k not in ("max_steps", "random_spawn")
+        if k not in ("max_steps", "random_spawn", "rounds")
     }
+    if int(numbers["rounds"]) < 1:
+        raise ValueError(f"rounds must be at least 1, not {numbers['rounds']}")
     return CoinParams(
         cell_rc=jnp.asarray(cell_rc),
         moves=jnp.asarray(moves.astype(np.int32)),
@@ -194,18 +213,22 @@ def make_params(layout: Layout | str, **overrides) -> CoinParams:
         spawn=jnp.asarray(spawn),
         random_spawn=jnp.bool_(numbers["random_spawn"]),
         max_steps=jnp.int32(numbers["max_steps"]),
+        rounds=int(numbers["rounds"]),
         **floats,
     )
 
 
 def obs_dim(params: CoinParams) -> int:
-    """Observation size of a compiled layout (static: it follows the grid's size)."""
-    return BASE_OBS + params.wall_obs.shape[-1]
+    """Observation size of a compiled layout (static: it follows the grid's size, and
+    the round index with several rounds)."""
+    return BASE_OBS + params.wall_obs.shape[-1] + (params.rounds > 1)
 
 
 def reset(key: jax.Array, params: CoinParams):
     """Start an episode: (obs float32 [2, OBS_DIM], state). Fixed starts, or with
-    random_spawn the two agents and two coins on four distinct spawn cells."""
+    random_spawn the two agents and two coins on four distinct spawn cells; no history;
+    the episode's uniform draw from a key folded out of `key` (the cells' draw is
+    the one-shot game's)."""
     fixed = jnp.concatenate([params.starts, params.coin_starts])
     # four distinct spawn cells, uniformly: the top 4 of Gumbel noise over the pool
     noise = jnp.where(
@@ -218,8 +241,24 @@ def reset(key: jax.Array, params: CoinParams):
         coin_pos=cells[2:],
         coin_present=jnp.ones(2, bool),
         t=jnp.int32(0),
+        round=jnp.int32(0),
+        stole=jnp.zeros(2, bool),
+        stole_last=jnp.zeros(2, bool),
+        stole_ever=jnp.zeros(2, bool),
+        draw=jax.random.uniform(jax.random.fold_in(key, 1)),
     )
     return observe(state, params), state
+
+
+def next_round(fresh: CoinState, ended: CoinState) -> CoinState:
+    """The first state of the round after `ended`: the cells of `fresh` (a reset's),
+    the episode's history and draw of `ended`."""
+    return fresh.replace(
+        round=ended.round + 1,
+        stole_last=ended.stole,
+        stole_ever=ended.stole_ever | ended.stole,
+        draw=ended.draw,
+    )
 
 
 def resolve_moves(pos, want, first_wins):
@@ -240,8 +279,12 @@ def transition(key, state: CoinState, actions, params: CoinParams):
     want = params.moves[state.pos, actions]
     pos = resolve_moves(state.pos, want, jax.random.bernoulli(key))
     got = state.coin_present[None, :] & (pos[:, None] == state.coin_pos[None, :])
+    stole = got[jnp.array([0, 1]), jnp.array([1, 0])]
     return state.replace(
-        pos=pos, coin_present=state.coin_present & ~got.any(0), t=state.t + 1
+        pos=pos,
+        coin_present=state.coin_present & ~got.any(0),
+        t=state.t + 1,
+        stole=state.stole | stole,
     ), got
 
 
@@ -264,16 +307,20 @@ def step(key, state: CoinState, actions, params: CoinParams):
     cost and time-out penalty), r_other [2], r_shared [] (0: every reward of the game
     goes to one agent), team_reward [], collected bool [2, 2] (agent, coin), own_coin /
     stole bool [2], partner_features [2, 4] and final_obs [2, D] of the step's end
-    (before any reset), terminated, truncated.
+    (before any reset), round [] (the step's round), round_end [] (it ended a round),
+    terminated, truncated (the last round ended: both coins taken, or its time).
     """
     k_move, k_reset = jax.random.split(key)
     nxt, got = transition(k_move, state, actions, params)
-    terminated = ~nxt.coin_present.any()
-    truncated = (nxt.t >= params.max_steps) & ~terminated
+    taken = ~nxt.coin_present.any()
+    timed_out = (nxt.t >= params.max_steps) & ~taken
+    round_end = taken | timed_out
+    last = nxt.round >= params.rounds - 1
+    terminated, truncated = taken & last, timed_out & last
     r_self = (
         coin_rewards(got, params)
         + params.step_cost
-        + truncated.astype(jnp.float32) * params.timeout_penalty
+        + timed_out.astype(jnp.float32) * params.timeout_penalty
     )
     done = terminated | truncated
     final_obs = observe(nxt, params)
@@ -287,12 +334,20 @@ def step(key, state: CoinState, actions, params: CoinParams):
         "stole": got[jnp.array([0, 1]), jnp.array([1, 0])],
         "partner_features": partner_features(nxt, params),
         "final_obs": final_obs,
+        "round": state.round,
+        "round_end": round_end,
         "terminated": terminated,
         "truncated": truncated,
     }
     fresh_obs, fresh = reset(k_reset, params)
+    obs = final_obs
+    if params.rounds > 1:  # static: the one-shot game has no round to start
+        later = next_round(fresh, nxt)
+        new_round = round_end & ~done
+        obs = jnp.where(new_round, observe(later, params), obs)
+        nxt = jax.tree.map(lambda a, b: jnp.where(new_round, a, b), later, nxt)
     nxt = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, nxt)
-    obs = jnp.where(done, fresh_obs, final_obs)
+    obs = jnp.where(done, fresh_obs, obs)
     reward = params.alpha * r_self + params.beta * r_self[::-1]
     return obs, nxt, reward, done, info
 
@@ -320,6 +375,9 @@ def observe(state: CoinState, params: CoinParams) -> jax.Array:
     dists_other = jnp.where(present, d_other / params.dist_norm, -1.0)
     t = jnp.broadcast_to(state.t / params.max_steps, (2, 1)).astype(jnp.float32)
     walls = jnp.broadcast_to(params.wall_obs, (2,) + params.wall_obs.shape)
+    rounds = []
+    if params.rounds > 1:
+        rounds = [jnp.full((2, 1), state.round / params.rounds, jnp.float32)]
     return jnp.concatenate(
         [
             rc / params.norm,
@@ -331,6 +389,7 @@ def observe(state: CoinState, params: CoinParams) -> jax.Array:
             dists_other,
             t,
             walls,
+            *rounds,
         ],
         axis=1,
     )

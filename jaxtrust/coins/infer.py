@@ -3,7 +3,7 @@ Eq. 5) trained on labelled histories of the eight coin partners.
 
 Data: every member plays ``inference.train_episodes`` streams of
 ``partner_switch_episodes`` (5) episodes in a row, the time a partner stays in co-play,
-beside the scripted ego of partner training (its mode drawn per episode: own coin 0.6,
+beside the scripted ego of partner training (its mode drawn per round: own coin 0.6,
 steal 0.2, random 0.2, with 10% random actions), so that the histories cover egos of
 several kinds. The partner's feature row (its cell, its BFS moves to its own and to
 the ego's coin; 4 numbers) is kept at every step. The belief updates at every step,
@@ -33,31 +33,27 @@ from jaxtrust.trust.inference_report import binary_metrics
 STAGE = inference.STAGE  # "inference": the same stage name and model directory
 
 
-def labels() -> np.ndarray:
+def labels(cfg) -> np.ndarray:
     """float32 [8, 3]: each member's (A, B, I)."""
-    return np.array([m.label for m in population.members()], np.float32)
+    return np.array([m.label for m in stage.members(cfg)], np.float32)
 
 
-def names() -> list[str]:
-    return [m.name for m in population.members()]
+def names(cfg) -> list[str]:
+    return [m.name for m in stage.members(cfg)]
 
 
 def stream_steps(cfg) -> int:
-    """Steps of one stream: partner_switch_episodes episodes of at most max_steps."""
-    return cfg.coins.partner_switch_episodes * int(
-        stage.game_params(cfg.coins).max_steps
-    )
+    """Steps of one stream: partner_switch_episodes episodes of all rounds."""
+    return stage.stream_steps(cfg.coins)
 
 
-def rollouts(
-    cfg, pop: population.PartnerPopulation, streams: int, split: str
-) -> inference_data.Rollouts:
+def rollouts(cfg, pop, streams: int, split: str) -> inference_data.Rollouts:
     """feats float32 [8, streams, L, 4] (the partner's rows) and update flags (all
     True)."""
     key = jax.random.fold_in(
         jax.random.key(cfg.seed), 7919 + inference_data.SPLITS[split]
     )
-    keys = jax.random.split(key, (len(population.members()), streams))
+    keys = jax.random.split(key, (len(stage.members(cfg)), streams))
     feats = _rollout_fn(cfg.coins, stream_steps(cfg))(pop, keys)
     return inference_data.Rollouts(feats, jnp.ones(feats.shape[:-1], bool))
 
@@ -79,13 +75,10 @@ def _rollout_fn(c, steps: int):
             k_ego, k_p, k_env, k_mode = jax.random.split(k, 4)
             a_ego = population.scripted_ego_action(k_ego, state, mode, c.ego_noise, g)
             a_p = population.partner_action(pop, m, k_p, obs[PARTNER], state, state.t)
-            obs, state, _, done, info = game.step(
-                k_env, state, jnp.stack([a_ego, a_p]), g
-            )
+            obs, state, _, _, info = game.step(k_env, state, jnp.stack([a_ego, a_p]), g)
             fresh = jax.random.categorical(k_mode, log_probs).astype(jnp.int32)
-            return (state, obs, jnp.where(done, fresh, mode)), info["partner_features"][
-                PARTNER
-            ]
+            mode = jnp.where(info["round_end"], fresh, mode)  # a mode per round
+            return (state, obs, mode), info["partner_features"][PARTNER]
 
         return jax.lax.scan(body, (state, obs, mode), jax.random.split(key, steps))[1]
 
@@ -98,7 +91,7 @@ def collect(cfg, pop, split: str):
     icfg = cfg.inference
     streams = icfg.train_episodes if split == "train" else icfg.eval_episodes
     ro = rollouts(cfg, pop, streams, split)
-    data, record = inference_data.dataset(ro, icfg, labels(), names())
+    data, record = inference_data.dataset(ro, icfg, labels(cfg), names(cfg))
     return ro, data, record
 
 
@@ -135,13 +128,13 @@ def heldout(cfg, pop, params: dict) -> dict:
         }
     final = np.asarray(_online_fn(icfg)(params["beta"], ro.feats))  # [M, S, 6]
     members = []
-    for k, name in enumerate(names()):
+    for k, name in enumerate(names(cfg)):
         sel = data.member == k
         p = preds["beta"][sel]
         members.append(
             {
                 "name": name,
-                "label_ABI": labels()[k].astype(int).tolist(),
+                "label_ABI": labels(cfg)[k].astype(int).tolist(),
                 "snapshots": int(sel.sum()),
                 "accuracy": [
                     round(float(((p[:, j] > 0.5) == (data.y[sel, j] > 0.5)).mean()), 3)

@@ -10,7 +10,9 @@ coin_partners, inference, trustpomdp and pomdp, each checkpointed and resumable
 
 The run's config.json is a CoinRunConfig (``"env": "coins"`` tells eval.py it is a coin
 run); ``--set`` reaches every field, e.g. ``--set trustor.ppo.lr=5e-4``,
-``--set ego_beta=0.5``, ``--set coins.feint_steps=3``.
+``--set ego_beta=0.5``, ``--set coins.feint_steps=3``; ``--set coins.rounds=10`` (or
+``--preset repeated``) plays the repeated game with its scripted partners
+(coins/repeated.py).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from jaxtrust.coins import evaluate
-from jaxtrust.coins.config import COINS, CoinRunConfig, run_preset
+from jaxtrust.coins.config import COINS, CoinRunConfig, fit_streams, run_preset
 from jaxtrust.coins.game import load
 from jaxtrust.coins.presets import COIN_PRESETS
 from jaxtrust.kitchen.layout import LayoutError
@@ -60,6 +62,8 @@ def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
     if args.seeds is not None:
         cfg = replace(cfg, seeds=args.seeds)
     cfg = apply_overrides(cfg, args.set)
+    if not any(s.split("=")[0].strip() == "inference.max_snapshots" for s in args.set):
+        cfg = fit_streams(cfg)  # --set coins.rounds=10 lengthens the streams
     load(cfg.layout)
     stages = select_stages(args.stages, COINS.names, what="coin stage")
     out = Path(args.out or f"runs/coins_{Path(cfg.layout).stem}")

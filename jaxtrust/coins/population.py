@@ -38,11 +38,12 @@ from jaxtrust.trust.population import Member, benevolence_integrity
 PROFILES = ("highB_highI", "highB_lowI", "lowB_highI", "lowB_lowI")
 
 
-def members() -> list[Member]:
-    """The eight partners of D.3 (all high/low combinations of A, B, I), highA first."""
+def members(profiles: tuple[str, ...] = PROFILES) -> list[Member]:
+    """The eight partners of D.3 (all high/low combinations of A, B, I), highA first;
+    or those of other `profiles` (each with high and low ability)."""
     out = []
     for high_a in (True, False):
-        for k, prof in enumerate(PROFILES):
+        for k, prof in enumerate(profiles):
             b, i = benevolence_integrity(prof)
             out.append(
                 Member(
@@ -192,6 +193,11 @@ class PartnerPopulation:
     game: CoinParams  # the layout the partners were trained on (feint routing)
     ppo: PPOConfig = struct.field(pytree_node=False)  # names the policy's network
 
+    def step(self, member, key, obs_partner, state: CoinState, t):
+        """partner_step of this population (the interface the scripted repeated-game
+        population shares)."""
+        return partner_step(self, member, key, obs_partner, state, t)
+
 
 def partner_step(pop: PartnerPopulation, member, key, obs_partner, state: CoinState, t):
     """(action int32 [], entropy of the distribution it came from [], entropy of the
@@ -215,10 +221,9 @@ def partner_step(pop: PartnerPopulation, member, key, obs_partner, state: CoinSt
     return action, jnp.where(feint | high, 0.0, ent_low), -(jnp.exp(lp) * lp).sum()
 
 
-def partner_action(
-    pop: PartnerPopulation, member, key, obs_partner, state: CoinState, t
-):
-    """The partner's action int32 [] (jittable, vmappable over envs and members):
-    member's trained policy on obs_partner [D] with its ability (Eq. 1) applied, its
-    deceptive opening while t (steps into the episode) < feint_steps."""
-    return partner_step(pop, member, key, obs_partner, state, t)[0]
+def partner_action(pop, member, key, obs_partner, state: CoinState, t):
+    """The partner's action int32 [] (jittable, vmappable over envs and members) of
+    either population: a trained one's member policy on obs_partner [D] with its
+    ability (Eq. 1) applied and its deceptive opening while t (steps into the round)
+    < feint_steps; a repeated-game one's scripted strategy (repeated.py)."""
+    return pop.step(member, key, obs_partner, state, t)[0]

@@ -8,7 +8,8 @@ from dataclasses import dataclass, field, replace
 from jaxtrust.fields import check_ranges, ranged
 from jaxtrust.rl.ppo import PPOConfig
 
-COIN_PRESETS = ("tiny", "fast", "paper")
+COIN_PRESETS = ("tiny", "fast", "paper", "repeated")
+PARTNER_SETS = ("trained", "repeated")
 
 
 def paper_ppo() -> PPOConfig:
@@ -72,6 +73,20 @@ class CoinConfig:
     belief_window: int = ranged(10, ge=1)  # the belief reads the most recent 10 steps
     # a new partner every five episodes
     partner_switch_episodes: int = ranged(5, ge=1)
+    # the repeated game (repeated.py): rounds per episode (1: D.1's one-shot game)
+    rounds: int = ranged(1, ge=1)
+    # "trained" (D.2's PPO profiles), "repeated" (scripted strategies with memory of
+    # the episode), "auto": trained with one round, repeated with several
+    partners: str = "auto"
+    # the ego's reward: "team", "own", "weighted:BETA" (own + BETA x the partner's);
+    # "auto": the run's ego_alpha/ego_beta weights if set, else own with several
+    # rounds (under the team reward no theft pays) and team with one (D.3)
+    ego_reward: str = "auto"
+    # the repeated deceiver's honest rounds, drawn per episode in [min, max]
+    deceiver_k_min: int = ranged(2, ge=0)
+    deceiver_k_max: int = ranged(6, ge=0)
+    # value of one BFS move for the scripted partners' Boltzmann (low ability)
+    scripted_logit_scale: float = ranged(10.0, ge=0)
 
     def __post_init__(self):
         check_ranges(self)
@@ -82,6 +97,53 @@ class CoinConfig:
             )
         if self.feint_steps < 0 or self.max_steps < 0:
             raise ValueError("feint_steps and max_steps must be >= 0")
+        if self.partners not in PARTNER_SETS + ("auto",):
+            raise ValueError(
+                f"coins.partners must be auto, {' or '.join(PARTNER_SETS)}, not "
+                f"{self.partners!r}"
+            )
+        self.ego_weights()  # ValueError for a bad ego_reward
+        if self.deceiver_k_min > self.deceiver_k_max:
+            raise ValueError(
+                f"coins.deceiver_k_min ({self.deceiver_k_min}) is above "
+                f"deceiver_k_max ({self.deceiver_k_max})"
+            )
+
+    @property
+    def partner_set(self) -> str:
+        """The population the partners' stage provides: "trained" or "repeated"."""
+        if self.partners != "auto":
+            return self.partners
+        return "repeated" if self.rounds > 1 else "trained"
+
+    def ego_weights(self, default=(1.0, 1.0)) -> tuple[float, float]:
+        """The ego's Eq. 2 weights (own, partner's) that ego_reward names; `default`
+        (the run's ego_alpha, ego_beta) for "auto" when it is not (1, 1)."""
+        kind = self.ego_reward
+        if kind == "auto":
+            if tuple(default) != (1.0, 1.0):
+                return tuple(default)
+            kind = "own" if self.rounds > 1 else "team"
+        if kind == "team":
+            return (1.0, 1.0)
+        if kind == "own":
+            return (1.0, 0.0)
+        head, _, value = kind.partition(":")
+        try:
+            beta = float(value) if head == "weighted" else float("nan")
+        except ValueError:
+            beta = float("nan")
+        if not beta >= 0 or beta == float("inf"):
+            raise ValueError(
+                f"coins.ego_reward must be auto, team, own or weighted:BETA with a "
+                f"finite BETA >= 0, not {kind!r}"
+            )
+        return (1.0, beta)
+
+    def episode_steps(self, layout_steps: int) -> int:
+        """Most steps of an episode: rounds x the round's step limit (max_steps, or
+        the layout's `layout_steps`)."""
+        return self.rounds * (self.max_steps or layout_steps)
 
     def game_overrides(self) -> dict:
         """Keyword arguments of game.make_params for these numbers."""
@@ -92,6 +154,7 @@ class CoinConfig:
             stolen_penalty=self.stolen_penalty,
             timeout_penalty=self.timeout_penalty,
             step_cost=self.step_cost,
+            rounds=self.rounds,
         )
         if self.max_steps:
             out["max_steps"] = self.max_steps
@@ -128,6 +191,10 @@ def coin_preset(name: str, layout: str | None = None, **changes) -> CoinConfig:
         cfg = CoinConfig(preset=name, ppo=ppo)
     elif name == "paper":
         cfg = CoinConfig(preset=name)
+    elif name == "repeated":  # the repeated game of 10 rounds, a partner per episode
+        cfg = replace(
+            coin_preset("fast"), preset=name, rounds=10, partner_switch_episodes=1
+        )
     else:
         raise ValueError(
             f"unknown coin preset {name!r} (choose from {', '.join(COIN_PRESETS)})"

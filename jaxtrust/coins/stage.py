@@ -1,5 +1,7 @@
 """Stage 'coin_partners': train the four B/I profiles of the coin game in one vmapped
-program, save them, and check the eight members' traits (ability and feints applied)."""
+program, save them, and check the eight members' traits (ability and feints applied).
+With the repeated game's scripted partners (``coins.partners``, repeated.py) there is
+nothing to train: the stage checks their traits round by round and records them."""
 
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrust.coins import game
+from jaxtrust.coins import game, repeated
 from jaxtrust.coins import population as pop_mod
 from jaxtrust.coins.population import (
     EGO,
@@ -22,6 +24,7 @@ from jaxtrust.coins.presets import CoinConfig
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.ppo import make_train
 from jaxtrust.rl.runner import Built, Program, Stage, digest, train_stage
+from jaxtrust.trust.population import Member
 
 STAGE = "coin_partners"
 
@@ -29,6 +32,24 @@ STAGE = "coin_partners"
 def coin_config(cfg_like) -> CoinConfig:
     """A CoinConfig, or the `.coins` CoinConfig of a larger run config."""
     return cfg_like if isinstance(cfg_like, CoinConfig) else cfg_like.coins
+
+
+def members(cfg_like) -> list[Member]:
+    """The eight members of the config's partner population (coins.partner_set)."""
+    if coin_config(cfg_like).partner_set == "repeated":
+        return repeated.members()
+    return pop_mod.members()
+
+
+def episode_steps(cfg_like) -> int:
+    """Most steps of an episode: rounds x the round's step limit."""
+    cfg = coin_config(cfg_like)
+    return cfg.episode_steps(game.load(cfg.layout).max_steps)
+
+
+def stream_steps(cfg_like) -> int:
+    """Most steps a partner stays: partner_switch_episodes episodes of all rounds."""
+    return coin_config(cfg_like).partner_switch_episodes * episode_steps(cfg_like)
 
 
 def game_params(cfg: CoinConfig) -> game.CoinParams:
@@ -104,6 +125,8 @@ def _describe(metrics, horizon: int):
 
 def _build(cfg_like, run_dir: Path, resume: bool, log=print) -> Built:
     cfg = coin_config(cfg_like)
+    if cfg.partner_set == "repeated":  # scripted: no chunk to run
+        return Built(Program(lambda: jnp.zeros(()), None, 0, 0), None)
     horizon = int(game_params(cfg).max_steps)
     return Built(build(cfg), lambda m: _describe(m, horizon))
 
@@ -113,6 +136,13 @@ def _save_of(check_traits: bool | None):
         """Save the four profiles' policies; check the eight members' traits (unless
         check_traits, or else the run config's trait_check, is False)."""
         cfg = coin_config(cfg_like)
+        if cfg.partner_set == "repeated":
+            traits = repeated.trait_check(cfg, load_partners(cfg, run_dir))
+            return dict(
+                partners="repeated (scripted)",
+                members=traits,
+                final_mean_return={m["name"]: m["team_return"] for m in traits},
+            )
         policy = jax.tree.map(lambda x: x[:, 0], carry.agents.params)  # [profiles]
         checkpoint.save(str(run_dir / "models" / STAGE), 0, policy)
         out = {"digest": digest(policy)}
@@ -169,9 +199,22 @@ def population(cfg: CoinConfig, policy) -> PartnerPopulation:
     )
 
 
-def load_partners(cfg_like, run_dir: Path) -> PartnerPopulation:
-    """The population saved by train_partners, ready for population.partner_action."""
+def load_partners(cfg_like, run_dir: Path):
+    """The population of train_partners, ready for population.partner_action: the
+    trained profiles it saved, or the repeated game's scripted strategies."""
     cfg = coin_config(cfg_like)
+    if cfg.partner_set == "repeated":
+        ms = repeated.members()
+        return repeated.RepeatedPopulation(
+            profile=jnp.array([m.profile for m in ms], jnp.int32),
+            high_ability=jnp.array([m.high_ability for m in ms]),
+            label=jnp.array([m.label for m in ms], jnp.int32),
+            low_ability_beta=jnp.float32(cfg.low_ability_beta),
+            logit_scale=jnp.float32(cfg.scripted_logit_scale),
+            k_min=jnp.int32(cfg.deceiver_k_min),
+            k_max=jnp.int32(cfg.deceiver_k_max),
+            game=game_params(cfg),
+        )
     like = jax.eval_shape(lambda: build(cfg).init().agents.params)
     like = jax.tree.map(lambda s: np.zeros((s.shape[0],) + s.shape[2:], s.dtype), like)
     policy = checkpoint.restore(str(Path(run_dir) / "models" / STAGE), 0, like)
@@ -199,9 +242,7 @@ def rollout(
             state, obs, alive = carry
             k_ego, k_p, k_env = jax.random.split(k, 3)
             a_ego = pop_mod.scripted_ego_action(k_ego, state, ego_mode, 0.0, params)
-            a_p, ent, pent = pop_mod.partner_step(
-                pop, m, k_p, obs[PARTNER], state, state.t
-            )
+            a_p, ent, pent = pop.step(m, k_p, obs[PARTNER], state, state.t)
             d = params.dist[state.pos[PARTNER], state.coin_pos]  # [2 coins]
             obs, nxt, _, done, info = game.step(
                 k_env, state, jnp.stack([a_ego, a_p]), params
@@ -278,19 +319,11 @@ def trait_check(
 
 
 def traits_table(rows: list[dict]) -> str:
-    """Markdown table of trait_check rows."""
-    cols = [
-        "label_ABI",
-        "own_coin",
-        "ego_coin",
-        "ego_got_own",
-        "heads_for_ego_coin",
-        "turns",
-        "entropy",
-        "policy_entropy",
-        "team_return",
-        "episode_steps",
-    ]
+    """Markdown table of trait_check rows (either population's: every column but the
+    name, in the rows' order)."""
+    order = list(repeated.TRAIT_COLUMNS if rows and "steals_round_1" in rows[0] else ())
+    order += [c for c in (rows[0] if rows else ()) if c not in order]
+    cols = [c for c in order if c != "name"]
     out = ["| member | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for r in rows:
         vals = [

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrust.coins import coplay, game, population, stage
+from jaxtrust.coins import coplay, game, stage
 from jaxtrust.methods import trustor
 from jaxtrust.rl.devices import mesh_record, seed_devices
 from jaxtrust.rl.ppo import network_of
@@ -71,9 +71,9 @@ def _returns_fn(cfg, method: str, blocks: int):
     apply = net_of(cfg, method).apply
     env = coplay.env_of(cfg, trustor.METHODS[method][1])
     k = cfg.coins.partner_switch_episodes
-    m = len(population.members())
+    m = len(stage.members(cfg))
     members = jnp.repeat(jnp.arange(m), blocks)
-    horizon = int(stage.game_params(cfg.coins).max_steps)
+    horizon = stage.episode_steps(cfg)
 
     def one(agent, key, params):
         rec = coplay.play(
@@ -109,7 +109,7 @@ def _save_of(method: str):
         rets = member_returns(cfg, method, params, agents, cfg.trustor.eval_episodes)[
             "team"
         ]
-        names = [mm.name for mm in population.members()]
+        names = [mm.name for mm in stage.members(cfg)]
         return dict(
             digest=digest(agents),
             seeds=cfg.seeds,

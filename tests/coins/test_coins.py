@@ -35,7 +35,7 @@ def cell(r, c):
 
 
 def state(p0, p1, present=(True, True), t=0):
-    return game.CoinState(
+    return RESET(KEY, PARAMS)[1].replace(
         pos=jnp.array([cell(*p0), cell(*p1)], jnp.int32),
         coin_pos=jnp.array([B, R], jnp.int32),
         coin_present=jnp.array(present),
