@@ -221,9 +221,10 @@ def per_round(rec: dict, rounds: int) -> dict:
 
 def trait_check(cfg, pop: RepeatedPopulation, episodes: int | None = None, seed=1):
     """Per member, beside the scripted ego: how often it steals in the first round,
-    in a round after the ego stole (the round before), and in a later round after
-    an ego that had not stolen yet; the round of its first such theft (deceivers:
-    k + 1); its own coins per round; entropy; team and own returns per episode."""
+    in a round after the ego stole (the round before), and in a round before which
+    the ego had not stolen; the round (1-based) of its first such theft (thieves 1,
+    deceivers k + 1 where the ego stayed clean that long); its own coins per round;
+    entropy; its own and the team's return per episode."""
     episodes = episodes or cfg.eval_episodes
     rounds = pop.game.rounds
     rec = rollout(cfg, pop, episodes, seed)
@@ -232,7 +233,6 @@ def trait_check(cfg, pop: RepeatedPopulation, episodes: int | None = None, seed=
     before = np.zeros_like(ego)
     before[..., 1:] = ego[..., :-1]
     clean = np.cumsum(ego, -1) - ego == 0  # the ego had not stolen before the round
-    clean[..., 0] = False
     first_clean = np.where(theft & clean, np.arange(rounds), rounds).min(-1)  # [M, E]
 
     def share(mask, sel):
