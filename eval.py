@@ -5,6 +5,7 @@
     python eval.py --run runs/resource_asymmetry --trustees [--episodes 16]
     python eval.py --run runs/resource_asymmetry --inference
     python eval.py --run runs/coins_fast           # a coin run (train.py --env coins)
+    python eval.py --run runs/coins_rep            # its --populations P, pooled
     python eval.py --run runs/all --sample --unit episode   # sampled actions,
                                                             # per episode
     python eval.py --run runs/all --belief labels   # stated B, I labels for the belief
@@ -550,8 +551,9 @@ def main(argv=None) -> int:
         if args.reference is not None:
             raise UsageError("--reference is an option of a sweep's evaluation")
         from jaxtrust.coins.evaluate import is_coin_run
+        from jaxtrust.coins.replicates import is_replicate_set
 
-        if is_coin_run(run):  # Fig. 20: jaxtrust.coins.evaluate
+        if is_coin_run(run) or is_replicate_set(run):  # Fig. 20: coins.evaluate
             if (
                 args.trustees
                 or args.inference
@@ -564,8 +566,11 @@ def main(argv=None) -> int:
                     "options; a coin run's partner traits and held-out "
                     "inference are in its summary.json"
                 )
+            from jaxtrust.coins import replicates
             from jaxtrust.coins.evaluate import main as coins_eval
 
+            if is_replicate_set(run):  # train.py --env coins --populations P
+                return replicates.main(run, args.episodes)
             return coins_eval(run, args.episodes)
         if not (args.trustees or args.inference):
             return evaluate_methods(run, args)

@@ -28,6 +28,9 @@ from jaxtrust.rl import coplay
 from jaxtrust.rl.coplay import PoolEnv, PoolParams
 from jaxtrust.trust import belief as online_belief
 
+# the records that play also gives per round (``rounds/NAME``) with several rounds
+ROUND_KEYS = ("ego", "team", "ego_own", "ego_stole", "partner_own", "partner_stole")
+
 
 def coin_game(params: game.CoinParams) -> coplay.Game:
     """The coin game as a PoolEnv game: the partner's 4-number feature row, a
@@ -176,13 +179,6 @@ def play(
     )
     if rounds > 1:
         by_round = jax.nn.one_hot(rnd, rounds, dtype=jnp.float32)  # [N, T, R]
-        for k in (
-            "ego",
-            "team",
-            "ego_own",
-            "ego_stole",
-            "partner_own",
-            "partner_stole",
-        ):
+        for k in ROUND_KEYS:
             out[f"rounds/{k}"] = jnp.einsum("nt,ntk,ntr->nkr", rec[k], onehot, by_round)
     return out

@@ -124,10 +124,10 @@ def short(name: str) -> str:
 
 
 def figure(
-    cells: dict, path: Path, ms, size_px=(900, 420), ylabel="team reward per episode"
+    cells: dict, path: Path, names, size_px=(900, 420), ylabel="team reward per episode"
 ) -> Path:
-    """Fig. 20: grouped bars of team reward per partner type with 95% CIs."""
-    names = [m.name for m in ms]
+    """Fig. 20: grouped bars of team reward per partner type (`names`) with 95%
+    CIs."""
     methods = list(cells)
     fig = figures._figure(size_px)
     ax = fig.subplots()
@@ -311,29 +311,24 @@ def stage_sections(run: Path) -> dict:
     return out
 
 
-def main(run, episodes: int | None = None) -> int:
-    """Write results.json, the figures and report.md of a coin run; 0 on success."""
-    run = Path(run)
-    try:
-        cfg = load_run(run)
-        methods = trained_methods(run)
-        if not methods:
-            raise UsageError(
-                f"{run} has no trained coin methods (train.py --env coins "
-                "--stages trustpomdp,pomdp)"
-            )
-    except UsageError as exc:
-        return fail(str(exc))
+def play_run(run: Path, episodes: int | None = None):
+    """(config, members, blocks, {method: evaluate_method records}) of a coin run
+    (UsageError if it has no trained method)."""
+    cfg = load_run(run)
+    methods = trained_methods(run)
+    if not methods:
+        raise UsageError(
+            f"{run} has no trained coin methods (train.py --env coins "
+            "--stages trustpomdp,pomdp)"
+        )
     k = cfg.coins.partner_switch_episodes
-    ms = stage.members(cfg)
     # default: the stage summary's blocks (trustor.eval_episodes), whose compiled
     # rollout train.py's evaluation then reuses
     blocks = math.ceil(episodes / k) if episodes else cfg.trustor.eval_episodes
     layout = Path(cfg.layout).stem
-    recs, rows = {}, []
+    recs = {}
     for method in methods:
         recs[method] = evaluate_method(cfg, run, method, blocks)
-        rows += records(layout, method, recs[method]["team"], ms)
         print(
             f"[eval] coins {layout} {method}: mean team reward "
             f"{recs[method]['team'].mean():.2f}, ego's objective "
@@ -341,6 +336,26 @@ def main(run, episodes: int | None = None) -> int:
             f"{recs[method]['team'].size} episodes",
             file=sys.stderr,
         )
+    return cfg, stage.members(cfg), blocks, recs
+
+
+def main(run, episodes: int | None = None) -> int:
+    """Write results.json, the figures and report.md of a coin run; 0 on success."""
+    run = Path(run)
+    try:
+        cfg, ms, blocks, recs = play_run(run, episodes)
+    except UsageError as exc:
+        return fail(str(exc))
+    write_run(run, cfg, ms, blocks, recs)
+    return 0
+
+
+def write_run(run: Path, cfg, ms, blocks: int, recs: dict) -> Path:
+    """results.json, the figures and report.md of a coin run from play_run's
+    records; the report's path."""
+    k = cfg.coins.partner_switch_episodes
+    layout = Path(cfg.layout).stem
+    rows = [r for m, rec in recs.items() for r in records(layout, m, rec["team"], ms)]
     weights = list(cfg.ego_weights)
     team_only = weights == [1.0, 1.0]
     results = results_io.summarise(rows, methods=METHODS)
@@ -371,7 +386,9 @@ def main(run, episodes: int | None = None) -> int:
     results_io.write_results(run, results, methods=METHODS)
     fig_dir = run / "figures"
     figs = {
-        "coin_team_reward": figure(cells, fig_dir / "coin_team_reward.png", ms),
+        "coin_team_reward": figure(
+            cells, fig_dir / "coin_team_reward.png", [m.name for m in ms]
+        ),
         "team_reward": figures.team_reward_bars(
             results, fig_dir / "team_reward.png", pooled=False
         ),
@@ -381,7 +398,7 @@ def main(run, episodes: int | None = None) -> int:
         figs["coin_ego_objective"] = figure(
             ocells,
             fig_dir / "coin_ego_objective.png",
-            ms,
+            [m.name for m in ms],
             ylabel=f"ego's reward per episode (weights {weights[0]:g}, {weights[1]:g})",
         )
         extra["TrustPOMDP against POMDP per partner type: the ego's own objective"] = (
@@ -405,4 +422,4 @@ def main(run, episodes: int | None = None) -> int:
         run, results, figs, extra, methods=METHODS, title=TITLE, partner_labels=labels
     )
     print(f"results: {run / 'results.json'}; report: {path}")
-    return 0
+    return path

@@ -7,6 +7,7 @@ coin_partners, inference, trustpomdp and pomdp, each checkpointed and resumable
         --stages coin_partners
     python train.py --env coins --out runs/coins_fast --resume
     python eval.py --run runs/coins_fast
+    python train.py --env coins --preset repeated --populations 4 --out runs/coins_rep
 
 The run's config.json is a CoinRunConfig (``"env": "coins"`` tells eval.py it is a coin
 run); ``--set`` reaches every field, e.g. ``--set trustor.ppo.lr=5e-4``,
@@ -21,7 +22,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from jaxtrust.coins import evaluate
+from jaxtrust.coins import evaluate, replicates
 from jaxtrust.coins.config import COINS, CoinRunConfig, fit_streams, run_preset
 from jaxtrust.coins.game import load
 from jaxtrust.coins.presets import COIN_PRESETS
@@ -43,9 +44,21 @@ def _run_stage(stage: str, cfg, out: Path, resume: bool, log):
     return train_stage(COINS[stage], cfg, out, resume, log)
 
 
-def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
+def plan(args, seed: int | None = None) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
     """Resolve and check the request (UsageError, ConfigError, LayoutError,
-    ValueError)."""
+    ValueError); `seed` in place of --seed (a replicate population's)."""
+    for flag, on in (
+        ("--grid", args.grid),
+        ("--ablation", args.ablation),
+        ("--max-batch", args.max_batch is not None),
+    ):
+        if on:
+            raise UsageError(
+                f"{flag} is for the kitchen pipeline; the coin game's replicates are "
+                "--populations P"
+            )
+    if args.populations is not None and args.populations < 1:
+        raise UsageError("--populations must be at least 1")
 
     if args.layout == "all":
         raise UsageError(
@@ -58,7 +71,7 @@ def plan(args) -> tuple[Path, CoinRunConfig, tuple[str, ...]]:
         )
     if args.layout is not None:
         load(args.layout)  # LayoutError with file:line:col
-    cfg = run_preset(args.preset, args.layout, seed=args.seed)
+    cfg = run_preset(args.preset, args.layout, seed=args.seed if seed is None else seed)
     if args.seeds is not None:
         cfg = replace(cfg, seeds=args.seeds)
     cfg = apply_overrides(cfg, args.set)
@@ -80,6 +93,13 @@ def main(args) -> int:
             raise UsageError("--demo plays the kitchen; the coin game has no demo")
         spec = start_mesh(args.mesh)
         out, cfg, stages = plan(args)
+        runs = [(out, cfg, stages)]
+        if args.populations is not None:  # OUT/p{k}, seed --seed + k
+            seeds = [args.seed + k for k in range(args.populations)]
+            runs = [plan(args, seed) for seed in seeds]
+            runs = [(out / f"p{k}", c, st) for k, (_, c, st) in enumerate(runs)]
+            for sub, _, st in runs:
+                check_needs(sub, st, COINS.needs)
         start_devices(spec, cfg.fast_compile)
         use_mesh(
             spec,
@@ -89,20 +109,29 @@ def main(args) -> int:
                 if s in COINS.methods
             ],
         )
-        prepare_run_dir(out, cfg, args.resume, args.force)
+        for sub, c, _ in runs:
+            prepare_run_dir(sub, c, args.resume, args.force)
+        if args.populations is not None:
+            replicates.write_index(out, [r for r, _, _ in runs], seeds)
     except (LayoutError, ConfigError, UsageError, ValueError) as exc:
         return fail(str(exc))
     log = lambda m: print(m, file=sys.stderr)  # noqa: E731
     log(
         f"run {out}: coin game, layout {cfg.layout}, preset {cfg.preset}, "
-        f"seed {cfg.seed}, "
-        f"{cfg.seeds} seed(s) per method, stages {', '.join(stages)}"
+        + (
+            f"{len(runs)} populations (seeds {seeds[0]}-{seeds[-1]}), "
+            if args.populations is not None
+            else f"seed {cfg.seed}, "
+        )
+        + f"{cfg.seeds} seed(s) per method, stages {', '.join(stages)}"
     )
     try:
-        run_stages([(out, cfg, stages)], _run_stage, args.resume, log)
+        run_stages(runs, _run_stage, args.resume, log)
     except StageError as exc:
         return fail(str(exc), code=1)
     if any(s in COINS.methods for s in stages) and not args.no_eval:
+        if args.populations is not None:
+            return replicates.main(out)
         code = evaluate.main(out)
         if code:
             return code

@@ -232,7 +232,7 @@ def test_coplay_records_rounds_that_add_up_to_the_episodes():
             env, net.apply, agent, params, k, members, 2, max_steps=36
         )
     )(jax.random.key(1))
-    for k in ("ego", "team", "ego_own", "ego_stole", "partner_own", "partner_stole"):
+    for k in coplay.ROUND_KEYS:
         np.testing.assert_allclose(rec[f"rounds/{k}"].sum(-1), rec[k], atol=1e-4)
     assert float(np.asarray(rec["partner_stole"]).max()) <= 3  # a coin a round
     # the own reward is the ego's; the team's is both agents'
