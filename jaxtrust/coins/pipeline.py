@@ -110,7 +110,9 @@ def main(args) -> int:
             ],
         )
         for sub, c, _ in runs:
-            prepare_run_dir(sub, c, args.resume, args.force)
+            # --resume of a set: a population not begun yet starts fresh
+            fresh = args.populations is not None and not (sub / "config.json").exists()
+            prepare_run_dir(sub, c, args.resume and not fresh, args.force)
         if args.populations is not None:
             replicates.write_index(out, [r for r, _, _ in runs], seeds)
     except (LayoutError, ConfigError, UsageError, ValueError) as exc:
