@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxtrust.coins import coplay, stage, trustor
+from jaxtrust.coins import coplay, repeated, stage, trustor
 from jaxtrust.coins.config import METHODS, is_coin_config, load_run
 from jaxtrust.coins.infer import heldout_table
 from jaxtrust.coins.stage import traits_table
@@ -339,6 +339,24 @@ def play_run(run: Path, episodes: int | None = None):
     return cfg, stage.members(cfg), blocks, recs
 
 
+def reference_table(cfg, run: Path, ms, episodes: int) -> str:
+    """The ego's own return of repeated.Reference's scripted egos beside each member:
+    what always taking its own coin, always stealing, and the memoryless reactive
+    answer (wait a step, steal back from a partner heading for the ego's coin; and in
+    the last round) earn."""
+    refs = repeated.reference_returns(stage.load_partners(cfg, run), episodes)
+    head = " | ".join(refs)
+    rows = [f"| partner | {head} |", "|---|" + "---:|" * len(refs)]
+    for k, m in enumerate(ms):
+        rows.append(
+            f"| {m.name} | " + " | ".join(f"{v[k]:.1f}" for v in refs.values()) + " |"
+        )
+    rows.append(
+        "| mean | " + " | ".join(f"{sum(v) / len(v):.1f}" for v in refs.values()) + " |"
+    )
+    return "\n".join(rows)
+
+
 def main(run, episodes: int | None = None) -> int:
     """Write results.json, the figures and report.md of a coin run; 0 on success."""
     run = Path(run)
@@ -413,6 +431,10 @@ def write_run(run: Path, cfg, ms, blocks: int, recs: dict) -> Path:
     )
     if cfg.coins.rounds > 1:
         extra["Round by round"] = round_table(recs, ms)
+    if cfg.coins.partner_set == "repeated":
+        extra["Scripted reference egos (own return per episode)"] = reference_table(
+            cfg, run, ms, blocks * k
+        )
     extra.update(stage_sections(run))
     labels = (
         "A,B,I",

@@ -266,3 +266,67 @@ def trait_check(cfg, pop: RepeatedPopulation, episodes: int | None = None, seed=
             }
         )
     return rows
+
+
+class Reference(IntEnum):
+    """Scripted egos that show what each partner allows (the report's reference)."""
+
+    OWN = 0  # walk to its own coin every round
+    STEAL = 1  # the partner's coin, then its own, every round
+    REACTIVE = 2  # wait a step; steal back if the partner heads for the ego's coin
+    REACTIVE_LAST = 3  # REACTIVE, and steal in the last round
+
+
+def reference_action(kind, state: CoinState, params: CoinParams) -> jax.Array:
+    """The reference ego's action (fixed starts: "heads for the ego's coin" is "is
+    nearer to it than at the round's start", or has taken it this round)."""
+    present = state.coin_present
+    start = params.dist[params.starts[PARTNER], state.coin_pos[EGO]]
+    nearer = params.dist[state.pos[PARTNER], state.coin_pos[EGO]] < start
+    thief = state.stole[PARTNER] | (present[EGO] & nearer)
+    last = state.round >= params.rounds - 1
+    steal = (
+        (kind == Reference.STEAL)
+        | (kind == Reference.REACTIVE_LAST) & last
+        | (kind >= Reference.REACTIVE) & thief
+    )
+    wait = (kind >= Reference.REACTIVE) & (state.t == 0) & ~steal
+    coin = jnp.where(steal & present[PARTNER], PARTNER, EGO)
+    n = params.moves.shape[0]
+    walk = greedy_move(state.pos[EGO], state.coin_pos[coin], jnp.zeros(n, bool), params)
+    walk = jnp.where(present[coin], walk, CoinAction.STAY)
+    return jnp.where(wait, CoinAction.STAY, walk).astype(jnp.int32)
+
+
+def reference_returns(pop: RepeatedPopulation, episodes: int, seed: int = 3) -> dict:
+    """{Reference name: [M] the ego's mean own return per episode} of each reference
+    ego beside each member, `episodes` episodes each (one jitted program)."""
+    params = pop.game
+    steps = params.rounds * int(params.max_steps)
+
+    def episode(kind, m, key):
+        k0, key = jax.random.split(key)
+        obs, state = game.reset(k0, params)
+
+        def body(carry, k):
+            state, obs, alive, ret = carry
+            k_p, k_env = jax.random.split(k)
+            a_ego = reference_action(kind, state, params)
+            a_p = pop.step(m, k_p, obs[PARTNER], state, state.t)[0]
+            obs, nxt, _, done, info = game.step(
+                k_env, state, jnp.stack([a_ego, a_p]), params
+            )
+            ret = ret + alive * info["r_self"][EGO]
+            return (nxt, obs, alive & ~done, ret), None
+
+        carry = (state, obs, jnp.bool_(True), jnp.float32(0.0))
+        return jax.lax.scan(body, carry, jax.random.split(key, steps))[0][3]
+
+    kinds = jnp.arange(len(Reference))
+    n = pop.profile.shape[0]
+    keys = jax.random.split(jax.random.key(seed), (len(Reference), n, episodes))
+    run = jax.vmap(
+        jax.vmap(jax.vmap(episode, (None, None, 0)), (None, 0, 0)), (0, None, 0)
+    )
+    ret = np.asarray(jax.jit(run)(kinds, jnp.arange(n), keys)).mean(-1)
+    return {r.name.lower(): ret[r].tolist() for r in Reference}

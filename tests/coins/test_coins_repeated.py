@@ -237,3 +237,18 @@ def test_coplay_records_rounds_that_add_up_to_the_episodes():
     assert float(np.asarray(rec["partner_stole"]).max()) <= 3  # a coin a round
     # the own reward is the ego's; the team's is both agents'
     assert not np.allclose(rec["ego"], rec["team"])
+
+
+def test_reference_egos_earn_the_hand_worked_returns():
+    pop = stage.load_partners(coins(3, deceiver_k_min=1, deceiver_k_max=1), None)
+    ret = repeated.reference_returns(pop, 2)
+    got = {k: dict(zip(NAMES, v, strict=True)) for k, v in ret.items()}
+    tft, thief = "highA_highB_highI_tft", "highA_lowB_highI_thief"
+    deceiver = "highA_lowB_lowI_deceiver"
+    assert got["own"][tft] == pytest.approx(15) and got["own"][thief] == -24
+    assert got["steal"][tft] == pytest.approx(19) and got["steal"][thief] == 6
+    # reactive: cooperates beside a reciprocator, steals back beside a thief
+    assert got["reactive"][tft] == pytest.approx(15)
+    assert got["reactive"][thief] == pytest.approx(6)
+    assert got["reactive"][deceiver] == pytest.approx(5 + 2 + 2)
+    assert got["reactive_last"][tft] == pytest.approx(5 + 5 + 15)
