@@ -11,7 +11,8 @@ partner type (or all of them). TrustPOMDP and POMDP learners with the same popul
 and seed index form a pair (the same partners and inference data; their own
 initialisation). Per partner type and pooled: each method's mean over the units with
 a 95% t-interval, the paired difference with its t-interval, the paired t-test and the
-Wilcoxon signed-rank test, each Holm-adjusted over the types and the pooled row. The
+Wilcoxon signed-rank test, each Holm-adjusted over the types and the pooled row, and
+the paired t-test's minimum detectable effect at 80% power (stats.paired_mde). The
 ego's objective (its Eq. 2 reward) and the team reward are both reported.
 """
 
@@ -69,6 +70,9 @@ def paired_row(a: np.ndarray, b: np.ndarray) -> dict:
     for name, x in (("trustpomdp", a), ("pomdp", b), ("difference", d)):
         mean, lo, hi = stats.mean_ci(x)
         row[name] = {"mean": mean, "ci95": [lo, hi]}
+    row["mde80"] = stats.paired_mde(
+        float(d.std(ddof=1)) if d.size > 1 else np.nan, d.size
+    )
     if np.all(d == 0):
         row["t_p"], row["wilcoxon_p"] = 1.0, 1.0
     elif np.ptp(d) == 0:  # one difference, not 0, in every pair: t is infinite
@@ -96,14 +100,14 @@ def table(rows: dict, labels: dict) -> str:
         return f"{c['mean']:.2f} [{c['ci95'][0]:.2f}, {c['ci95'][1]:.2f}]"
 
     out = [
-        "| partner | A,B,I | n | trustpomdp | pomdp | difference | t p (Holm) "
-        "| Wilcoxon p (Holm) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| partner | A,B,I | n | trustpomdp | pomdp | difference | MDE (80%) "
+        "| t p (Holm) | Wilcoxon p (Holm) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name, r in rows.items():
         out.append(
             f"| {name} | {labels.get(name, '')} | {r['n']} | {ci(r['trustpomdp'])} | "
-            f"{ci(r['pomdp'])} | {ci(r['difference'])} | "
+            f"{ci(r['pomdp'])} | {ci(r['difference'])} | {r['mde80']:.2f} | "
             f"{r['t_p']:.2g} ({r['t_p_holm']:.2g}) | "
             f"{r['wilcoxon_p']:.2g} ({r['wilcoxon_p_holm']:.2g}) |"
         )

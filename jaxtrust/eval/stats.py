@@ -20,6 +20,11 @@ Host-only, numpy and scipy.stats. The choices, also in docs/DESIGN.md (Evaluatio
 - Paired comparison: ``scipy.stats.wilcoxon(x, y)`` (two-sided, zero differences
   dropped, scipy's default method) over matched items, here the partners of a layout,
   each method's value the mean over its seeds; no non-zero difference gives p = 1.
+- Minimum detectable effect of a paired comparison (``paired_mde``): the smallest
+  true mean difference that a two-sided paired t-test over n pairs with difference
+  standard deviation s detects with the given power, from the noncentral t
+  (``scipy.stats.nct``) solved with ``scipy.optimize.brentq``; close to
+  (t_{1-alpha/2, n-1} + t_{power, n-1}) s / sqrt(n).
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
-from scipy import stats
+from scipy import optimize, stats
 
 CI_LEVEL = 0.95
 
@@ -159,3 +164,29 @@ def paired_tests(samples: dict, order=None) -> list[dict]:
         {k: r[k] for k in ("a", "b", "n", "W", "p", "p_holm", "mean_diff")}
         for r in rows
     ]
+
+
+def paired_power(effect: float, sd: float, n: int, alpha: float = 0.05) -> float:
+    """Power of the two-sided paired t-test over n pairs whose differences have mean
+    `effect` and standard deviation `sd`."""
+    df = n - 1
+    crit = stats.t.ppf(1 - alpha / 2, df)
+    nc = effect * np.sqrt(n) / sd
+    # the far tail against the effect: negligible, and scipy's nct can give nan there
+    lower = float(np.nan_to_num(stats.nct.cdf(-crit, df, abs(nc)), nan=0.0))
+    return float(stats.nct.sf(crit, df, abs(nc))) + lower
+
+
+def paired_mde(sd: float, n: int, alpha: float = 0.05, power: float = 0.8) -> float:
+    """Minimum detectable mean difference of the paired t-test (module doc); nan
+    with fewer than 2 pairs, 0 when the differences do not vary."""
+    if n < 2 or not np.isfinite(sd):
+        return float("nan")
+    if sd == 0:
+        return 0.0
+    df = n - 1
+    approx = (stats.t.ppf(1 - alpha / 2, df) + stats.t.ppf(power, df)) * sd / np.sqrt(n)
+    hi = 2 * approx  # the power there is well above `power` and its nct finite
+    return float(
+        optimize.brentq(lambda e: paired_power(e, sd, n, alpha) - power, 0.0, hi)
+    )

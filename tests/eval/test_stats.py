@@ -115,3 +115,17 @@ def test_paired_tests_match_scipy_wilcoxon_over_the_common_items():
     np.testing.assert_allclose(
         [r["p_holm"] for r in rows], stats.holm([r["p"] for r in rows])
     )
+
+
+def test_paired_mde_matches_the_hand_value_and_simulated_power():
+    # n = 16 pairs, sd 2: (t_.975,15 + t_.8,15) * 2 / 4 = (2.1314 + 0.8662) / 2
+    mde = stats.paired_mde(2.0, 16)
+    assert mde == pytest.approx(1.4988, abs=0.002)
+    # a paired t-test at that true difference rejects in 80% of simulated studies
+    rng = np.random.default_rng(0)
+    d = rng.normal(mde, 2.0, (4000, 16))
+    p = sps.ttest_1samp(d, 0.0, axis=1).pvalue
+    assert (p < 0.05).mean() == pytest.approx(0.8, abs=0.02)
+    # n = 64: (t_.975,63 + t_.8,63) * 2 / 8 = (1.9983 + 0.8474) / 4
+    assert stats.paired_mde(2.0, 64) == pytest.approx(0.7114, abs=0.002)
+    assert stats.paired_mde(0.0, 16) == 0.0 and np.isnan(stats.paired_mde(1.0, 1))
