@@ -4,6 +4,7 @@
     python eval.py --run runs/all                 # a --layout all run: every layout
     python eval.py --run runs/resource_asymmetry --trustees [--episodes 16]
     python eval.py --run runs/resource_asymmetry --inference
+    python eval.py --run RUN --inference --heldout-from RUN2  # another population's
     python eval.py --run runs/coins_fast           # a coin run (train.py --env coins)
     python eval.py --run runs/coins_rep            # its --populations P, pooled
     python eval.py --run runs/all --sample --unit episode   # sampled actions,
@@ -431,6 +432,13 @@ def main(argv=None) -> int:
         "--inference", action="store_true", help="held-out ABI inference report"
     )
     p.add_argument(
+        "--heldout-from",
+        default=None,
+        metavar="RUN2",
+        help="with --inference: the held-out episodes from RUN2's trustees (another "
+        "population of the same layout, e.g. a sweep's population-1 point)",
+    )
+    p.add_argument(
         "--reference",
         default=None,
         metavar="FIELD=V,...",
@@ -524,6 +532,8 @@ def main(argv=None) -> int:
     try:
         if args.episodes is not None and args.episodes <= 0:
             raise UsageError("--episodes must be positive")
+        if args.heldout_from is not None and not args.inference:
+            raise UsageError("--heldout-from is an option of --inference")
         from jaxtrust.pipeline import sweep_report
 
         if sweep_report.is_sweep(run):  # train.py --grid: every point, docs/SWEEPS.md
@@ -594,6 +604,18 @@ def main(argv=None) -> int:
             raise UsageError(
                 f"{run} has no inference model (run train.py --stages inference)"
             )
+        population = other = None
+        if args.heldout_from is not None:
+            other = Path(args.heldout_from)
+            other_cfg = load_run(other)
+            if not (other / "models" / "trustees").is_dir():
+                raise UsageError(f"{other} has no trained trustees")
+            if Path(other_cfg.layout).stem != Path(cfg.layout).stem:
+                raise UsageError(
+                    f"--heldout-from {other}: its layout {other_cfg.layout} is not "
+                    f"{cfg.layout}"
+                )
+            population = (other_cfg, trustees.load_pairs(other_cfg, other))
     except UsageError as exc:
         return fail(str(exc))
     if args.inference:
@@ -604,10 +626,16 @@ def main(argv=None) -> int:
         icfg = cfg.inference
         if args.episodes is not None:
             icfg = dataclasses.replace(icfg, eval_episodes=args.episodes)
-        res, table = inference.report(dataclasses.replace(cfg, inference=icfg), run)
+        cfg = dataclasses.replace(cfg, inference=icfg)
+        name = "inference_report"
+        if population is None:
+            res, table = inference.report(cfg, run)
+        else:  # another population's trustees, a report of its own
+            res, table = inference.report(cfg, run, population, str(other))
+            name += f"_from_{other.name}"
         print(table)
-        checkpoint.write_json(str(run / "inference_report.json"), res)
-        (run / "inference_report.md").write_text(table + "\n")
+        checkpoint.write_json(str(run / f"{name}.json"), res)
+        (run / f"{name}.md").write_text(table + "\n")
         if not args.trustees:
             return 0
     pairs = trustees.load_pairs(cfg, run)

@@ -214,7 +214,10 @@ def train(cfg, run_dir: Path, resume: bool, log=print) -> dict:
     return train_stage(SPEC, cfg, run_dir, resume, log)
 
 
-def report(cfg, run_dir: Path) -> tuple[dict, str]:
-    """(held-out report dict, markdown) for eval.py --inference (inference_report)."""
-    res = inference_report.eval_model(cfg, run_dir)
+def report(cfg, run_dir: Path, population=None, source=None) -> tuple[dict, str]:
+    """(held-out report dict, markdown) for eval.py --inference (inference_report);
+    `population`, `source` as inference_report.eval_model's."""
+    res = inference_report.eval_model(
+        cfg, run_dir, population=population, source=source
+    )
     return res, inference_report.markdown(res)

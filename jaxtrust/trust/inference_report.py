@@ -9,6 +9,7 @@ the number of snapshots seen in the episode, and per trustee.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from pathlib import Path
 
@@ -95,18 +96,25 @@ def _per_dim(p, y):
     return {d: binary_metrics(p[:, j], y[:, j]) for j, d in enumerate(DIMS)}
 
 
-def eval_model(cfg, run_dir: Path, params: dict | None = None) -> dict:
+def eval_model(
+    cfg, run_dir: Path, params: dict | None = None, population=None, source=None
+) -> dict:
     """Held-out metrics of both variants: per dimension, by snapshots seen, per member.
 
     Held-out snapshots: those of eval_episodes fresh episodes per member (rollout keys
     disjoint from the training data's). The smoothed belief is belief_step's along the
-    same episodes, read at every put-down.
+    same episodes, read at every put-down. `population`, (its run config, its trustee
+    pairs), takes the episodes from another population of the same layout (a
+    replicate's, named `source` in the report), whose high-ability episodes are not
+    the training ones.
     """
     icfg = cfg.inference
     params = params or {v: load(cfg, run_dir, v) for v in VARIANTS}
-    ro = inference_data.rollouts(
-        cfg, trustees.load_pairs(cfg, run_dir), icfg.eval_episodes, "eval"
-    )
+    if population is None:
+        population = (cfg, trustees.load_pairs(cfg, run_dir))
+    pop_cfg, pairs = population
+    pop_cfg = dataclasses.replace(pop_cfg, inference=icfg)
+    ro = inference_data.rollouts(pop_cfg, pairs, icfg.eval_episodes, "eval")
     data, record = inference_data.dataset(ro, icfg)
     signals = jax.device_get(online(params, ro, icfg))
     put = np.asarray(ro.put_down)
@@ -161,6 +169,7 @@ def eval_model(cfg, run_dir: Path, params: dict | None = None) -> dict:
         )
     return {
         "layout": cfg.layout,
+        "heldout_population": source,
         "data": record,
         "metrics": metrics,
         "metrics_low_ability": metrics_low,
@@ -195,9 +204,15 @@ def markdown(res: dict) -> str:
                 )
     out += [
         "",
-        "lowA trustees sample their actions, so their held-out episodes are new; the "
-        "highA trustees and their partners act greedily in a deterministic kitchen, so "
-        "their held-out episodes repeat the training ones.",
+        (
+            f"Held-out episodes of another population ({res['heldout_population']}): "
+            "every one is new to the model."
+            if res.get("heldout_population")
+            else "lowA trustees sample their actions, so their held-out episodes "
+            "are new; the highA trustees and their partners act greedily in a "
+            "deterministic kitchen, so their held-out episodes repeat the training "
+            "ones."
+        ),
     ]
     out += [
         "",

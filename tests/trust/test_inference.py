@@ -262,3 +262,32 @@ def test_eval_inference_report(stage_run, capsys):
         assert m["n"] == res["data"]["snapshots"] and 0 <= m["brier"] <= 1
     assert "| B | sigmoid |" in capsys.readouterr().out
     assert (run / "inference_report.md").read_text().startswith("ABI inference")
+
+
+@pytest.mark.slow
+def test_eval_inference_on_another_populations_trustees(stage_run, tmp_path, capsys):
+    cfg, run, _ = stage_run
+    assert eval_cli.main(["--run", str(run), "--inference"]) == 0
+    own = json.loads((run / "inference_report.json").read_text())
+    # the same population through the option: the same episodes, the same report
+    argv = ["--run", str(run), "--inference", "--heldout-from", str(run)]
+    assert eval_cli.main(argv) == 0
+    same = json.loads((run / f"inference_report_from_{run.name}.json").read_text())
+    assert same["metrics"] == own["metrics"] and same["data"] == own["data"]
+    assert same["heldout_population"] == str(run) and own["heldout_population"] is None
+    # another population: its own trustees (other random pairs) give other episodes
+    other = tmp_path / "other"
+    shutil.copytree(run, other)
+    shutil.rmtree(other / "models" / "trustees")
+    rng = np.random.default_rng(1)
+    pairs = trustees.load_pairs(cfg, run)
+    pairs = jax.tree.map(lambda x: rng.normal(0, 0.5, x.shape).astype(x.dtype), pairs)
+    checkpoint.save(str(other / "models" / "trustees"), 0, pairs)
+    argv = ["--run", str(run), "--inference", "--heldout-from", str(other)]
+    assert eval_cli.main(argv) == 0
+    res = json.loads((run / "inference_report_from_other.json").read_text())
+    assert res["data"] != own["data"] or res["metrics"] != own["metrics"]
+    assert "another population" in (run / "inference_report_from_other.md").read_text()
+    capsys.readouterr()
+    assert eval_cli.main(["--run", str(run), "--heldout-from", str(other)]) == 2
+    assert "an option of --inference" in capsys.readouterr().err
