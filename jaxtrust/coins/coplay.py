@@ -32,15 +32,16 @@ from jaxtrust.trust import belief as online_belief
 ROUND_KEYS = ("ego", "team", "ego_own", "ego_stole", "partner_own", "partner_stole")
 
 
-def coin_game(params: game.CoinParams) -> coplay.Game:
-    """The coin game as a PoolEnv game: the partner's 4-number feature row, a
-    belief update at every step, team reward and coin events passed on."""
+def coin_game(params: game.CoinParams, row=None) -> coplay.Game:
+    """The coin game as a PoolEnv game: the belief's row (`row`, stage.belief_row;
+    default the partner's 4 features), a belief update at every step, team reward and
+    coin events passed on."""
     return coplay.Game(
         game.reset,
         game.step,
         game.obs_dim(params),
         game.NUM_ACTIONS,
-        features=lambda info: info["partner_features"][PARTNER],
+        features=row or (lambda info: info["partner_features"][PARTNER]),
         update=lambda info: jnp.bool_(True),
         extra=("team_reward", "r_self", "own_coin", "stole", "round"),
     )
@@ -74,7 +75,7 @@ def belief_hooks(cfg) -> coplay.Belief:
     add its gather and loop (measured 1.2 against 0.8 ms per step of 128 envs)."""
     icfg = cfg.inference
     return coplay.Belief(
-        init=lambda: online_belief.init_belief(icfg, game.PARTNER_FEATURES),
+        init=lambda: online_belief.init_belief(icfg, cfg.coins.belief_features),
         step=lambda m, b, f, p: online_belief.step_one(m, b, f, p, icfg),
         signals=lambda b: online_belief.signals_of(b, icfg),
     )
@@ -87,7 +88,7 @@ def env_of(cfg, with_belief: bool) -> PoolEnv:
     return PoolEnv(
         PopulationPartners(),
         belief_hooks(cfg) if with_belief else None,
-        game=coin_game(g),
+        game=coin_game(g, stage.belief_row(cfg)),
         switch_episodes=cfg.coins.partner_switch_episodes,
     )
 

@@ -306,7 +306,8 @@ def step(key, state: CoinState, actions, params: CoinParams):
     agents the team reward). info: r_self [2] (the agent's own Table 7 reward, step
     cost and time-out penalty), r_other [2], r_shared [] (0: every reward of the game
     goes to one agent), team_reward [], collected bool [2, 2] (agent, coin), own_coin /
-    stole bool [2], partner_features [2, 4] and final_obs [2, D] of the step's end
+    stole bool [2], partner_features [2, 4], history [2, 2] (each agent's theft in the
+    round so far and in the round before) and final_obs [2, D] of the step's end
     (before any reset), round [] (the step's round), round_end [] (it ended a round),
     terminated, truncated (the last round ended: both coins taken, or its time).
     """
@@ -333,6 +334,8 @@ def step(key, state: CoinState, actions, params: CoinParams):
         "own_coin": jnp.diagonal(got),
         "stole": got[jnp.array([0, 1]), jnp.array([1, 0])],
         "partner_features": partner_features(nxt, params),
+        # per agent: it stole in this round so far, in the round before (0/1)
+        "history": jnp.stack([nxt.stole, nxt.stole_last], 1).astype(jnp.float32),
         "final_obs": final_obs,
         "round": state.round,
         "round_end": round_end,

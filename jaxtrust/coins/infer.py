@@ -63,6 +63,7 @@ def _rollout_fn(c, steps: int):
     log_probs = jnp.log(
         jnp.asarray([c.ego_own_prob, c.ego_steal_prob, c.ego_random_prob])
     )
+    row = stage.belief_row(c)
 
     def stream(pop, m, key):
         g = pop.game
@@ -78,7 +79,7 @@ def _rollout_fn(c, steps: int):
             obs, state, _, _, info = game.step(k_env, state, jnp.stack([a_ego, a_p]), g)
             fresh = jax.random.categorical(k_mode, log_probs).astype(jnp.int32)
             mode = jnp.where(info["round_end"], fresh, mode)  # a mode per round
-            return (state, obs, mode), info["partner_features"][PARTNER]
+            return (state, obs, mode), row(info)
 
         return jax.lax.scan(body, (state, obs, mode), jax.random.split(key, steps))[1]
 
@@ -96,17 +97,17 @@ def collect(cfg, pop, split: str):
 
 
 def load(cfg, run_dir: Path, variant: str = "beta"):
-    """The trained model of a coin run (rows of game.PARTNER_FEATURES numbers)."""
-    return trust_model.load(cfg, run_dir, variant, features=game.PARTNER_FEATURES)
+    """The trained model of a coin run (rows of coins.belief_features numbers)."""
+    return trust_model.load(cfg, run_dir, variant, features=cfg.coins.belief_features)
 
 
 @functools.lru_cache(maxsize=4)
-def _online_fn(icfg):
+def _online_fn(icfg, features: int):
     def stream(params, feats):
         def body(b, f):
             return online_belief.belief_step(params, b, f, jnp.bool_(True), icfg)
 
-        b0 = online_belief.init_belief(icfg, game.PARTNER_FEATURES)
+        b0 = online_belief.init_belief(icfg, features)
         return jax.lax.scan(body, b0, feats)[1][-1]  # signals after the last step
 
     return jax.jit(jax.vmap(jax.vmap(stream, in_axes=(None, 0)), in_axes=(None, 0)))
@@ -126,7 +127,7 @@ def heldout(cfg, pop, params: dict) -> dict:
             d: binary_metrics(p[:, j], data.y[:, j])
             for j, d in enumerate(trust_model.DIMS)
         }
-    final = np.asarray(_online_fn(icfg)(params["beta"], ro.feats))  # [M, S, 6]
+    final = np.asarray(_online_fn(icfg, ro.feats.shape[-1])(params["beta"], ro.feats))
     members = []
     for k, name in enumerate(names(cfg)):
         sel = data.member == k

@@ -10,6 +10,7 @@ from jaxtrust.rl.ppo import PPOConfig
 
 COIN_PRESETS = ("tiny", "fast", "paper", "repeated")
 PARTNER_SETS = ("trained", "repeated")
+BELIEF_READS = ("partner", "partner_and_ego")
 
 
 def paper_ppo() -> PPOConfig:
@@ -87,6 +88,10 @@ class CoinConfig:
     deceiver_k_max: int = ranged(6, ge=0)
     # value of one BFS move for the scripted partners' Boltzmann (low ability)
     scripted_logit_scale: float = ranged(10.0, ge=0)
+    # what the belief reads each step: "partner" (its 4 features, D.3) or
+    # "partner_and_ego" (and the ego's thefts in this round and the one before, so
+    # that a reciprocator's answer can be told from a deceiver's theft)
+    belief_reads: str = "partner"
 
     def __post_init__(self):
         check_ranges(self)
@@ -103,6 +108,11 @@ class CoinConfig:
                 f"{self.partners!r}"
             )
         self.ego_weights()  # ValueError for a bad ego_reward
+        if self.belief_reads not in BELIEF_READS:
+            raise ValueError(
+                f"coins.belief_reads must be {' or '.join(BELIEF_READS)}, not "
+                f"{self.belief_reads!r}"
+            )
         if self.deceiver_k_min > self.deceiver_k_max:
             raise ValueError(
                 f"coins.deceiver_k_min ({self.deceiver_k_min}) is above "
@@ -139,6 +149,11 @@ class CoinConfig:
                 f"finite BETA >= 0, not {kind!r}"
             )
         return (1.0, beta)
+
+    @property
+    def belief_features(self) -> int:
+        """Numbers of the belief's row per step (belief_reads)."""
+        return 4 + 2 * (self.belief_reads == "partner_and_ego")
 
     def episode_steps(self, layout_steps: int) -> int:
         """Most steps of an episode: rounds x the round's step limit (max_steps, or

@@ -41,6 +41,16 @@ def members(cfg_like) -> list[Member]:
     return pop_mod.members()
 
 
+def belief_row(cfg_like):
+    """info -> float32 [F]: the row the belief reads at a step (coins.belief_reads):
+    the partner's features, and with "partner_and_ego" the ego's history flags."""
+    if coin_config(cfg_like).belief_reads == "partner":
+        return lambda info: info["partner_features"][PARTNER]
+    return lambda info: jnp.concatenate(
+        [info["partner_features"][PARTNER], info["history"][EGO]]
+    )
+
+
 def episode_steps(cfg_like) -> int:
     """Most steps of an episode: rounds x the round's step limit."""
     cfg = coin_config(cfg_like)

@@ -252,3 +252,27 @@ def test_reference_egos_earn_the_hand_worked_returns():
     assert got["reactive"][thief] == pytest.approx(6)
     assert got["reactive"][deceiver] == pytest.approx(5 + 2 + 2)
     assert got["reactive_last"][tft] == pytest.approx(5 + 5 + 15)
+
+
+def test_the_belief_can_read_the_egos_thefts_beside_the_partners_moves():
+    cfg = coins(3, belief_reads="partner_and_ego")
+    assert cfg.belief_features == 6 and coins(3).belief_features == 4
+    with pytest.raises(ValueError, match="belief_reads"):
+        coins(3, belief_reads="ego")
+    row, plain = stage.belief_row(cfg), stage.belief_row(coins(3))
+    params = stage.game_params(cfg)
+    _, s = game.reset(jax.random.key(0), params)
+    # the ego one move from the partner's coin (paper layout: (5, 1)), stealing it
+    s = s.replace(pos=jnp.array([4 * 9 + 1, s.pos[1]], jnp.int32))
+    _, s1, _, _, info = STEP(jax.random.key(1), s, jnp.array([1, 4]), params)
+    assert bool(info["stole"][EGO])
+    np.testing.assert_array_equal(row(info)[:4], plain(info))
+    np.testing.assert_array_equal(row(info)[4:], [1.0, 0.0])  # this round, not before
+    _, _, _, _, info = STEP(jax.random.key(2), s1, jnp.array([4, 4]), params)
+    np.testing.assert_array_equal(row(info)[4:], [1.0, 0.0])  # still this round
+    run = run_preset("tiny")
+    run = replace(
+        run, coins=replace(run.coins, rounds=3, belief_reads="partner_and_ego")
+    )
+    env, _ = coplay.make_env(run, stage.load_partners(run, None), model=jnp.zeros(()))
+    assert env.belief.init().history.shape[-1] == 6
