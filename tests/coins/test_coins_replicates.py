@@ -106,3 +106,27 @@ def test_coin_runs_refuse_kitchen_sweeps(tmp_path, capsys, flags, words):
     assert train.main(argv) == 2
     assert words in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_populations_train_as_runs_of_their_own_and_resume(tmp_path, capsys):
+    out = tmp_path / "set"
+    base = ["--env", "coins", "--preset", "tiny", "--set", "coins.rounds=2"]
+    argv = [*base, "--out", str(out), "--stages", "coin_partners"]
+    assert train.main([*argv, "--populations", "2"]) == 0
+    index = json.loads((out / "populations.json").read_text())
+    assert index == {"populations": ["p0", "p1"], "seeds": [0, 1]}
+    seeds = [
+        json.loads((out / p / "config.json").read_text())["seed"]
+        for p in "p0 p1".split()
+    ]
+    assert seeds == [0, 1]
+    done = (out / "p0" / "summary.json").read_text()
+    # a third population on --resume: the first two are skipped, the third starts
+    capsys.readouterr()
+    assert train.main([*argv, "--populations", "3", "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("already done; skipped") == 2
+    assert (out / "p2" / "summary.json").is_file()
+    assert (out / "p0" / "summary.json").read_text() == done
+    assert json.loads((out / "populations.json").read_text())["seeds"] == [0, 1, 2]
+    assert replicates.is_replicate_set(out) and evaluate.is_coin_run(out / "p2")
