@@ -38,7 +38,10 @@ RUN/trustee_traits.json and RUN/trustee_traits.md.
 --inference scores the trained ABI inference models (Beta and sigmoid) on held-out
 rollouts of the trustees: per dimension accuracy, AUC, Brier score and calibration
 error, accuracy by the number of snapshots seen (with the smoothed online belief), and
-per trustee; written to RUN/inference_report.json and RUN/inference_report.md.
+per trustee; written to RUN/inference_report.json and RUN/inference_report.md. With a
+trained trustpomdp it also gives the belief's A, B, I at the episode's end beside each
+rule-based partner of C.2, against the partner's stated B and I. --heldout-from RUN2
+scores the models on RUN2's trustees instead (RUN/inference_report_from_RUN2.*).
 """
 
 from __future__ import annotations
@@ -630,6 +633,13 @@ def main(argv=None) -> int:
         name = "inference_report"
         if population is None:
             res, table = inference.report(cfg, run)
+            if (run / "models" / "trustpomdp").is_dir():  # the belief in co-play
+                from jaxtrust.eval import evaluation
+
+                res["rule_partner_belief"] = evaluation.rule_partner_belief(cfg, run)
+                table += "\n\n" + evaluation.rule_partner_belief_text(
+                    res["rule_partner_belief"]
+                )
         else:  # another population's trustees, a report of its own
             res, table = inference.report(cfg, run, population, str(other))
             name += f"_from_{other.name}"

@@ -167,6 +167,52 @@ def behaviour_summary(behaviour: dict, names=partners.EVAL_PARTNERS) -> dict:
     return out
 
 
+def rule_partner_belief(cfg, run_dir: Path, method: str = "trustpomdp") -> dict:
+    """What a belief method's belief reads beside each rule-based partner of C.2:
+    {partner: {"label_BI": stated [B, I] (None where unstated), "belief_ABI": the
+    inferred means at the episode's end over the seeds (one greedy episode each: the
+    kitchen and partners are deterministic), "reads": [B, I] on the stated side of
+    0.5 (None where unstated)}}."""
+    names = partners.EVAL_PARTNERS
+    _, behaviour = evaluate_method(cfg, run_dir, method, 1, behaviour=True)
+    belief = behaviour_summary(behaviour, names)["per_partner_belief"]
+    labels = dict(zip(names, partners.belief_labels(names).tolist(), strict=True))
+    out = {}
+    for p, abi in belief.items():
+        lab = [None if np.isnan(x) else int(x) for x in labels[p][1:]]
+        out[p] = {
+            "label_BI": lab,
+            "belief_ABI": abi,
+            "reads": [
+                None if y is None else bool((v > 0.5) == (y == 1))
+                for v, y in zip(abi[1:], lab, strict=True)
+            ],
+        }
+    return out
+
+
+def rule_partner_belief_text(rows: dict, method: str = "trustpomdp") -> str:
+    """Markdown table of rule_partner_belief."""
+
+    def f(x):
+        return "-" if x is None else str(x)
+
+    out = [
+        f"The {method} belief beside each rule-based partner (episode's end, mean "
+        "over seeds) against the partner's stated B and I",
+        "",
+        "| partner | stated B, I | belief A, B, I | B read | I read |",
+        "|---|---|---|---|---|",
+    ]
+    for p, r in rows.items():
+        out.append(
+            f"| {p} | {', '.join(f(x) for x in r['label_BI'])} | "
+            + ", ".join(f"{x:.2f}" for x in r["belief_ABI"])
+            + f" | {f(r['reads'][0])} | {f(r['reads'][1])} |"
+        )
+    return "\n".join(out)
+
+
 def behaviour_text(results: dict) -> str:
     """Markdown: per layout, the share of steps each method waited beside each partner
     and the B and I that the belief methods read at the episode's end."""

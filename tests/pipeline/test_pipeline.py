@@ -11,6 +11,7 @@ import pytest
 import eval as evaluate
 import train
 from jaxtrust.eval import results as results_io
+from jaxtrust.kitchen import partners
 from jaxtrust.pipeline import provenance
 from jaxtrust.pipeline.stages import METHODS, STAGES
 
@@ -484,3 +485,22 @@ def test_eval_with_a_users_partners_file(tiny_run, tmp_path, capsys):
     finally:
         partners.REGISTRY.clear()
         partners.REGISTRY.update(before)
+
+
+def test_eval_inference_reads_the_belief_beside_each_rule_based_partner(tiny_run):
+    argv = ["--run", str(tiny_run), "--inference", "--episodes", "1"]
+    assert evaluate.main(argv) == 0
+    res = json.loads((tiny_run / "inference_report.json").read_text())
+    rows = res["rule_partner_belief"]
+    assert set(rows) == set(partners.EVAL_PARTNERS) and len(rows) == 9
+    stated = partners.belief_labels(list(rows))
+    for k, (p, r) in enumerate(rows.items()):
+        want = [None if np.isnan(x) else int(x) for x in stated[k, 1:]]
+        assert r["label_BI"] == want
+        assert all(0.0 <= x <= 1.0 for x in r["belief_ABI"])
+        for v, y, read in zip(r["belief_ABI"][1:], want, r["reads"], strict=True):
+            assert read == (None if y is None else (v > 0.5) == (y == 1)), p
+    assert (
+        "beside each rule-based partner"
+        in (tiny_run / "inference_report.md").read_text()
+    )
