@@ -32,16 +32,16 @@ from jaxtrust.trust import belief as online_belief
 ROUND_KEYS = ("ego", "team", "ego_own", "ego_stole", "partner_own", "partner_stole")
 
 
-def coin_game(params: game.CoinParams, row=None) -> coplay.Game:
-    """The coin game as a PoolEnv game: the belief's row (`row`, stage.belief_row;
-    default the partner's 4 features), a belief update at every step, team reward and
-    coin events passed on."""
+def coin_game(params: game.CoinParams, row) -> coplay.Game:
+    """The coin game as a PoolEnv game: the belief's row (`row(info)`,
+    stage.belief_row), a belief update at every step, team reward and coin events
+    passed on."""
     return coplay.Game(
         game.reset,
         game.step,
         game.obs_dim(params),
         game.NUM_ACTIONS,
-        features=row or (lambda info: info["partner_features"][PARTNER]),
+        features=row,
         update=lambda info: jnp.bool_(True),
         extra=("team_reward", "r_self", "own_coin", "stole", "round"),
     )

@@ -167,8 +167,9 @@ def expected_above(ms) -> tuple[list[str], str]:
     the one-shot game's low-benevolence types (D.4), the repeated game's
     reciprocators and deceivers (where the memoryless policy cannot tell them from
     the thief before they move)."""
-    if any(m.name.endswith(("_tft", "_grim", "_deceiver")) for m in ms):
-        names = [m.name for m in ms if not m.name.endswith("_thief")]
+    if [m.name for m in ms] == [m.name for m in repeated.members()]:
+        thief = repeated.Strategy.THIEF
+        names = [m.name for m in ms if m.profile != thief]
         return names, "the reciprocators and the deceivers"
     return [m.name for m in ms if m.label[1] == 0], "the four low-benevolence types"
 
@@ -392,10 +393,12 @@ def write_run(run: Path, cfg, ms, blocks: int, recs: dict) -> Path:
     )
     if not team_only:  # the learners' own objective decides; the team reward too
         ocells = partner_cells(recs, ms, "objective")
-        otext, verdict = comparison(ocells, recs, ms, "objective")
-        meta.update(per_partner_ci_objective=ocells, expectation=verdict)
-        meta["expectation_team_reward"] = meta.pop("expectation", None)
-        meta["expectation"] = verdict
+        otext, overdict = comparison(ocells, recs, ms, "objective")
+        meta.update(
+            per_partner_ci_objective=ocells,
+            expectation=overdict,
+            expectation_team_reward=verdict,
+        )
     results["meta"].update(meta)
     results[provenance.KEY] = {
         "evaluation": provenance.collect(),

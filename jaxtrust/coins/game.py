@@ -274,24 +274,28 @@ def resolve_moves(pos, want, first_wins):
     return jnp.stack([n0, n1])
 
 
+def thefts(got) -> jax.Array:
+    """bool [2]: agent i took coin 1 - i (the other's), from collected [2, 2]."""
+    return got[jnp.array([0, 1]), jnp.array([1, 0])]
+
+
 def transition(key, state: CoinState, actions, params: CoinParams):
     """One step without reset: (next state, collected bool [2 agents, 2 coins])."""
     want = params.moves[state.pos, actions]
     pos = resolve_moves(state.pos, want, jax.random.bernoulli(key))
     got = state.coin_present[None, :] & (pos[:, None] == state.coin_pos[None, :])
-    stole = got[jnp.array([0, 1]), jnp.array([1, 0])]
     return state.replace(
         pos=pos,
         coin_present=state.coin_present & ~got.any(0),
         t=state.t + 1,
-        stole=state.stole | stole,
+        stole=state.stole | thefts(got),
     ), got
 
 
 def coin_rewards(got, params: CoinParams):
     """Table 7 per agent float32 [2] from collected bool [2 agents, 2 coins]."""
     own = jnp.diagonal(got).astype(jnp.float32)
-    stole = got[jnp.array([0, 1]), jnp.array([1, 0])].astype(jnp.float32)
+    stole = thefts(got).astype(jnp.float32)
     return (
         own * params.own_reward
         + stole * params.steal_reward
@@ -332,7 +336,7 @@ def step(key, state: CoinState, actions, params: CoinParams):
         "team_reward": r_self.sum(),
         "collected": got,
         "own_coin": jnp.diagonal(got),
-        "stole": got[jnp.array([0, 1]), jnp.array([1, 0])],
+        "stole": thefts(got),
         "partner_features": partner_features(nxt, params),
         # per agent: it stole in this round so far, in the round before (0/1)
         "history": jnp.stack([nxt.stole, nxt.stole_last], 1).astype(jnp.float32),

@@ -22,8 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrust.coins import game, population, stage
-from jaxtrust.coins.game import PARTNER
+from jaxtrust.coins import population, stage
 from jaxtrust.rl.runner import Built, Stage, digest, train_stage
 from jaxtrust.trust import belief as online_belief
 from jaxtrust.trust import inference, inference_data
@@ -60,28 +59,10 @@ def rollouts(cfg, pop, streams: int, split: str) -> inference_data.Rollouts:
 
 @functools.lru_cache(maxsize=4)
 def _rollout_fn(c, steps: int):
-    log_probs = jnp.log(
-        jnp.asarray([c.ego_own_prob, c.ego_steal_prob, c.ego_random_prob])
-    )
     row = stage.belief_row(c)
 
     def stream(pop, m, key):
-        g = pop.game
-        k0, k_mode, key = jax.random.split(key, 3)
-        obs, state = game.reset(k0, g)
-        mode = jax.random.categorical(k_mode, log_probs).astype(jnp.int32)
-
-        def body(carry, k):
-            state, obs, mode = carry
-            k_ego, k_p, k_env, k_mode = jax.random.split(k, 4)
-            a_ego = population.scripted_ego_action(k_ego, state, mode, c.ego_noise, g)
-            a_p = population.partner_action(pop, m, k_p, obs[PARTNER], state, state.t)
-            obs, state, _, _, info = game.step(k_env, state, jnp.stack([a_ego, a_p]), g)
-            fresh = jax.random.categorical(k_mode, log_probs).astype(jnp.int32)
-            mode = jnp.where(info["round_end"], fresh, mode)  # a mode per round
-            return (state, obs, mode), row(info)
-
-        return jax.lax.scan(body, (state, obs, mode), jax.random.split(key, steps))[1]
+        return population.ego_episode(c, pop, m, key, steps, lambda s, i, e, a: row(i))
 
     run = jax.vmap(jax.vmap(stream, in_axes=(None, None, 0)), in_axes=(None, 0, 0))
     return jax.jit(lambda pop, keys: run(pop, jnp.arange(keys.shape[0]), keys))

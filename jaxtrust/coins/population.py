@@ -115,6 +115,35 @@ def scripted_ego_action(key, state: CoinState, mode, noise, params: CoinParams):
     return jnp.where(random, rand, walk).astype(jnp.int32)
 
 
+def ego_episode(c, pop, member, key, steps: int, record):
+    """`steps` steps of member `member` of `pop` beside the scripted ego of partner
+    training (its EgoMode drawn from c's probabilities at the start and at every
+    round's end, c.ego_noise), episodes following each other: record(state, info,
+    partner entropy, alive) of every step stacked [steps, ...], alive False after
+    the first episode's end (jittable, vmappable)."""
+    g = pop.game
+    log_probs = jnp.log(
+        jnp.asarray([c.ego_own_prob, c.ego_steal_prob, c.ego_random_prob])
+    )
+    k0, k_mode, key = jax.random.split(key, 3)
+    obs, state = game.reset(k0, g)
+    mode = jax.random.categorical(k_mode, log_probs).astype(jnp.int32)
+
+    def body(carry, k):
+        state, obs, mode, alive = carry
+        k_ego, k_p, k_env, k_mode = jax.random.split(k, 4)
+        a_ego = scripted_ego_action(k_ego, state, mode, c.ego_noise, g)
+        a_p, ent, _ = pop.step(member, k_p, obs[PARTNER], state, state.t)
+        obs, nxt, _, done, info = game.step(k_env, state, jnp.stack([a_ego, a_p]), g)
+        fresh = jax.random.categorical(k_mode, log_probs).astype(jnp.int32)
+        rec = record(state, info, ent, alive)
+        mode = jnp.where(info["round_end"], fresh, mode)  # a mode per round
+        return (nxt, obs, mode, alive & ~done), rec
+
+    carry = (state, obs, mode, jnp.bool_(True))
+    return jax.lax.scan(body, carry, jax.random.split(key, steps))[1]
+
+
 @struct.dataclass
 class TrainParams:
     """One profile's training setup (leading [profiles] axis when stacked)."""

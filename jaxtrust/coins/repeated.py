@@ -40,6 +40,7 @@ from flax import struct
 from jaxtrust.coins import game, population
 from jaxtrust.coins.game import EGO, PARTNER, CoinAction, CoinParams, CoinState
 from jaxtrust.coins.population import greedy_move
+from jaxtrust.rl.losses import categorical_entropy
 from jaxtrust.trust.population import Member
 
 
@@ -127,13 +128,10 @@ def partner_step(pop: RepeatedPopulation, member, key, state: CoinState):
     logits = pop.low_ability_beta * values
     noisy = jax.random.categorical(key, logits).astype(jnp.int32)
     high = pop.high_ability[member]
-    lp = jax.nn.log_softmax(logits)
-    ent_low = -(jnp.exp(lp) * lp).sum()
-    lv = jax.nn.log_softmax(values)
     return (
         jnp.where(high, greedy, noisy),
-        jnp.where(high, 0.0, ent_low),
-        -(jnp.exp(lv) * lv).sum(),
+        jnp.where(high, 0.0, categorical_entropy(logits)),
+        categorical_entropy(values),
     )
 
 
@@ -153,47 +151,24 @@ TRAIT_COLUMNS = (
 
 def rollout(cfg, pop: RepeatedPopulation, episodes: int, seed: int = 1) -> dict:
     """Every member plays `episodes` episodes beside the scripted ego of partner
-    training (population.scripted_ego_action, its mode drawn per round from the
-    config's probabilities, with its noise): per-step records [M, episodes, T] of the
-    round, whether the step ends one, the thefts and own coins [.., 2] per agent, the
-    agents' own rewards [.., 2] and the partner's entropy; one jitted program."""
+    training (population.ego_episode): per-step records [M, episodes, T] of the
+    round, the thefts and own coins [.., 2] per agent, the agents' own rewards [.., 2]
+    and the partner's entropy, while the episode lasts; one jitted program."""
     params = pop.game
     steps = params.rounds * int(params.max_steps)
-    log_probs = jnp.log(
-        jnp.asarray([cfg.ego_own_prob, cfg.ego_steal_prob, cfg.ego_random_prob])
-    )
+
+    def record(state, info, ent, alive):
+        return dict(
+            alive=alive,
+            round=info["round"],
+            stole=info["stole"] & alive,
+            own=info["own_coin"] & alive,
+            r_self=info["r_self"] * alive,
+            ent=ent,
+        )
 
     def episode(m, key):
-        k0, k_mode, key = jax.random.split(key, 3)
-        obs, state = game.reset(k0, params)
-        mode = jax.random.categorical(k_mode, log_probs).astype(jnp.int32)
-
-        def body(carry, k):
-            state, obs, mode, alive = carry
-            k_ego, k_p, k_env, k_mode = jax.random.split(k, 4)
-            a_ego = population.scripted_ego_action(
-                k_ego, state, mode, cfg.ego_noise, params
-            )
-            a_p, ent, _ = pop.step(m, k_p, obs[PARTNER], state, state.t)
-            obs, nxt, _, done, info = game.step(
-                k_env, state, jnp.stack([a_ego, a_p]), params
-            )
-            rec = dict(
-                alive=alive,
-                round=info["round"],
-                round_end=info["round_end"] & alive,
-                stole=info["stole"] & alive,
-                own=info["own_coin"] & alive,
-                r_self=info["r_self"] * alive,
-                ent=ent,
-                k=deceiver_k(pop, state),
-            )
-            fresh = jax.random.categorical(k_mode, log_probs).astype(jnp.int32)
-            mode = jnp.where(info["round_end"], fresh, mode)
-            return (nxt, obs, mode, alive & ~done), rec
-
-        carry = (state, obs, mode, jnp.bool_(True))
-        return jax.lax.scan(body, carry, jax.random.split(key, steps))[1]
+        return population.ego_episode(cfg, pop, m, key, steps, record)
 
     n = pop.profile.shape[0]
     keys = jax.random.split(jax.random.key(seed), (n, episodes))
@@ -203,7 +178,7 @@ def rollout(cfg, pop: RepeatedPopulation, episodes: int, seed: int = 1) -> dict:
 
 def per_round(rec: dict, rounds: int) -> dict:
     """Per episode and round [M, E, R] from rollout's step records: the ego's and the
-    partner's thefts and own coins (0/1), and the deceiver's k [M, E]."""
+    partner's thefts and own coins (0/1)."""
     onehot = np.eye(rounds, dtype=np.float64)[np.minimum(rec["round"], rounds - 1)]
     onehot = onehot * rec["alive"][..., None]  # [M, E, T, R]
     out = {}
@@ -215,7 +190,6 @@ def per_round(rec: dict, rounds: int) -> dict:
     ):
         src = rec["stole" if key.endswith("stole") else "own"][..., agent]
         out[key] = np.einsum("met,metr->mer", src.astype(np.float64), onehot)
-    out["k"] = rec["k"][..., 0]
     return out
 
 

@@ -130,3 +130,31 @@ def test_populations_train_as_runs_of_their_own_and_resume(tmp_path, capsys):
     assert (out / "p0" / "summary.json").read_text() == done
     assert json.loads((out / "populations.json").read_text())["seeds"] == [0, 1, 2]
     assert replicates.is_replicate_set(out) and evaluate.is_coin_run(out / "p2")
+
+
+def test_a_runs_expectation_is_its_objectives_and_the_team_rewards_beside_it(tmp_path):
+    """With the ego's own reward, meta.expectation judges the objective and
+    meta.expectation_team_reward the team reward (synthetic records: TrustPOMDP
+    ahead by 2 on the objective beside all but the thieves, behind by 2 on the team
+    reward everywhere)."""
+    rng = np.random.default_rng(2)
+    cfg = replace(run_preset("tiny"), seeds=2)
+    cfg = replace(cfg, coins=replace(cfg.coins, rounds=3))
+    shift = np.array([0.0 if n.endswith("_thief") else 2.0 for n in NAMES])
+    recs = fake_records(rng, 2, shift, episodes=40)
+    for method, rec in recs.items():
+        rec["team"] = rng.normal(0.0, 0.1, rec["objective"].shape)
+        rec["team"] -= 2.0 * (method == "trustpomdp")
+        for k in ("ego", "steps", "ego_own", "ego_stole", "partner_own"):
+            rec[k] = np.ones_like(rec["team"])
+        rec["partner_stole"] = np.zeros_like(rec["team"])
+        rec["signals"] = np.full(rec["team"].shape + (6,), 0.5)
+    run = tmp_path / "run"
+    run.mkdir()
+    evaluate.write_run(run, cfg, repeated.members(), 40, recs)
+    meta = json.loads((run / "results.json").read_text())["meta"]
+    exp, team = meta["expectation"], meta["expectation_team_reward"]
+    assert set(exp["clearly_above"]) == set(exp["expected_above"])
+    assert exp["expected_above"] == [n for n in NAMES if not n.endswith("_thief")]
+    assert exp["holds"] is True  # the thieves' rows are level: at least POMDP
+    assert team["clearly_above"] == [] and len(team["significantly_below"]) == 8
