@@ -292,6 +292,10 @@ def evaluate_methods(run: Path, args) -> int:
     results["meta"]["greedy_learner"] = not args.sample
     results["meta"]["partners"] = list(names)
     results["meta"]["belief"] = args.belief
+    # the trustor's view of item quality per layout (kitchen.hidden_quality)
+    results["meta"]["hidden_quality"] = {
+        name: cfg.kitchen.hidden_quality for name, _, cfg, _ in plan
+    }
     if trained_on is not None:
         results["meta"]["transfer"] = {
             "trained_on": trained_on,

@@ -137,7 +137,7 @@ def run_preset(name: str, layout: str | None = None, seed: int = 0) -> CoinRunCo
             trait_check=False,
             fast_compile=True,
         )
-    elif name == "fast":  # sized for a 2-core CPU (docs/DESIGN.md, "Coin game")
+    elif name == "fast":  # sized for a 2-core CPU (docs/COINS.md)
         ppo = replace(
             coin_trustor_ppo(),
             lr=1e-3,

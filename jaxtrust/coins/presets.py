@@ -191,7 +191,7 @@ def coin_preset(name: str, layout: str | None = None, **changes) -> CoinConfig:
             updates_per_chunk=2,
         )
         cfg = CoinConfig(layout="tiny", preset=name, ppo=ppo, eval_episodes=4)
-    elif name == "fast":  # sized for a 2-core CPU (docs/DESIGN.md, "Coin game")
+    elif name == "fast":  # sized for a 2-core CPU (docs/COINS.md)
         ppo = replace(
             paper_ppo(),
             lr=1e-3,

@@ -21,6 +21,7 @@ import numpy as np
 from jaxtrust.eval.results import METHODS
 from jaxtrust.kitchen import env as kitchen
 from jaxtrust.kitchen import partners, render
+from jaxtrust.kitchen.config import trustor_params
 from jaxtrust.kitchen.constants import Action
 from jaxtrust.kitchen.layout import load
 from jaxtrust.methods import trustor, zsc
@@ -67,7 +68,7 @@ def rule_env(cfg, run_dir: Path, method: str, table, n_members: int, labels=None
     if uses_belief(method):
         belief, model = trustor.belief_hooks(cfg), trust_model.load(cfg, run_dir)
     params = PoolParams(
-        env=kitchen.make_params(cfg.layout),
+        env=trustor_params(cfg),
         pool=jnp.zeros(()),
         net_index=jnp.arange(n_members, dtype=jnp.int32),
         greedy=jnp.ones(n_members, bool),

@@ -259,6 +259,13 @@ def write_report(
         ),
         "",
     ]
+    hidden = [k for k, v in meta.get("hidden_quality", {}).items() if v]
+    if hidden:
+        lines += [
+            "Hidden quality (kitchen.hidden_quality: the trustor reads no bad "
+            f"attribute of an item it does not hold) in {', '.join(hidden)}.",
+            "",
+        ]
     pooled_over = pooled.get("layouts", list(lays))
     lines += _section(
         f"Pooled over layouts ({', '.join(pooled_over)})",

@@ -40,6 +40,7 @@ from jaxtrust.kitchen.observations import (
     partner_features,  # noqa: F401  (re-exported: env.partner_features)
     partner_features_soa,
     static_features,
+    unseen_quality,
 )
 
 _BIT = (1 << np.arange(NUM_EVENTS)).astype(np.int32)  # bit of each event
@@ -68,6 +69,9 @@ class EnvParams:
     reset_period: jax.Array  # int32 []
     max_steps: jax.Array  # int32 []
     chop_steps: jax.Array  # int32 []
+    # bool []: hidden quality, the trustor reads no bad attribute of an item it does
+    # not hold (observations.py; kitchen.hidden_quality)
+    hide_quality: jax.Array
     # derived from the fields above by make_params, packed for the step (see bfs,
     # dynamics)
     target_mask: jax.Array  # int32 [S, 2 * HL actions * items] item bits of the targets
@@ -88,12 +92,17 @@ class EnvState:
     st_item: jax.Array  # int32 [S] Item on each station (counters and boards)
     st_progress: jax.Array  # int32 [S] chop strokes done on a board
     st_owner: jax.Array  # int32 [S] agent that put the item there, -1 if none
+    # bool [S] the trustor has not seen the item's quality (observations.unseen_quality)
+    st_unseen: jax.Array
     t: jax.Array  # int32 [] steps since the episode began
 
 
-def make_params(layout: Layout | str, **overrides) -> EnvParams:
+def make_params(
+    layout: Layout | str, hide_quality: bool = False, **overrides
+) -> EnvParams:
     """Build EnvParams from a Layout (or a layout name/path); settings may be
-    overridden."""
+    overridden. hide_quality: the trustor's observation of item quality (module
+    observations)."""
     lay = load(layout) if isinstance(layout, str) else layout
     h, w = lay.height, lay.width
     n = h * w
@@ -141,6 +150,7 @@ def make_params(layout: Layout | str, **overrides) -> EnvParams:
         starts=jnp.asarray(lay.starts),
         event_reward=jnp.asarray(team_event_weights()),
         step_cost=jnp.float32(STEP_COST),
+        hide_quality=jnp.bool_(hide_quality),
         target_mask=jnp.asarray(targets.T),
         dkey=jnp.asarray(dkey),
         route=jnp.asarray(route),
@@ -161,6 +171,7 @@ def initial_state(params: EnvParams) -> EnvState:
         st_item=jnp.zeros(s, jnp.int32),
         st_progress=jnp.zeros(s, jnp.int32),
         st_owner=jnp.full(s, -1, jnp.int32),
+        st_unseen=jnp.zeros(s, bool),
         t=jnp.int32(0),
     )
 
@@ -208,6 +219,7 @@ def _transition_soa(state: EnvState, actions, params: EnvParams):
         st_item=st_item,
         st_progress=st_prog,
         st_owner=st_owner,
+        st_unseen=unseen_quality(state.st_item, st_item, state.st_unseen, ib.station),
     )
     return state, jnp.stack(events)
 

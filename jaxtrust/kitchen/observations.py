@@ -14,13 +14,19 @@ extended so that item states and the layout's stations are visible):
   [77:79]  phase within the reset period, progress through the episode
 Unused slots are zeros. The position-only part [0:26] is one table row per cell,
 precomputed with the layout, so a step gathers it instead of computing it.
+
+Hidden quality (``EnvParams.hide_quality``, ``kitchen.hidden_quality``): the trustor
+(row 0) reads the "bad" attribute of no item it does not hold. Its partner's held item
+[33] and every slot item whose quality it has not seen (``EnvState.st_unseen``) read as
+clean in [36:76], and so does the partner's held item in the partner feature the trust
+model reads (``partner_features`` row 1, [3]). The partner's row is never masked.
 """
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtrust.kitchen.constants import ITEM_ATTRS, Tile
+from jaxtrust.kitchen.constants import ITEM_ATTRS, Item, Tile
 from jaxtrust.kitchen.layout import MAX_SLOTS
 from jaxtrust.kitchen.tables import INF
 
@@ -67,6 +73,26 @@ ATTR_MASKS = (
 )
 
 
+BAD_ITEMS = int(ATTR_MASKS[1])  # bit c set for every bad item c
+
+
+def unseen_quality(old_item, new_item, old_unseen, partner_station) -> jax.Array:
+    """bool [S, B]: the station items whose quality the trustor has not seen.
+
+    An item is unseen from the step the partner puts it down, or changes an item's
+    quality (adds bad lettuce to a plate), until it leaves the station: a pick-up, by
+    the trustor (which then holds it and reads its quality) or by the partner. The
+    trustor's own put-downs, and its chopping or plating of an item, keep what it had
+    seen. When both agents touch one station in a step, the partner's touch counts.
+    old_item, new_item, old_unseen are [S, B]; partner_station int32 [B] (-1: none).
+    """
+    at = jnp.arange(old_item.shape[0])[:, None]
+    by_partner = (partner_station[None] == at) & (new_item != old_item)
+    bad_old, bad_new = (BAD_ITEMS >> old_item) & 1, (BAD_ITEMS >> new_item) & 1
+    quality_new = (old_item == Item.NONE) | (bad_new != bad_old)
+    return (new_item != Item.NONE) & (old_unseen | (by_partner & quality_new))
+
+
 def item_attrs(item: jax.Array) -> jax.Array:
     """float32 [4, ...]: the ITEM_ATTRS of each item (present, bad, chopped, plated)."""
     masks = jnp.asarray(ATTR_MASKS).reshape((-1,) + (1,) * item.ndim)
@@ -83,20 +109,24 @@ def observe_soa(state, params) -> jax.Array:
     static = params.cell_static[state.pos.T]  # [B, 2, STATIC_DIM]
     xy = static[..., :2]
     held = item_attrs(state.held)  # [4, 2, B]
+    b = held.shape[-1]
     slot = jnp.maximum(params.slots, 0)
     valid = (params.slots >= 0)[None, :, None]
-    contents = jnp.concatenate(
-        [
-            item_attrs(state.st_item[slot]),
-            (state.st_progress[slot] / params.chop_steps)[None],
-        ],
-        axis=0,
-    )  # [5, MAX_SLOTS, B]
+    attrs = item_attrs(state.st_item[slot])  # [4, MAX_SLOTS, B]
+    # hidden quality: the trustor's copy of each slot's bad bit, and of its partner's
+    hide = params.hide_quality
+    seen_bad = jnp.where(hide & state.st_unseen[slot], 0.0, attrs[1])
+    both = jnp.concatenate(
+        [attrs, (state.st_progress[slot] / params.chop_steps)[None]], axis=0
+    )  # [5, MAX_SLOTS, B]: what the partner reads
+    contents = jnp.stack([both.at[1].set(seen_bad), both], axis=2)  # [5, MS, 2, B]
     contents = (
-        jnp.where(valid, contents, 0.0)
-        .transpose(1, 0, 2)
-        .reshape(-1, 1, held.shape[-1])
+        jnp.where(valid[..., None], contents, 0.0)
+        .transpose(1, 0, 2, 3)
+        .reshape(-1, 2, b)
     )
+    other = held[:, ::-1]
+    other = other.at[1, 0].set(jnp.where(hide, 0.0, other[1, 0]))
     phase = (state.t % params.reset_period) / params.reset_period
     progress = state.t / params.max_steps
     ego = jnp.array([1.0, 0.0])[:, None]
@@ -115,7 +145,7 @@ def observe_soa(state, params) -> jax.Array:
         static,
         envs_first(held),
         xy[:, ::-1] - xy,
-        envs_first(held[:, ::-1]),
+        envs_first(other),
         envs_first(contents),
         envs_first(flags),
     ]
@@ -126,7 +156,9 @@ def partner_features_soa(state, params) -> jax.Array:
     """float32 [B, 2, PARTNER_FEATURES]: ``partner_features`` with a trailing env
     axis."""
     xy = params.cell_static[state.pos.T, :2]
-    return jnp.concatenate([xy, item_attrs(state.held).transpose(2, 1, 0)], axis=-1)
+    held = item_attrs(state.held)  # [4, 2, B]
+    held = held.at[1, 1].set(jnp.where(params.hide_quality, 0.0, held[1, 1]))
+    return jnp.concatenate([xy, held.transpose(2, 1, 0)], axis=-1)
 
 
 def _one_env(fn, state, params):
@@ -143,6 +175,7 @@ def partner_features(state, params) -> jax.Array:
     """Return float32 [2, 6]: each agent's own (col / W, row / H, held attributes).
 
     Row 1 is what the trustor's inference model reads about its partner: position
-    and held item only, so the trustor's own behaviour cannot leak in.
+    and held item only, so the trustor's own behaviour cannot leak in (with hidden
+    quality, the held item's bad attribute reads 0).
     """
     return _one_env(partner_features_soa, state, params)

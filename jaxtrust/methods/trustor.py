@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtrust.kitchen import env as kitchen
+from jaxtrust.kitchen.config import trustor_params
 from jaxtrust.methods.coplay import (
     Learner,
     NoisyGateKitchen,
@@ -105,7 +106,7 @@ def pool_env(cfg, pool, model, with_belief: bool) -> tuple[PoolKitchen, PoolPara
     members = population.members()
     net = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
     params = PoolParams(
-        env=kitchen.make_params(cfg.layout),
+        env=trustor_params(cfg),
         pool=pool,
         net_index=jnp.array([m.profile for m in members], jnp.int32),
         greedy=jnp.array([m.high_ability for m in members]),
@@ -339,7 +340,7 @@ def stage_of(method: str) -> Stage:
         _build_of(method),
         _save_of(method),
         needs=("trustees", "inference") if belief else ("trustees",),
-        reads=("layout", "seed", "seeds", "population", "trustee")
+        reads=("layout", "seed", "seeds", "population", "kitchen", "trustee")
         + (("inference",) if belief else ())
         + ("trustor",),
         ignores=ignored_fields(method),

@@ -28,6 +28,7 @@ import numpy as np
 from flax import struct
 
 from jaxtrust.kitchen import env as kitchen
+from jaxtrust.kitchen.config import trustor_params
 from jaxtrust.methods.coplay import Learner, PoolKitchen, rollout
 from jaxtrust.methods.trustor import (
     describe,
@@ -230,7 +231,7 @@ def partner_env(cfg, snaps, mep: bool) -> tuple[PoolKitchen, PoolParams]:
         )
     m = jax.tree.leaves(pool)[0].shape[0]
     params = PoolParams(
-        env=kitchen.make_params(cfg.layout),
+        env=trustor_params(cfg),
         pool=pool,
         net_index=jnp.arange(m, dtype=jnp.int32),
         greedy=jnp.full((m,), cfg.zsc.partner_greedy),
@@ -361,7 +362,7 @@ SPECS = {
         m,
         _build_of(m),
         _save_of(m),
-        reads=("layout", "seed", "seeds", "trustor", "zsc"),
+        reads=("layout", "seed", "seeds", "kitchen", "trustor", "zsc"),
         ignores=ignored_fields(m) + ("trustor.ppo", "trustor.eval_episodes"),
         method=True,
         parts=(f"{m}_population",),

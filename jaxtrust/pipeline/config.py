@@ -8,6 +8,7 @@ from dataclasses import dataclass, field, replace
 
 # each layer's config, exported from here as before
 from jaxtrust.fields import ConfigError, RangeError, check_ranges, ranged
+from jaxtrust.kitchen.config import KitchenConfig
 from jaxtrust.methods.config import TrustorConfig, ZSCConfig
 from jaxtrust.pipeline import provenance
 from jaxtrust.rl.ppo import PPOConfig
@@ -71,6 +72,7 @@ class RunConfig:
     layout: str = "resource_asymmetry"
     preset: str = "fast"
     seed: int = ranged(0, ge=0)  # jax.random.key(seed); numpy's generators take >= 0
+    kitchen: KitchenConfig = field(default_factory=KitchenConfig)
     trustee: TrusteeConfig = field(default_factory=TrusteeConfig)
     inference: InferenceConfig = field(default_factory=InferenceConfig)
     trustor: TrustorConfig = field(default_factory=TrustorConfig)

@@ -82,6 +82,7 @@ PER_SETTING_FIELDS = (
     + ("trustor.gate_noise", "trustor.solo_bonus", "trustor.solo_potential")
     + ("trustor.own_credit", "zsc.mep_alpha")
     + ("trustor.ppo.gate_init", "trustor.ppo.gate_shared", "trustor.ppo.gate_prior")
+    + ("kitchen.hidden_quality",)
 )
 SWEEPABLE = INPUT_FIELDS + PER_SETTING_FIELDS
 

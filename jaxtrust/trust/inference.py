@@ -204,7 +204,7 @@ SPEC = Stage(
     _build,
     _save,
     needs=("trustees",),
-    reads=("layout", "seed", "population", "trustee", "inference"),
+    reads=("layout", "seed", "population", "kitchen", "trustee", "inference"),
 )
 
 

@@ -67,14 +67,15 @@ def rollouts(cfg, pairs, episodes: int, split: str) -> Rollouts:
     members = population.members()
     key = jax.random.fold_in(jax.random.key(cfg.seed), 7919 + SPLITS[split])
     keys = jax.random.split(key, (len(members), episodes))
-    feats, put = _rollout_fn(cfg.layout, cfg.trustee)(pairs, keys)
+    feats, put = _rollout_fn(cfg.layout, cfg.kitchen, cfg.trustee)(pairs, keys)
     return Rollouts(feats, put)
 
 
 @functools.lru_cache(maxsize=8)
-def _rollout_fn(layout: str, tcfg):
-    """Jitted (pairs [5, 2, ...], keys [10, E]) -> (feats, put_down) for a layout."""
-    params = kitchen.make_params(layout)
+def _rollout_fn(layout: str, kcfg, tcfg):
+    """Jitted (pairs [5, 2, ...], keys [10, E]) -> (feats, put_down) for a layout, the
+    features as the trustor reads them under kcfg (a KitchenConfig)."""
+    params = kitchen.make_params(layout, hide_quality=kcfg.hidden_quality)
     net = network_of(tcfg.ppo, kitchen.NUM_HL_ACTIONS)
     members = population.members()
     prof = jnp.array([m.profile for m in members])

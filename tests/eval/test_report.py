@@ -242,6 +242,11 @@ def test_write_results_and_report(results, tmp_path):
     assert "| pass_plate | no |" in text and "| pass_lettuce | yes |" in text
     assert "Paired over partners (Wilcoxon signed-rank" in text
     assert "paired test(s)" in text and "trustpomdp > fcp (mean difference" in text
+    assert "Hidden quality" not in text  # the paper's kitchen
+    hidden = copy.deepcopy(results)
+    hidden["meta"]["hidden_quality"] = {"divided_room": True, "other": False}
+    text = report.write_report(tmp_path, hidden, {}).read_text()
+    assert "bad attribute of an item it does not hold) in divided_room." in text
 
 
 def _source(directory, rows, **meta):
