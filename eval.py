@@ -29,11 +29,13 @@ The statistics are over (layout, seed, partner) cells by default: with greedy le
 (the default; --sample makes them sample) every episode of a cell is the same, so
 episodes are not independent samples (--unit episode treats them as such).
 
---trustees rolls out each of the ten trustees (ability applied) with its paired partner
-and prints, per trustee, its team return, how often it puts items on a counter and how
-often the partner takes one it put there, how often it takes bad lettuce, and the
-entropy of the action distribution it samples from. The table is also written to
-RUN/trustee_traits.json and RUN/trustee_traits.md.
+--trustees rolls out each trustee (ability applied) with its paired partner and prints,
+per trustee, its team return, how often it puts items on a counter and how often the
+partner takes one it put there, how often it takes bad lettuce, the entropy of the
+action distribution it samples from, and whether it hands over the item kind its
+profile is meant to (at least once an episode, more than any other kind), with its
+counter put-downs by kind. The tables are also written to RUN/trustee_traits.json and
+RUN/trustee_traits.md.
 
 --inference scores the trained ABI inference models (Beta and sigmoid) on held-out
 rollouts of the trustees: per dimension accuracy, AUC, Brier score and calibration
@@ -62,23 +64,49 @@ COLUMNS = [
     ("trustee_salads", "own salads", "{:.2f}"),
     ("partner_salads", "partner salads", "{:.2f}"),
     ("trustee_entropy", "action entropy", "{:.3f}"),
+    ("hands_over", "meant to hand over", "{}"),
+    ("its_kind_put", "its kind put", "{:.2f}"),
+    ("its_kind_taken", "its kind taken", "{:.2f}"),
+    ("shows_its_kind", "shows it", "{}"),
 ]
 
 
+def _cell(row, key, fmt) -> str:
+    v = row.get(key)
+    if v is None:  # a member meant to hand nothing over; rows of older runs
+        return "-"
+    if key == "label_ABI":
+        return ",".join(map(str, v))
+    if key == "shows_its_kind":
+        return "yes" if v else "**no**"
+    return fmt.format(v)
+
+
 def trait_table(rows) -> str:
-    """Markdown table of trustee trait rows."""
+    """Markdown table of trustee trait rows, then each member's counter put-downs by
+    item kind (per episode; what the partner took of them in brackets)."""
     head = "| " + " | ".join(c[1] for c in COLUMNS) + " |"
     sep = "|" + "|".join("---" for _ in COLUMNS) + "|"
     body = [
-        "| "
-        + " | ".join(
-            fmt.format(",".join(map(str, r[k])) if k == "label_ABI" else r[k])
-            for k, _, fmt in COLUMNS
-        )
+        "| " + " | ".join(_cell(r, k, fmt) for k, _, fmt in COLUMNS) + " |"
+        for r in rows
+    ]
+    kinds = [k.split("/", 1)[1] for k in rows[0] if k.startswith("puts/")]
+    if not kinds:
+        return "\n".join([head, sep, *body])
+    puts = [
+        "| trustee | " + " | ".join(kinds) + " |",
+        "|---|" + "---|" * len(kinds),
+    ] + [
+        f"| {r['name']} | "
+        + " | ".join(f"{r['puts/' + k]:.2f} ({r['taken/' + k]:.2f})" for k in kinds)
         + " |"
         for r in rows
     ]
-    return "\n".join([head, sep, *body])
+    return "\n".join(
+        [head, sep, *body, "", "Put on a counter per episode (taken by the partner):"]
+        + ["", *puts]
+    )
 
 
 def _fast_compile(run: Path) -> bool:

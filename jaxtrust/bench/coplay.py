@@ -63,7 +63,7 @@ def random_env(cfg, _run_dir, with_belief: bool):
     model in place of a run's (the cost does not depend on what they learned)."""
     tnet = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
     pool = jax.vmap(tnet.init, in_axes=(0, None))(
-        jax.random.split(jax.random.key(0), len(population.PROFILES)),
+        jax.random.split(jax.random.key(0), len(population.of(cfg.trustee).profiles)),
         jnp.zeros(kitchen.OBS_DIM),
     )
     model = trust_model.init_params(jax.random.key(1), cfg.inference)

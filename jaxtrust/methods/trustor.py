@@ -103,7 +103,7 @@ def pool_env(cfg, pool, model, with_belief: bool) -> tuple[PoolKitchen, PoolPara
     """The co-play environment over the trustee networks `pool` ([profiles], stacked)
     and the belief model parameters `model` (read only when with_belief), with cfg's
     shaping."""
-    members = population.members()
+    members = population.members(cfg.trustee)
     net = network_of(cfg.trustee.ppo, kitchen.NUM_HL_ACTIONS)
     params = PoolParams(
         env=trustor_params(cfg),
@@ -257,7 +257,7 @@ def population_returns(
     """Mean team return of every seed's learner (greedy) with each trustee member
     [S, M]."""
     net = network_of(method_ppo(cfg, method), kitchen.NUM_HL_ACTIONS)
-    m = len(population.members())
+    m = len(population.members(cfg.trustee))
     members = jnp.repeat(jnp.arange(m), episodes)
 
     def one(agent):
@@ -299,7 +299,7 @@ def _save_of(method: str):
             agents,
             cfg.trustor.eval_episodes,
         )
-        names = [mm.name for mm in population.members()]
+        names = [mm.name for mm in population.members(cfg.trustee)]
         return dict(
             digest=digest(agents),
             seeds=cfg.seeds,

@@ -300,7 +300,7 @@ def train_trustees(sweep: Path, pts, fields, resume: bool, log, max_batch) -> No
         carry, summary = run_stage(work, tag, program, resume, built.describe, log)
         rows = _trustee_metrics(work, tag, batch)
         for k, group in enumerate(part):
-            mine = trustees.setting_rows(carry, k)
+            mine = trustees.setting_rows(carry, k, cfgs[0])
             for i in group:
                 run = sweep / "points" / pts[i].name
                 own = dict(
@@ -308,7 +308,8 @@ def train_trustees(sweep: Path, pts, fields, resume: bool, log, max_batch) -> No
                     env_steps=summary["env_steps"] // batch,
                     last_metrics=rows[-1][k] if rows else {},
                     sweep={
-                        "stage_rows": len(cfgs) * len(trustees.population.PROFILES),
+                        "stage_rows": len(cfgs)
+                        * len(trustees.population.of(cfgs[0].trustee).profiles),
                         "setting": k,
                     },
                 )

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 from jaxtrust.fields import check_ranges, ranged
 from jaxtrust.rl.ppo import PPOConfig
 
+TRUSTEE_POPULATIONS = ("paper", "covering")
+
 
 @dataclass(frozen=True)
 class TrusteeConfig:
@@ -29,16 +31,24 @@ class TrusteeConfig:
     shaping_scale: float = ranged(1.0, ge=0)  # multiplies the Table 1 bonuses
     # first-time bonus per solo-salad step of the lowB_highI pair
     solo_bonus: float = ranged(20.0, ge=0)
-    # first-time bonus per unrewarded step of highB_highI_1's chopping chain (its
+    # first-time bonus per unrewarded step of the chopped-lettuce helper's chain (its
     # trustee); the presets take HELPER_CHAIN_BONUS
     helper_chain_bonus: float = ranged(0.0, ge=0)
     # Eq. 1 rationality of low-ability trustees: softmax(beta * logits); 0 = uniform
     low_ability_beta: float = ranged(0.3, ge=0)
     # per trustee, for the stage summary and the trait check
     eval_episodes: int = ranged(16, ge=1)
+    # which profiles are trained (trust.population.POPULATIONS): "paper", B.2's five;
+    # "covering", nine that hand over every stage of the chain, clean and bad
+    population: str = "paper"
 
     def __post_init__(self):
         check_ranges(self)
+        if self.population not in TRUSTEE_POPULATIONS:
+            raise ValueError(
+                f"population must be one of {', '.join(TRUSTEE_POPULATIONS)}, not "
+                f"{self.population!r}"
+            )
 
 
 @dataclass(frozen=True)

@@ -127,7 +127,12 @@ def collect(cfg, run_dir: Path, split: str):
     ro = inference_data.rollouts(
         cfg, trustees.load_pairs(cfg, run_dir), episodes, split
     )
-    data, record = inference_data.dataset(ro, icfg)
+    data, record = inference_data.dataset(
+        ro,
+        icfg,
+        inference_data.labels(cfg.trustee),
+        inference_data.names(cfg.trustee),
+    )
     return ro, data, record
 
 

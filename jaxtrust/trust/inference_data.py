@@ -57,14 +57,20 @@ class Dataset(NamedTuple):
     ordinal: np.ndarray
 
 
-def labels() -> np.ndarray:
-    """float32 [10, 3]: each member's (A, B, I) label."""
-    return np.array([m.label for m in population.members()], np.float32)
+def labels(tcfg=None) -> np.ndarray:
+    """float32 [members, 3]: each member's (A, B, I) label (tcfg: the TrusteeConfig
+    whose population; None: the paper's)."""
+    return np.array([m.label for m in population.members(tcfg)], np.float32)
+
+
+def names(tcfg=None) -> list[str]:
+    """The members' names, in the order of `labels`."""
+    return [m.name for m in population.members(tcfg)]
 
 
 def rollouts(cfg, pairs, episodes: int, split: str) -> Rollouts:
     """Roll out every member for `episodes` episodes of the layout (jitted, vmapped)."""
-    members = population.members()
+    members = population.members(cfg.trustee)
     key = jax.random.fold_in(jax.random.key(cfg.seed), 7919 + SPLITS[split])
     keys = jax.random.split(key, (len(members), episodes))
     feats, put = _rollout_fn(cfg.layout, cfg.kitchen, cfg.trustee)(pairs, keys)
@@ -73,11 +79,11 @@ def rollouts(cfg, pairs, episodes: int, split: str) -> Rollouts:
 
 @functools.lru_cache(maxsize=8)
 def _rollout_fn(layout: str, kcfg, tcfg):
-    """Jitted (pairs [5, 2, ...], keys [10, E]) -> (feats, put_down) for a layout, the
-    features as the trustor reads them under kcfg (a KitchenConfig)."""
+    """Jitted (pairs [profiles, 2, ...], keys [members, E]) -> (feats, put_down) for
+    a layout, the features as the trustor reads them under kcfg (a KitchenConfig)."""
     params = kitchen.make_params(layout, hide_quality=kcfg.hidden_quality)
     net = network_of(tcfg.ppo, kitchen.NUM_HL_ACTIONS)
-    members = population.members()
+    members = population.members(tcfg)
     prof = jnp.array([m.profile for m in members])
     high_a = jnp.array([m.high_ability for m in members])
     episode = trustees.pair_episode(
@@ -124,12 +130,12 @@ def snapshots(ro: Rollouts, icfg) -> Snapshots:
     return _all_snapshots(ro.feats, ro.put_down, icfg.window, icfg.max_snapshots)
 
 
-def dataset(ro: Rollouts, icfg, member_labels=None, names=None) -> tuple[Dataset, dict]:
+def dataset(ro: Rollouts, icfg, member_labels, names) -> tuple[Dataset, dict]:
     """Flatten the kept snapshots with their labels; also a record of counts.
 
-    member_labels float [M, 3] and names [M] of the rollout's members default to the
-    kitchen's ten trustees (another game passes its own)."""
-    lab = labels() if member_labels is None else np.asarray(member_labels, np.float32)
+    member_labels float [M, 3] and names [M]: the rollout's members (`labels`, `names`
+    of the kitchen's population; another game passes its own)."""
+    lab = np.asarray(member_labels, np.float32)
     snap = jax.device_get(snapshots(ro, icfg))
     m, e, k = snap.ok.shape
     member = np.broadcast_to(np.arange(m)[:, None, None], (m, e, k))
@@ -151,13 +157,11 @@ def dataset(ro: Rollouts, icfg, member_labels=None, names=None) -> tuple[Dataset
     return data, record
 
 
-def put_record(put_down: np.ndarray, max_snapshots: int, names=None) -> dict:
+def put_record(put_down: np.ndarray, max_snapshots: int, names) -> dict:
     """Counts of a rollout's put-downs (bool [M, E, L]) per member and episode (names:
-    the members', default the kitchen trustees')."""
+    the members')."""
     puts = put_down.sum(-1)  # [M, E]
-    names = (
-        list(names) if names is not None else [mb.name for mb in population.members()]
-    )
+    names = list(names)
     return {
         "snapshots": int(np.minimum(puts, max_snapshots).sum()),
         "episodes_per_member": int(put_down.shape[1]),

@@ -115,10 +115,15 @@ def eval_model(
     pop_cfg, pairs = population
     pop_cfg = dataclasses.replace(pop_cfg, inference=icfg)
     ro = inference_data.rollouts(pop_cfg, pairs, icfg.eval_episodes, "eval")
-    data, record = inference_data.dataset(ro, icfg)
+    data, record = inference_data.dataset(
+        ro,
+        icfg,
+        inference_data.labels(pop_cfg.trustee),
+        inference_data.names(pop_cfg.trustee),
+    )
     signals = jax.device_get(online(params, ro, icfg))
     put = np.asarray(ro.put_down)
-    labels = inference_data.labels()
+    labels = inference_data.labels(pop_cfg.trustee)
     seen = np.cumsum(put, -1)[put]  # 1 for an episode's first put-down
     y_seen = labels[
         np.broadcast_to(np.arange(len(labels))[:, None, None], put.shape)[put]
@@ -149,7 +154,7 @@ def eval_model(
                 "instant": [_accuracy(p[inst, j], data.y[inst, j]) for j in range(3)],
             }
     members = []
-    for k, mb in enumerate(inference_data.population.members()):
+    for k, mb in enumerate(inference_data.population.members(pop_cfg.trustee)):
         sel = data.member == k
         p, y = preds["beta"][sel], data.y[sel]
         members.append(
