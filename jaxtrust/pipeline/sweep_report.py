@@ -4,10 +4,14 @@ seeds, and per point the mean and 95% CI over replicates, its rank and a paired 
 against a reference point.
 
 The statistical unit is the replicate: one seed's learner, its value the mean team
-reward over the partners (the C.2 list, as a method's mean) and episodes. Points are
-compared with the reference by a paired t-test over the seeds they share
+reward over the partners (the C.2 list, as a method's mean) and episodes. With
+`population` swept (``--populations P``), a setting is the points that differ only in
+the population, and its replicates are population x seed. Settings are compared with
+the reference by a paired t-test over the (population, seed) replicates they share
 (``scipy.stats.ttest_rel``; with 4 replicates a Wilcoxon signed-rank test cannot go
-below p = 0.125), Holm-adjusted over the points of a method. Writes SWEEP/results.json
+below p = 0.125), Holm-adjusted over the settings of a method. Points whose learners
+differ in their network, their kitchen (``kitchen``) or their belief model (another
+population's) roll out apart; the rest share one rollout. Writes SWEEP/results.json
 (a ``grid`` section), SWEEP/sweep.md, SWEEP/sweep_episodes.csv and PNG figures in
 SWEEP/figures/ (a line plot per swept field; with two or more fields, a heatmap per
 pair, averaged over the others).
@@ -42,6 +46,10 @@ NETWORK_FIELDS = (
     "gate_impl",
 )
 UNIT = "replicate: one seed's learner, the mean over partners and episodes"
+UNIT_POPULATIONS = (
+    "replicate: one population's seed's learner (population x seed), the mean over "
+    "partners and episodes"
+)
 
 
 def _matches(value, given: str) -> bool:
@@ -73,17 +81,35 @@ def reference_of(record: dict, spec: str | None) -> str:
                 f"{', '.join(record['fields'])}"
             )
         want[field.strip()] = value.strip()
-    hits = [
-        p["name"]
-        for p in pts
-        if all(_matches(p["values"][f], v) for f, v in want.items())
-    ]
+    hits = [p for p in pts if all(_matches(p["values"][f], v) for f, v in want.items())]
+    if "population" not in want:  # a setting: one point per population
+        hits = [p for p in hits if _setting(record, p) == _setting(record, hits[0])]
+        hits = hits[:1]
     if len(hits) != 1:
         raise UsageError(
             f"--reference {spec}: matches {len(hits)} points, not one (give a value "
             "for every swept field)"
         )
-    return hits[0]
+    return hits[0]["name"]
+
+
+def _setting(record: dict, point: dict) -> tuple:
+    """A point's values of the swept fields other than the population."""
+    return tuple(
+        json.dumps(point["values"][f]) for f in record["fields"] if f != "population"
+    )
+
+
+def rollout_key(cfg, run: Path, method: str) -> tuple:
+    """What a point's learners are played with beside the rule-based partners: their
+    network, their kitchen and, for a belief method, its settings and model digest.
+    Points with one key share a rollout."""
+    ppo = evaluation.method_ppo(cfg, method)
+    key = (tuple(getattr(ppo, f) for f in NETWORK_FIELDS), cfg.kitchen)
+    if evaluation.uses_belief(method):
+        stages = json.loads((run / "summary.json").read_text())["stages"]
+        key += (cfg.inference, stages["inference"]["digest"])
+    return key
 
 
 def evaluate(sweep: Path, episodes: int, seed: int = 0) -> dict:
@@ -101,27 +127,16 @@ def evaluate(sweep: Path, episodes: int, seed: int = 0) -> dict:
         raise UsageError(f"{sweep}: no method is trained in every point")
     out = {}
     for m in methods:
-        if evaluation.uses_belief(m):  # one belief model serves all: it must be one
-            digests = {
-                json.loads((r / "summary.json").read_text())["stages"]["inference"][
-                    "digest"
-                ]
-                for r in runs
-            }
-            if len(digests) > 1:
-                raise UsageError(f"{sweep}: the points' inference models differ")
         agents = [
             evaluation.load_agents(c, r, m)[1] for c, r in zip(cfgs, runs, strict=True)
         ]
-        # points whose learners are one network (a grid over gate_shared or
-        # gate_prior has several) share a rollout
-        nets: dict = {}
-        for k, c in enumerate(cfgs):
-            ppo = evaluation.method_ppo(c, m)
-            net = tuple(getattr(ppo, f) for f in NETWORK_FIELDS)
-            nets.setdefault(net, []).append(k)
+        # points with one network (a grid over gate_shared or gate_prior has
+        # several), one kitchen and one belief model share a rollout
+        shared: dict = {}
+        for k, (c, r) in enumerate(zip(cfgs, runs, strict=True)):
+            shared.setdefault(rollout_key(c, r, m), []).append(k)
         rew = [None] * len(runs)
-        for ks in nets.values():
+        for ks in shared.values():
             mine = [agents[k] for k in ks]
             stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *mine)
             r = evaluation.evaluate_method(
@@ -134,35 +149,70 @@ def evaluate(sweep: Path, episodes: int, seed: int = 0) -> dict:
     return out
 
 
+def settings_of(record: dict) -> list[list[int]]:
+    """The point indices of each setting (the points that differ only in the
+    population, in population order), in order of first appearance."""
+    groups: dict = {}
+    for k, p in enumerate(record["points"]):
+        groups.setdefault(_setting(record, p), []).append(k)
+    pop = lambda k: record["points"][k]["values"].get("population", 0)  # noqa: E731
+    return [sorted(ks, key=pop) for ks in groups.values()]
+
+
 def summarise(record: dict, rewards: dict, reference: str) -> dict:
     """The results.json ``grid`` section (module docstring)."""
-    names = [p["name"] for p in record["points"]]
-    ref = names.index(reference)
+    pts = record["points"]
+    fields = [f for f in record["fields"] if f != "population"]
+    sets = settings_of(record)
+    ref = next(
+        i for i, ks in enumerate(sets) if reference in [pts[k]["name"] for k in ks]
+    )
+
+    def ids(ks, seeds):  # each replicate's (population, seed)
+        return [
+            (pts[k]["values"].get("population", 0), s) for k in ks for s in range(seeds)
+        ]
+
     methods = {}
     for m, rew in rewards.items():
-        reps = rew.mean(axis=(2, 3))  # [points, seeds]
-        means = reps.mean(1)
+        per_point = rew.mean(axis=(2, 3))  # [points, seeds]
+        seeds = per_point.shape[1]
+        reps = [np.concatenate([per_point[k] for k in ks]) for ks in sets]
+        means = np.array([r.mean() for r in reps])
         rank = np.argsort(np.argsort(-means, kind="stable"), kind="stable") + 1
         rows, ps = [], []
-        for k, p in enumerate(record["points"]):
+        ref_ids = dict(zip(ids(sets[ref], seeds), reps[ref], strict=True))
+        for i, ks in enumerate(sets):
             row = {
-                "point": p["name"],
-                "values": p["values"],
-                "mean": round(float(means[k]), 3),
-                "per_replicate": [round(float(x), 3) for x in reps[k]],
-                "rank": int(rank[k]),
+                "point": ",".join(pts[k]["name"] for k in ks),
+                "values": {f: pts[ks[0]]["values"][f] for f in fields},
+                "mean": round(float(means[i]), 3),
+                "per_replicate": [round(float(x), 3) for x in reps[i]],
+                "rank": int(rank[i]),
             }
-            if reps.shape[1] >= 2:
-                _, lo, hi = stats.mean_ci(reps[k])
+            if len(ks) > 1 or "population" in record["fields"]:
+                row["per_population"] = {
+                    str(pts[k]["values"].get("population", 0)): round(
+                        float(per_point[k].mean()), 3
+                    )
+                    for k in ks
+                }
+            if len(reps[i]) >= 2:
+                _, lo, hi = stats.mean_ci(reps[i])
                 row.update(ci_low=round(lo, 3), ci_high=round(hi, 3))
-            if k != ref:
-                d = reps[k] - reps[ref]
-                if reps.shape[1] >= 2 and np.any(d != d[0]):
-                    t = sps.ttest_rel(reps[k], reps[ref])
+            if i != ref:
+                mine = dict(zip(ids(ks, seeds), reps[i], strict=True))
+                both = [r for r in mine if r in ref_ids]
+                a = np.array([mine[r] for r in both])
+                b = np.array([ref_ids[r] for r in both])
+                d = a - b
+                if len(d) >= 2 and np.any(d != d[0]):
+                    t = sps.ttest_rel(a, b)
                     tv, pv = float(t.statistic), float(t.pvalue)
                 else:  # no spread of the differences: no test
                     tv, pv = 0.0, 1.0
                 row["vs_reference"] = {
+                    "paired": len(d),
                     "mean_diff": round(float(d.mean()), 3),
                     "t": round(tv, 4),
                     "p": pv,
@@ -173,12 +223,15 @@ def summarise(record: dict, rewards: dict, reference: str) -> dict:
             for (i, _), q in zip(ps, stats.holm([p for _, p in ps]), strict=True):
                 rows[i]["vs_reference"]["p_holm"] = float(q)
         methods[m] = rows
+    populations = sorted({p["values"].get("population", 0) for p in pts})
     return {
-        "fields": list(record["fields"]),
-        "values": record["grid"],
-        "reference": reference,
-        "unit": UNIT,
-        "test": "paired t-test over replicates against the reference, Holm over points",
+        "fields": fields,
+        "values": {f: v for f, v in record["grid"].items() if f != "population"},
+        "populations": populations,
+        "reference": rows[ref]["point"] if methods else reference,
+        "unit": UNIT_POPULATIONS if "population" in record["fields"] else UNIT,
+        "test": "paired t-test over replicates against the reference, Holm over "
+        "settings",
         "methods": methods,
     }
 
@@ -189,7 +242,13 @@ def markdown(grid: dict, episodes: int) -> str:
         "",
         f"Against the rule-based partners ({len(partners.EVAL_PARTNERS)} entries, "
         f"{episodes} episodes each). Unit: {grid['unit']}. Test: {grid['test']}; "
-        f"reference point {grid['reference']}.",
+        f"reference {grid['reference']}."
+        + (
+            f" Populations {', '.join(map(str, grid['populations']))}, pooled per "
+            "setting."
+            if len(grid.get("populations", [])) > 1
+            else ""
+        ),
         "",
     ]
     for m, rows in grid["methods"].items():

@@ -266,6 +266,11 @@ def test_replicate_populations_are_new_trustees_each_a_standalone_run(
     assert summ[1]["trustees"]["last_metrics"] == json.loads(
         (alone / "summary.json").read_text()
     )["stages"]["trustees"]["last_metrics"] | {"wall_s": ANY}
+    # the evaluation pools the populations: one setting, population x seed replicates
+    assert evaluate.main(["--run", str(out), "--episodes", "1"]) == 0
+    (row,) = json.loads((out / "results.json").read_text())["grid"]["methods"]["pomdp"]
+    assert row["point"] == "g0,g1" and len(row["per_replicate"]) == 4
+    assert set(row["per_population"]) == {"0", "1"}
     assert train.main(args + ["--populations", "0"]) == 2
 
 
@@ -423,3 +428,64 @@ def test_a_sweep_report_over_named_options_draws_and_tabulates_them(tmp_path):
         "sweep_trustor.ppo.gate_init.png",
         "sweep_trustpomdp_trustor.gate_noise_trustor.ppo.gate_init.png",
     }
+
+
+def test_a_sweep_report_pools_replicate_populations_per_setting():
+    """With population swept, a setting's replicates are population x seed, paired
+    with the reference's by (population, seed) (rewards made up here)."""
+    from scipy import stats as sps
+
+    from jaxtrust.pipeline import sweep_report
+
+    combos = [(0, 0.0), (0, 0.2), (1, 0.0), (1, 0.2)]
+    record = {
+        "fields": ["population", "trustor.gate_noise"],
+        "grid": {"population": [0, 1], "trustor.gate_noise": [0.0, 0.2]},
+        "points": [
+            {"name": f"g{k}", "values": {"population": p, "trustor.gate_noise": n}}
+            for k, (p, n) in enumerate(combos)
+        ],
+    }
+    rng = np.random.default_rng(0)
+    rew = rng.normal(100, 10, (4, 3, 2, 1))  # points, seeds, partners, episodes
+    ref = sweep_report.reference_of(record, "trustor.gate_noise=0")
+    assert ref == "g0"  # the setting's first population
+    grid = sweep_report.summarise(record, {"pomdp": rew}, ref)
+    assert grid["fields"] == ["trustor.gate_noise"] and grid["populations"] == [0, 1]
+    rows = grid["methods"]["pomdp"]
+    assert [r["point"] for r in rows] == ["g0,g2", "g1,g3"]
+    reps = rew.mean(axis=(2, 3))
+    mine, base = np.r_[reps[1], reps[3]], np.r_[reps[0], reps[2]]
+    np.testing.assert_allclose(rows[1]["per_replicate"], mine, atol=1e-3)
+    assert rows[1]["per_population"] == {
+        "0": round(float(reps[1].mean()), 3),
+        "1": round(float(reps[3].mean()), 3),
+    }
+    vs = rows[1]["vs_reference"]
+    assert vs["paired"] == 6
+    np.testing.assert_allclose(vs["mean_diff"], (mine - base).mean(), atol=1e-3)
+    np.testing.assert_allclose(vs["p"], sps.ttest_rel(mine, base).pvalue)
+    text = sweep_report.markdown(grid, 1)
+    assert "| g1,g3 | 0.2 |" in text and "Populations 0, 1, pooled" in text
+    with pytest.raises(sweep_report.UsageError, match="matches 0 points"):
+        sweep_report.reference_of(record, "trustor.gate_noise=0.4")
+
+
+def test_points_share_a_rollout_only_with_one_network_kitchen_and_belief(tmp_path):
+    from jaxtrust.pipeline import sweep_report
+
+    base = config.preset("tiny")
+    hidden = config.apply_overrides(base, ["kitchen.hidden_quality=true"])
+    runs = []
+    for k, digest in enumerate(("a", "a", "b")):
+        run = tmp_path / f"g{k}"
+        run.mkdir()
+        summary = {"stages": {"inference": {"digest": digest}}}
+        (run / "summary.json").write_text(json.dumps(summary))
+        runs.append(run)
+    key = sweep_report.rollout_key
+    assert key(base, runs[0], "trustpomdp") == key(base, runs[1], "trustpomdp")
+    # another population's belief model, or another kitchen: a rollout of its own
+    assert key(base, runs[0], "trustpomdp") != key(base, runs[2], "trustpomdp")
+    assert key(base, runs[0], "pomdp") == key(base, runs[2], "pomdp")
+    assert key(base, runs[0], "pomdp") != key(hidden, runs[0], "pomdp")

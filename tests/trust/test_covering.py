@@ -170,13 +170,7 @@ def test_a_tiny_covering_run_trains_its_18_members(covering_run, capsys):
     assert eval_cli.main(["--run", str(covering_run), "--trustees"]) == 0
     text = capsys.readouterr().out
     assert "| highA_highB_lowI_plated | 1,1,0 |" in text
-    assert (
-        "meant to hand over" in text
-        and (
-            "| trustee | lettuce | bad_lettuce | chopped | chopped_bad | plate | salad | "
-            "bad_salad |"
-        )
-        in text
-    )
+    kinds = "lettuce | bad_lettuce | chopped | chopped_bad | plate | salad | bad_salad"
+    assert "meant to hand over" in text and f"| trustee | {kinds} |" in text
     saved = json.loads((covering_run / "trustee_traits.json").read_text())["rows"]
     assert len(saved) == 18
