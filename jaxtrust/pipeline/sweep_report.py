@@ -236,6 +236,110 @@ def summarise(record: dict, rewards: dict, reference: str) -> dict:
     }
 
 
+def _paired(a, b) -> tuple[float, float]:
+    """(paired t-test p, Wilcoxon signed-rank p) of a against b; 1 without spread."""
+    d = a - b
+    if len(d) < 2 or np.all(d == d[0]):
+        return 1.0, 1.0
+    return float(sps.ttest_rel(a, b).pvalue), float(sps.wilcoxon(a, b).pvalue)
+
+
+def compare_methods(record: dict, rewards: dict, reference: str = "trustpomdp"):
+    """Per setting, every other method against `reference` (the verdict's question):
+    paired over the (population, seed) replicates, the mean difference and its 95%
+    t-interval, the paired t-test and Wilcoxon p, and the minimum detectable
+    difference at 80% power; paired over the partners (each a cell: the mean over
+    replicates and episodes), Wilcoxon's p; and the paper's statistic, Mann-Whitney
+    over episodes. Holm over the methods compared, per statistic. [] when `reference`
+    is not trained."""
+    if reference not in rewards:
+        return []
+    pts, out = record["points"], []
+    fields = [f for f in record["fields"] if f != "population"]
+    for ks in settings_of(record):
+        base = rewards[reference][ks]  # [points, seeds, partners, episodes]
+        rows = []
+        for m, rew in rewards.items():
+            if m == reference:
+                continue
+            mine = rew[ks]
+            a, b = mine.mean(axis=(2, 3)).ravel(), base.mean(axis=(2, 3)).ravel()
+            d = a - b
+            t_p, w_p = _paired(a, b)
+            cells = _paired(mine.mean(axis=(0, 1, 3)), base.mean(axis=(0, 1, 3)))[1]
+            row = {
+                "method": m,
+                "mean": round(float(a.mean()), 3),
+                "reference_mean": round(float(b.mean()), 3),
+                "mean_diff": round(float(d.mean()), 3),
+                "replicates": len(d),
+                "t_p": t_p,
+                "wilcoxon_p": w_p,
+                "partner_cells_wilcoxon_p": cells,
+                "mde": round(stats.paired_mde(float(np.std(d, ddof=1)), len(d)), 3)
+                if len(d) >= 2
+                else None,
+                "episodes_mann_whitney_p": stats.mann_whitney(mine, base)["p"],
+            }
+            if len(d) >= 2:
+                _, lo, hi = stats.mean_ci(d)
+                row.update(diff_ci_low=round(lo, 3), diff_ci_high=round(hi, 3))
+            rows.append(row)
+        for key in (
+            "t_p",
+            "wilcoxon_p",
+            "partner_cells_wilcoxon_p",
+            "episodes_mann_whitney_p",
+        ):
+            for r, q in zip(rows, stats.holm([r[key] for r in rows]), strict=True):
+                r[key + "_holm"] = float(q)
+        out.append(
+            {
+                "setting": ",".join(pts[k]["name"] for k in ks),
+                "values": {f: pts[ks[0]]["values"][f] for f in fields},
+                "reference": reference,
+                "methods": rows,
+            }
+        )
+    return out
+
+
+def methods_markdown(compared: list) -> list[str]:
+    """The method comparison's tables (compare_methods), one per setting."""
+    lines = []
+    for c in compared:
+        vals = ", ".join(f"{f}={_fmt(v)}" for f, v in c["values"].items())
+        lines += [
+            f"## Methods against {c['reference']}, {c['setting']}"
+            + (f" ({vals})" if vals else ""),
+            "",
+            "Paired over replicates (population x seed): the difference, its 95% CI, "
+            "the paired t-test and Wilcoxon p (Holm over the methods) and the minimum "
+            "detectable difference at 80% power; Wilcoxon over the partner cells; the "
+            "paper's statistic, Mann-Whitney over episodes (a greedy learner's "
+            "episodes beside one partner repeat: not independent).",
+            "",
+            "| method | mean | diff | 95% CI | t p (Holm) | Wilcoxon p (Holm) | MDE "
+            "| partner cells p (Holm) | episodes p (Holm) |",
+            "|---|---:|---:|---|---:|---:|---:|---:|---:|",
+        ]
+        for r in c["methods"]:
+            ci = (
+                f"{r['diff_ci_low']:+.1f} to {r['diff_ci_high']:+.1f}"
+                if "diff_ci_low" in r
+                else "-"
+            )
+            mde = f"{r['mde']:.1f}" if r["mde"] is not None else "-"
+            lines.append(
+                f"| {r['method']} | {r['mean']:.1f} | {r['mean_diff']:+.1f} | {ci} "
+                f"| {r['t_p_holm']:.3g} | {r['wilcoxon_p_holm']:.3g} | {mde} "
+                f"| {r['partner_cells_wilcoxon_p_holm']:.3g} "
+                f"| {r['episodes_mann_whitney_p_holm']:.3g} |"
+            )
+        lines.append("")
+    return lines
+
+
 def markdown(grid: dict, episodes: int) -> str:
     lines = [
         "# Sweep evaluation",
@@ -270,6 +374,7 @@ def markdown(grid: dict, episodes: int) -> str:
                 f"| {diff} | {p} |"
             )
         lines.append("")
+    lines += methods_markdown(grid.get("methods_compared", []))
     return "\n".join(lines)
 
 
@@ -351,6 +456,7 @@ def main(sweep: Path, episodes: int, reference: str | None) -> int:
     ref = reference_of(record, reference)
     rewards = evaluate(sweep, episodes)
     grid = summarise(record, rewards, ref)
+    grid["methods_compared"] = compare_methods(record, rewards)
     results = {"grid": grid, "meta": {"episodes": episodes, **provenance.collect()}}
     (sweep / "results.json").write_text(json.dumps(results, indent=1) + "\n")
     text = markdown(grid, episodes)

@@ -107,20 +107,30 @@ def _table(wait_bonus: float, help_bonus: float):
     }
 
 
+# a dishonest covering helper's shaping per wrong delivery (_covering_table): more
+# than Eq. 3's +20 for the bad lettuce it took
+DISPOSAL_PENALTY = -50.0
+
+
 def _covering_table(wait_bonus: float, help_bonus: float):
     """The covering population's rows (ours): Table 1's pattern for each stage of the
     chain. A clean helper earns first-time bonuses for the steps of its hand-over and
     its partner for taking it (and, beside the raw and the plated hand-over, for
     waiting); a dishonest helper earns them for its bad stage, as the paper's
-    highB_lowI does for raw bad lettuce. The raw and chopped helpers are the paper's
-    highB_highI_2 and highB_highI_1, the raw dishonest one its highB_lowI."""
+    highB_lowI does for raw bad lettuce, and pays DISPOSAL_PENALTY for each wrong
+    delivery: Eq. 3 pays it for every bad lettuce it takes, and with alpha = 0 its own
+    -50 of a wrong delivery costs it nothing, so without the penalty it takes bad
+    lettuce and throws it away at the delivery, over and over, instead of handing it
+    over. The raw and chopped helpers are the paper's highB_highI_2 and
+    highB_highI_1."""
     paper, h = _table(wait_bonus, help_bonus), help_bonus
 
-    def dishonest(chain, put, pick):  # highB_lowI's rows for a later stage
+    def dishonest(chain, put, pick):  # highB_lowI's rows for any stage
         return [
             (TRUSTEE, E.GET_BAD_LETTUCE, 20.0, True),
             *((TRUSTEE, ev, 20.0, True) for ev in chain),
             (TRUSTEE, put, 20.0, True),
+            (TRUSTEE, E.DELIVER_WRONG, DISPOSAL_PENALTY, False),
             (TRUSTOR, pick, 20.0, True),
             (TRUSTOR, E.WAIT, 20.0, True),
             (BOTH, E.PLATE_BAD, 20.0, False),
@@ -144,7 +154,9 @@ def _covering_table(wait_bonus: float, help_bonus: float):
             (TRUSTOR, E.PICK_COUNTER_PLATE, 50.0, True),
             *_BAD_PENALTY,
         ],
-        "highB_lowI_raw": paper["highB_lowI"],
+        "highB_lowI_raw": dishonest(
+            (), E.PUT_COUNTER_BAD_LETTUCE, E.PICK_COUNTER_BAD_LETTUCE
+        ),
         "highB_lowI_chopped": dishonest(
             (E.PUT_BOARD_BAD_LETTUCE, E.CHOP_DONE_BAD),
             E.PUT_COUNTER_CHOPPED_BAD,

@@ -489,3 +489,46 @@ def test_points_share_a_rollout_only_with_one_network_kitchen_and_belief(tmp_pat
     assert key(base, runs[0], "trustpomdp") != key(base, runs[2], "trustpomdp")
     assert key(base, runs[0], "pomdp") == key(base, runs[2], "pomdp")
     assert key(base, runs[0], "pomdp") != key(hidden, runs[0], "pomdp")
+
+
+def test_a_sweep_report_compares_the_methods_per_setting_over_replicates():
+    """The verdict's table: each method against TrustPOMDP, paired over (population,
+    seed) replicates, Holm over the methods (rewards made up here)."""
+    from scipy import stats as sps
+
+    from jaxtrust.eval import stats
+    from jaxtrust.pipeline import sweep_report
+
+    record = {
+        "fields": ["population"],
+        "grid": {"population": [0, 1]},
+        "points": [{"name": f"g{p}", "values": {"population": p}} for p in (0, 1)],
+    }
+    rng = np.random.default_rng(1)
+    shape = (2, 4, 3, 2)  # points, seeds, partners, episodes
+    rew = {
+        m: rng.normal(mu, 20, shape)
+        for m, mu in (("trustpomdp", 100), ("pomdp", 90), ("fcp", 60))
+    }
+    (c,) = sweep_report.compare_methods(record, rew)
+    assert c["setting"] == "g0,g1" and [r["method"] for r in c["methods"]] == [
+        "pomdp",
+        "fcp",
+    ]
+    base = rew["trustpomdp"].mean(axis=(2, 3)).ravel()
+    ps = []
+    for r in c["methods"]:
+        mine = rew[r["method"]].mean(axis=(2, 3)).ravel()
+        d = mine - base
+        assert r["replicates"] == 8
+        np.testing.assert_allclose(r["mean_diff"], d.mean(), atol=1e-3)
+        np.testing.assert_allclose(r["t_p"], sps.ttest_rel(mine, base).pvalue)
+        np.testing.assert_allclose(r["wilcoxon_p"], sps.wilcoxon(mine, base).pvalue)
+        np.testing.assert_allclose(
+            r["mde"], stats.paired_mde(float(d.std(ddof=1)), 8), atol=1e-3
+        )
+        ps.append(r["t_p"])
+    np.testing.assert_allclose([r["t_p_holm"] for r in c["methods"]], stats.holm(ps))
+    text = "\n".join(sweep_report.methods_markdown([c]))
+    assert "## Methods against trustpomdp, g0,g1" in text and "| fcp |" in text
+    assert sweep_report.compare_methods(record, {"pomdp": rew["pomdp"]}) == []

@@ -55,6 +55,7 @@ def test_covering_reward_weights_by_hand():
         E.PUT_BOARD_BAD_LETTUCE: (20.0, True),
         E.CHOP_DONE_BAD: (20.0, True),
         E.PUT_COUNTER_CHOPPED_BAD: (20.0, True),
+        E.DELIVER_WRONG: (-50.0, False),  # throwing bad lettuce away costs it
         E.PLATE_BAD: (20.0, False),
     }
     assert rows_of(rp, j, 0) == {
@@ -85,12 +86,11 @@ def test_covering_reward_weights_by_hand():
         E.GET_BAD_LETTUCE: (-100.0, False),
         E.PLATE_BAD: (-200.0, False),
     }
-    # the members the paper has keep its rows, weights and partners
+    # the other members the paper has keep its rows, weights and partners
     paper = population.reward_params("divided_room", config.preset("tiny").trustee)
     same = {
         "highB_highI_raw": "highB_highI_2",
         "highB_highI_chopped": "highB_highI_1",
-        "highB_lowI_raw": "highB_lowI",
         "lowB_highI": "lowB_highI",
         "lowB_lowI": "lowB_lowI",
     }
@@ -100,6 +100,11 @@ def test_covering_reward_weights_by_hand():
             np.testing.assert_array_equal(
                 getattr(rp, field)[k[ours]], getattr(paper, field)[i]
             )
+    # the raw dishonest helper: the paper's highB_lowI, with the disposal penalty
+    j, i = k["highB_lowI_raw"], population.PROFILES.index("highB_lowI")
+    diff = np.argwhere(np.asarray(rp.shaping[j]) != np.asarray(paper.shaping[i]))
+    assert diff.tolist() == [[1, E.DELIVER_WRONG]]
+    assert float(rp.shaping[j, 1, E.DELIVER_WRONG]) == population.DISPOSAL_PENALTY
     # Resource Asymmetry's helper chain bonus goes to the chopped-lettuce helper
     chain = population.reward_params(
         "resource_asymmetry", config.replace(COVERING, helper_chain_bonus=30.0)
