@@ -69,10 +69,18 @@ def _bars(ax, cells: dict, names, colours=None):
 
 
 def team_reward_bars(
-    results: dict, path, layouts=None, methods=None, pooled=True, size_px=None, dpi=DPI
+    results: dict,
+    path,
+    layouts=None,
+    methods=None,
+    pooled=True,
+    size_px=None,
+    dpi=DPI,
+    ylabel="team reward per episode",
 ) -> Path:
     """Mean team reward per method with 95% CI error bars: a panel per layout, plus the
-    pooled one. Default size: 300 px wide per panel by 400 px."""
+    pooled one. Default size: 300 px wide per panel by 400 px. Any other per-method
+    value in the same form (the study's ratings) draws alike, with its ylabel."""
     panels = _panels(results, layouts, pooled)
     size_px = size_px or (300 * len(panels), 400)
     fig = _figure(size_px, dpi)
@@ -80,7 +88,7 @@ def team_reward_bars(
     for ax, (title, cells) in zip(axes, panels, strict=True):
         _bars(ax, cells, methods or list(cells))
         ax.set_title(title.replace("_", " "), fontsize=10)
-    axes[0].set_ylabel("team reward per episode")
+    axes[0].set_ylabel(ylabel)
     fig.subplots_adjust(bottom=0.3, wspace=0.35, left=0.08, right=0.98)
     return _save(fig, path, dpi)
 
