@@ -13,6 +13,7 @@
     python eval.py --run runs/dr --layout my_kitchen.txt   # a kitchen never trained in
     python eval.py --run runs/dr --partners my_partners.py [--partners-only]
     python eval.py --pool runs/ra4 runs/dr4 --out runs/pooled   # evaluations made apart
+    python eval.py --pool SWEEP_RA SWEEP_DR --out runs/pooled  # sweeps of one grid
     python eval.py --run pretrained:divided_room [--out DIR]   # a shipped run, copied
                                                             # to DIR (runs/pretrained/)
 
@@ -394,6 +395,10 @@ def pool_runs(args) -> int:
                     f"{out} holds an evaluation of its own (results.json); "
                     "pool into another directory"
                 )
+        from jaxtrust.pipeline import sweep_report
+
+        if any(sweep_report.is_sweep(s) for s in sources):  # evaluated sweeps, pooled
+            return sweep_report.pool(sources, out)
         rows, results = results_io.pool_sources(sources, unit=args.unit)
         trained = {s: provenance.versions_of_evaluation(s) for s in sources}
         versions = {

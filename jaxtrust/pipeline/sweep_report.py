@@ -46,6 +46,12 @@ NETWORK_FIELDS = (
     "gate_impl",
 )
 UNIT = "replicate: one seed's learner, the mean over partners and episodes"
+# fields whose points are replicates of one setting, not settings of their own
+REPLICATE_FIELDS = ("population", "layout")
+UNIT_LAYOUTS = (
+    "replicate: one seed's learner of one population on one layout (layout x "
+    "population x seed), the mean over partners and episodes"
+)
 UNIT_POPULATIONS = (
     "replicate: one population's seed's learner (population x seed), the mean over "
     "partners and episodes"
@@ -82,7 +88,7 @@ def reference_of(record: dict, spec: str | None) -> str:
             )
         want[field.strip()] = value.strip()
     hits = [p for p in pts if all(_matches(p["values"][f], v) for f, v in want.items())]
-    if "population" not in want:  # a setting: one point per population
+    if not set(REPLICATE_FIELDS) & set(want):  # a setting: a point per replicate set
         hits = [p for p in hits if _setting(record, p) == _setting(record, hits[0])]
         hits = hits[:1]
     if len(hits) != 1:
@@ -96,8 +102,21 @@ def reference_of(record: dict, spec: str | None) -> str:
 def _setting(record: dict, point: dict) -> tuple:
     """A point's values of the swept fields other than the population."""
     return tuple(
-        json.dumps(point["values"][f]) for f in record["fields"] if f != "population"
+        json.dumps(point["values"][f])
+        for f in record["fields"]
+        if f not in REPLICATE_FIELDS
     )
+
+
+def _replicate(point: dict) -> tuple:
+    """(layout, population) of a point: what its seeds replicate beside."""
+    v = point["values"]
+    return (v.get("layout", ""), v.get("population", 0))
+
+
+def _replicate_name(point: dict) -> str:
+    layout, pop = _replicate(point)
+    return f"{layout}:{pop}" if layout else str(pop)
 
 
 def rollout_key(cfg, run: Path, method: str) -> tuple:
@@ -155,23 +174,21 @@ def settings_of(record: dict) -> list[list[int]]:
     groups: dict = {}
     for k, p in enumerate(record["points"]):
         groups.setdefault(_setting(record, p), []).append(k)
-    pop = lambda k: record["points"][k]["values"].get("population", 0)  # noqa: E731
-    return [sorted(ks, key=pop) for ks in groups.values()]
+    rep = lambda k: _replicate(record["points"][k])  # noqa: E731
+    return [sorted(ks, key=rep) for ks in groups.values()]
 
 
 def summarise(record: dict, rewards: dict, reference: str) -> dict:
     """The results.json ``grid`` section (module docstring)."""
     pts = record["points"]
-    fields = [f for f in record["fields"] if f != "population"]
+    fields = [f for f in record["fields"] if f not in REPLICATE_FIELDS]
     sets = settings_of(record)
     ref = next(
         i for i, ks in enumerate(sets) if reference in [pts[k]["name"] for k in ks]
     )
 
     def ids(ks, seeds):  # each replicate's (population, seed)
-        return [
-            (pts[k]["values"].get("population", 0), s) for k in ks for s in range(seeds)
-        ]
+        return [(*_replicate(pts[k]), s) for k in ks for s in range(seeds)]
 
     methods = {}
     for m, rew in rewards.items():
@@ -190,11 +207,9 @@ def summarise(record: dict, rewards: dict, reference: str) -> dict:
                 "per_replicate": [round(float(x), 3) for x in reps[i]],
                 "rank": int(rank[i]),
             }
-            if len(ks) > 1 or "population" in record["fields"]:
+            if len(ks) > 1 or set(REPLICATE_FIELDS) & set(record["fields"]):
                 row["per_population"] = {
-                    str(pts[k]["values"].get("population", 0)): round(
-                        float(per_point[k].mean()), 3
-                    )
+                    _replicate_name(pts[k]): round(float(per_point[k].mean()), 3)
                     for k in ks
                 }
             if len(reps[i]) >= 2:
@@ -226,10 +241,16 @@ def summarise(record: dict, rewards: dict, reference: str) -> dict:
     populations = sorted({p["values"].get("population", 0) for p in pts})
     return {
         "fields": fields,
-        "values": {f: v for f, v in record["grid"].items() if f != "population"},
+        "values": {
+            f: v for f, v in record["grid"].items() if f not in REPLICATE_FIELDS
+        },
         "populations": populations,
         "reference": rows[ref]["point"] if methods else reference,
-        "unit": UNIT_POPULATIONS if "population" in record["fields"] else UNIT,
+        "unit": UNIT_LAYOUTS
+        if "layout" in record["fields"]
+        else UNIT_POPULATIONS
+        if "population" in record["fields"]
+        else UNIT,
         "test": "paired t-test over replicates against the reference, Holm over "
         "settings",
         "methods": methods,
@@ -244,6 +265,18 @@ def _paired(a, b) -> tuple[float, float]:
     return float(sps.ttest_rel(a, b).pvalue), float(sps.wilcoxon(a, b).pvalue)
 
 
+def _cells(record: dict, ks, rew) -> np.ndarray:
+    """The (layout, partner) cells of a setting's rewards [points, seeds, partners,
+    episodes]: per layout and partner, the mean over its replicates and episodes."""
+    layouts = [_replicate(record["points"][k])[0] for k in ks]
+    return np.concatenate(
+        [
+            rew[[i for i, x in enumerate(layouts) if x == lay]].mean(axis=(0, 1, 3))
+            for lay in dict.fromkeys(layouts)
+        ]
+    )
+
+
 def compare_methods(record: dict, rewards: dict, reference: str = "trustpomdp"):
     """Per setting, every other method against `reference` (the verdict's question):
     paired over the (population, seed) replicates, the mean difference and its 95%
@@ -255,7 +288,7 @@ def compare_methods(record: dict, rewards: dict, reference: str = "trustpomdp"):
     if reference not in rewards:
         return []
     pts, out = record["points"], []
-    fields = [f for f in record["fields"] if f != "population"]
+    fields = [f for f in record["fields"] if f not in REPLICATE_FIELDS]
     for ks in settings_of(record):
         base = rewards[reference][ks]  # [points, seeds, partners, episodes]
         rows = []
@@ -266,7 +299,7 @@ def compare_methods(record: dict, rewards: dict, reference: str = "trustpomdp"):
             a, b = mine.mean(axis=(2, 3)).ravel(), base.mean(axis=(2, 3)).ravel()
             d = a - b
             t_p, w_p = _paired(a, b)
-            cells = _paired(mine.mean(axis=(0, 1, 3)), base.mean(axis=(0, 1, 3)))[1]
+            cells = _paired(_cells(record, ks, mine), _cells(record, ks, base))[1]
             row = {
                 "method": m,
                 "mean": round(float(a.mean()), 3),
@@ -465,9 +498,105 @@ def main(sweep: Path, episodes: int, reference: str | None) -> int:
     names = [p["name"] for p in record["points"]]
     with open(sweep / "sweep_episodes.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["point", "method", "seed", "partner", "episode", "team_reward"])
+        w.writerow(
+            ["point", "method", "seed", "partner", "partner_index", "episode"]
+            + ["team_reward"]
+        )
         for m, rew in rewards.items():
             for (k, s, q, e), x in np.ndenumerate(rew):
-                w.writerow([names[k], m, s, partners.EVAL_PARTNERS[q], e, float(x)])
+                name = partners.EVAL_PARTNERS[q]
+                w.writerow([names[k], m, s, name, q, e, float(x)])
+    print(text)
+    return 0
+
+
+def read_rewards(sweep: Path, record: dict) -> dict:
+    """{method: rewards [points, seeds, partners, episodes]} from an evaluated
+    sweep's sweep_episodes.csv (UsageError when it is missing or incomplete)."""
+    path = Path(sweep) / "sweep_episodes.csv"
+    if not path.is_file():
+        raise UsageError(f"{sweep} is not evaluated (no sweep_episodes.csv)")
+    index = {p["name"]: k for k, p in enumerate(record["points"])}
+    cells: dict = {}
+    # the C.2 list names some partners twice (other settings): without the
+    # partner_index column, the j-th row of a name is its j-th entry
+    seen: dict = {}
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            if r.get("partner_index") not in (None, ""):
+                q = int(r["partner_index"])
+            else:
+                at = (r["point"], r["method"], r["seed"], r["episode"], r["partner"])
+                j = seen[at] = seen.get(at, -1) + 1
+                entries = [
+                    i for i, n in enumerate(partners.EVAL_PARTNERS) if n == r["partner"]
+                ]
+                q = entries[j]
+            key = (index[r["point"]], int(r["seed"]), q, int(r["episode"]))
+            cells.setdefault(r["method"], {})[key] = float(r["team_reward"])
+    out = {}
+    for m, got in cells.items():
+        shape = tuple(max(k[i] for k in got) + 1 for i in range(4))
+        if shape[0] != len(index) or len(got) != int(np.prod(shape)):
+            raise UsageError(f"{path}: {m}'s episodes do not fill every point")
+        rew = np.zeros(shape)
+        for k, x in got.items():
+            rew[k] = x
+        out[m] = rew
+    return out
+
+
+def pool(sources, out: Path) -> int:
+    """eval.py --pool SWEEP_A SWEEP_B ... --out DIR: evaluated sweeps of one grid on
+    other layouts as one, each layout's points replicates of their setting (layout x
+    population x seed), without loading a model. Writes DIR/results.json (its grid
+    section, the sources), DIR/sweep.md and the figures."""
+    records, rewards = [], []
+    for s in sources:
+        if not is_sweep(s):
+            raise UsageError(f"--pool: {s} is not a sweep, and the others are")
+        rec = json.loads((Path(s) / SWEEP_FILE).read_text())
+        records.append(rec)
+        rewards.append(read_rewards(s, rec))
+    layouts = [Path(r["base"]["layout"]).stem for r in records]
+    if len(set(layouts)) != len(layouts):
+        raise UsageError(f"--pool: two sweeps on one layout ({', '.join(layouts)})")
+    grids = {json.dumps([r["fields"], r["grid"]]) for r in records}
+    methods = set.intersection(*(set(r) for r in rewards))
+    shapes = {tuple(rw[m].shape[1:]) for rw in rewards for m in methods}
+    if len(grids) > 1:
+        raise UsageError("--pool: the sweeps' grids differ (fields or values)")
+    if not methods or len(shapes) > 1:
+        raise UsageError(
+            "--pool: the sweeps share no method evaluated alike (seeds, partners, "
+            "episodes)"
+        )
+    record = {
+        "fields": ["layout", *records[0]["fields"]],
+        "grid": {"layout": layouts, **records[0]["grid"]},
+        "points": [
+            {"name": f"{lay}/{p['name']}", "values": {"layout": lay, **p["values"]}}
+            for lay, r in zip(layouts, records, strict=True)
+            for p in r["points"]
+        ],
+    }
+    pooled = {m: np.concatenate([rw[m] for rw in rewards]) for m in sorted(methods)}
+    grid = summarise(record, pooled, reference_of(record, None))
+    grid["methods_compared"] = compare_methods(record, pooled)
+    episodes = next(iter(shapes))[-1]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = {
+        "grid": grid,
+        "meta": {
+            "episodes": episodes,
+            "sources": [str(s) for s in sources],
+            **provenance.collect(),
+        },
+    }
+    (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    text = markdown(grid, episodes)
+    (out / "sweep.md").write_text(text + "\n")
+    draw(grid, out / "figures")
     print(text)
     return 0

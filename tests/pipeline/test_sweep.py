@@ -532,3 +532,77 @@ def test_a_sweep_report_compares_the_methods_per_setting_over_replicates():
     text = "\n".join(sweep_report.methods_markdown([c]))
     assert "## Methods against trustpomdp, g0,g1" in text and "| fcp |" in text
     assert sweep_report.compare_methods(record, {"pomdp": rew["pomdp"]}) == []
+
+
+def _evaluated_sweep(path, layout, rng, shift):
+    """A sweep directory as eval.py --run SWEEP leaves it (2 populations, 2 seeds,
+    every C.2 partner, 1 episode; rewards made up): {method: rewards}."""
+    from jaxtrust.kitchen import partners
+
+    path.mkdir(parents=True)
+    record = {
+        "base": {"layout": layout},
+        "fields": ["population"],
+        "grid": {"population": [0, 1]},
+        "points": [{"name": f"g{p}", "values": {"population": p}} for p in (0, 1)],
+    }
+    (path / "sweep.json").write_text(json.dumps(record))
+    n = len(partners.EVAL_PARTNERS)
+    rew = {
+        "trustpomdp": rng.normal(100 + shift, 10, (2, 2, n, 1)),
+        "pomdp": rng.normal(95, 10, (2, 2, n, 1)),
+    }
+    with open(path / "sweep_episodes.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["point", "method", "seed", "partner", "episode", "team_reward"])
+        for m, r in rew.items():
+            for (k, s, q, e), x in np.ndenumerate(r):
+                w.writerow([f"g{k}", m, s, partners.EVAL_PARTNERS[q], e, x])
+    return rew
+
+
+def test_pooled_sweeps_pair_the_methods_over_layouts_populations_and_seeds(
+    tmp_path, capsys
+):
+    from scipy import stats as sps
+
+    import eval as evaluate
+
+    rng = np.random.default_rng(2)
+    a = _evaluated_sweep(tmp_path / "ra", "resource_asymmetry", rng, 0)
+    b = _evaluated_sweep(tmp_path / "dr", "divided_room", rng, 20)
+    out = tmp_path / "pooled"
+    args = ["--pool", str(tmp_path / "ra"), str(tmp_path / "dr"), "--out", str(out)]
+    assert evaluate.main(args) == 0
+    grid = json.loads((out / "results.json").read_text())["grid"]
+    (c,) = grid["methods_compared"]
+    (row,) = c["methods"]
+    assert c["setting"].count(",") == 3 and row["replicates"] == 8
+    mine = np.r_[
+        a["pomdp"].mean(axis=(2, 3)).ravel(), b["pomdp"].mean(axis=(2, 3)).ravel()
+    ]
+    base = np.r_[
+        a["trustpomdp"].mean(axis=(2, 3)).ravel(),
+        b["trustpomdp"].mean(axis=(2, 3)).ravel(),
+    ]
+    np.testing.assert_allclose(row["mean_diff"], (mine - base).mean(), atol=1e-3)
+    np.testing.assert_allclose(row["t_p"], sps.ttest_rel(mine, base).pvalue)
+    # the cells are (layout, partner): 2 x 9, each the mean over its replicates
+    mine_c = np.r_[a["pomdp"].mean(axis=(0, 1, 3)), b["pomdp"].mean(axis=(0, 1, 3))]
+    base_c = np.r_[
+        a["trustpomdp"].mean(axis=(0, 1, 3)), b["trustpomdp"].mean(axis=(0, 1, 3))
+    ]
+    np.testing.assert_allclose(
+        row["partner_cells_wilcoxon_p"], sps.wilcoxon(mine_c, base_c).pvalue
+    )
+    assert "resource_asymmetry:0" in grid["methods"]["pomdp"][0]["per_population"]
+    assert (out / "sweep.md").is_file()
+    # two sweeps of one layout, or a sweep not evaluated: one line and exit 2
+    _evaluated_sweep(tmp_path / "ra2", "resource_asymmetry", rng, 0)
+    capsys.readouterr()
+    bad = ["--pool", str(tmp_path / "ra"), str(tmp_path / "ra2"), "--out", str(out)]
+    assert evaluate.main(bad) == 2
+    assert "two sweeps on one layout" in capsys.readouterr().err
+    (tmp_path / "dr" / "sweep_episodes.csv").unlink()
+    assert evaluate.main(args) == 2
+    assert "is not evaluated" in capsys.readouterr().err
