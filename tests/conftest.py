@@ -60,10 +60,13 @@ def runner():
 def pytest_collection_modifyitems(config, items):
     """With pytest-xdist's `--dist loadgroup` (pyproject's addopts): every test file is
     one group, so that its module fixtures compile once, and the tests that read the
-    tiny run (tests/pipeline's package fixture) are one, so that it trains once."""
+    tiny run (tests/pipeline's package fixture) are one, so that it trains once, and
+    so are tests/play's (their own tiny run)."""
     for item in items:
         path = item.path.relative_to(config.rootpath)
         package = path.parts[:2] == ("tests", "pipeline")
         tiny = package and "tiny_run" in item.fixturenames
         group = "tests/pipeline: tiny_run" if tiny else str(path)
+        if path.parts[:2] == ("tests", "play"):
+            group = "tests/play"
         item.add_marker(pytest.mark.xdist_group(group))

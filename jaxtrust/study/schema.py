@@ -34,6 +34,30 @@ ITEMS = (
     ("agent_trusts", "Agent Trusts Me"),
     ("trust_agent", "I Trust Agent"),
 )
+# the statements of q1..q7 and the attention item as Figure 18 prints them
+STATEMENTS = (
+    "I can easily understand the behavior of the AI teammate.",
+    "The AI teammate can understand me.",
+    "The AI teammate adapts well to my behavioral strategy.",
+    "I am willing to collaborate with this AI teammate in the future.",
+    "I am satisfied with my collaboration experience with the AI teammate.",
+    "The AI teammate can determine whether to trust me and how to do so by observing "
+    "my actions.",
+    "I trust the AI teammate.",
+)
+ATTENTION_STATEMENT = (
+    "To make sure you are paying attention, please select Neutral as your answer for "
+    "this question."
+)
+SCALE = (
+    "Strongly disagree",
+    "Disagree",
+    "Somewhat disagree",
+    "Neutral",
+    "Somewhat agree",
+    "Agree",
+    "Strongly agree",
+)
 TABLES = ("study", "participants", "rounds", "personas", "steps", "answers")
 
 _METHODS_SQL = ", ".join(f"'{m}'" for m in METHODS)

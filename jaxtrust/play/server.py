@@ -1,0 +1,291 @@
+"""The play server: a Starlette app with one websocket per participant.
+
+``GET /`` serves the page (package data, ``jaxtrust/play/static``), or the "try later"
+page with status 503 while every slot of the pool is taken; ``/static`` serves only
+the package's files. ``/ws`` runs one visit (``flow.phases``): the page sends the
+validated messages of ``flow``, the server steps the games (``engine.Pool``) and sends
+what to draw. A message that is too long, not one of flow's, or not the one its phase
+accepts closes the connection (1009, 1008); so does a foreign Origin (before accepting)
+and a player idle for ``idle_timeout`` seconds (4000); the round under way is then
+recorded as cut. Records go through ``StudyDB`` (docs/STUDY.md).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import time
+from importlib import resources
+
+import numpy as np
+from pydantic import ValidationError
+from starlette.applications import Starlette
+from starlette.middleware import Middleware
+from starlette.middleware.trustedhost import TrustedHostMiddleware
+from starlette.responses import FileResponse, HTMLResponse
+from starlette.routing import Mount, Route, WebSocketRoute
+from starlette.staticfiles import StaticFiles
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
+from jaxtrust.kitchen import render
+from jaxtrust.kitchen.constants import Event
+from jaxtrust.play import flow
+from jaxtrust.play.engine import KEYS, STILL
+from jaxtrust.study import schema
+from jaxtrust.study.design import assign
+
+STATIC = resources.files("jaxtrust.play") / "static"
+# the teammate's colour per task (not per method, so it does not tell the method)
+COLOURS = ("#2a6fdb", "#2e9d4f", "#8e44ad", "#e67e22")
+TRY_LATER = (
+    "<!doctype html><title>Busy</title><p>All places are taken at the moment. "
+    "Please try again later.</p>"
+)
+IDLE, BAD, TOO_LONG = 4000, 1008, 1009  # websocket close codes
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """The server's options (python -m jaxtrust.play)."""
+
+    mode: str = "study"  # study | demo (demo: the TrustPOMDP belief is sent)
+    max_players: int = 8
+    idle_timeout: float = 300.0
+    rounds_per_task: int = 2
+    steps_per_round: int = 200
+    practice_steps: int = 200
+    # the introduction ends at the participant's first delivery, or after this many
+    # steps (0: only at a delivery)
+    intro_steps: int = 0
+    run_digest: str = ""
+    layouts: tuple[str, ...] = ()
+    allowed_hosts: tuple[str, ...] = ("127.0.0.1", "localhost")
+
+    @property
+    def hosts(self) -> list[str]:
+        return list(self.allowed_hosts)
+
+
+def _hex(colours: dict) -> dict:
+    """{enum value: "#rrggbb"} of render's {enum: (r, g, b)} colour tables."""
+    return {int(k): "#" + bytes(rgb).hex() for k, rgb in colours.items()}
+
+
+def layout_message(lay) -> dict:
+    """What the page needs once per layout: the grid's tiles with their colours and
+    the station cells (the order of a frame's st_item)."""
+    return {
+        "name": lay.name,
+        "height": lay.height,
+        "width": lay.width,
+        "tiles": np.asarray(lay.tiles).tolist(),
+        "stations": np.asarray(lay.station_cells).tolist(),
+        "tile_colours": _hex(render.TILE_COLOURS),
+        "item_colours": _hex(render.ITEM_COLOURS),
+    }
+
+
+class Visit:
+    """One participant's progress through flow.phases and its records."""
+
+    def __init__(self, app, slot: int):
+        self.app, self.slot, self.s = app, slot, app.state.settings
+        self.db: schema.StudyDB = app.state.db
+        self.phases = flow.phases(self.s.rounds_per_task)
+        self.i, self.code, self.round_id, self.assignment = 0, None, None, None
+        self.t, self.score, self.personas = 0, 0.0, {}
+
+    @property
+    def phase(self) -> flow.Phase:
+        return self.phases[self.i]
+
+    def pool(self):
+        p = self.phase
+        method = STILL if p.kind == "intro" else self.assignment.methods[p.task]
+        return self.app.state.pools[self.assignment.layout, method]
+
+    def page(self) -> dict:
+        """The message that shows the current phase."""
+        p = self.phase
+        out = {"type": "page", "page": p.kind, "task": p.task, "round": p.round}
+        if p.task is not None:
+            out["colour"] = COLOURS[p.task]
+        if p.kind == "replay":
+            out["persona"] = self.personas.get(p.round, "")
+        if p.kind == "questionnaire":
+            out["items"] = list(schema.STATEMENTS)
+            out["attention"] = schema.ATTENTION_STATEMENT
+            out["scale"] = list(schema.SCALE)
+        if p.kind in ("intro", "round"):
+            out["layout"] = self.app.state.layouts[self.assignment.layout]
+            out["practice"] = p.practice
+            out.update(self.frame())
+        return out
+
+    def steps(self) -> int:
+        p = self.phase
+        if p.kind == "intro":
+            return self.s.intro_steps
+        return self.s.practice_steps if p.practice else self.s.steps_per_round
+
+    def frame(self, belief=None) -> dict:
+        left = self.steps() - self.t if self.steps() else None
+        out = {"frame": self.pool().frame(self.slot), "score": self.score}
+        out["steps_left"] = left
+        if belief is not None and self.s.mode == "demo":
+            out["belief"] = belief
+        return out
+
+    def advance(self) -> dict:
+        """Move to the next phase (starting its game if it is a round); its page."""
+        self.i += 1
+        p = self.phase
+        if p.kind in ("intro", "round"):
+            self.t, self.score = 0, 0.0
+            self.pool().reset(self.slot)
+            if p.kind == "round" and p.practice:
+                self.round_id = self.db.start_round(self.code, p.task, 0, True)
+        if p.kind == "done":
+            self.db.finish_participant(self.code)
+        return self.page()
+
+    def handle(self, msg, received: float) -> dict:
+        """The reply to one accepted message."""
+        p = self.phase
+        if p.kind == "consent":
+            n = self.db.count("participants")
+            self.assignment = assign(n, self.s.layouts)
+            self.code = self.db.add_participant(self.assignment, self.s.run_digest)
+        elif p.kind in ("persona", "replay"):
+            text = msg.text if p.kind == "persona" else self.personas.get(p.round, "")
+            self.personas.setdefault(p.round, text)
+            # the round the persona belongs to starts with it (the next phase)
+            self.round_id = self.db.start_round(self.code, p.task, p.round)
+            self.db.add_persona(self.round_id, text, replayed=p.kind == "replay")
+        elif p.kind == "questionnaire":
+            self.db.add_answers(self.code, p.task, msg.ratings, msg.attention)
+        elif p.kind in ("intro", "round"):
+            return self.key(msg.key, received)
+        return self.advance()
+
+    def key(self, key: str, received: float) -> dict:
+        """One step of the participant's game; the next phase's page at its end."""
+        out = self.pool().step({self.slot: KEYS[key]})[self.slot]
+        self.t += 1
+        self.score += out["reward"]
+        p = self.phase
+        if p.kind == "round":
+            latency = (time.perf_counter() - received) * 1000.0
+            self.db.add_step(
+                self.round_id,
+                schema.Step(
+                    self.t - 1,
+                    out["action_agent"],
+                    out["action_human"],
+                    *out["events"],
+                    out["reward"],
+                    latency,
+                    out["belief"],
+                ),
+            )
+        delivered = out["events"][1] & (1 << int(Event.DELIVER_OK))
+        ended = self.t >= self.steps() if self.steps() else False
+        if p.kind == "intro" and (delivered or ended):
+            return self.advance()
+        if p.kind == "round" and ended:
+            self.db.finish_round(self.round_id, self.score)
+            self.round_id = None
+            return self.advance()
+        return {"type": "frame", **self.frame(out["belief"])}
+
+    def cut(self):
+        """Closes the round under way as cut short (the player left or idled)."""
+        if self.round_id is not None:
+            self.db.cut_round(self.round_id)
+            self.round_id = None
+
+
+def _origin_ok(ws: WebSocket) -> bool:
+    """A browser's Origin must be this server (the Host the page was loaded from);
+    clients without an Origin are no cross-site page."""
+    origin = ws.headers.get("origin")
+    host = ws.headers.get("host", "")
+    return origin is None or origin in (f"http://{host}", f"https://{host}")
+
+
+async def index(request):
+    if len(request.app.state.visits) >= request.app.state.settings.max_players:
+        return HTMLResponse(TRY_LATER, status_code=503)
+    return FileResponse(str(STATIC / "index.html"))
+
+
+async def play(ws: WebSocket):
+    app = ws.app
+    if not _origin_ok(ws):
+        await ws.close(code=BAD)
+        return
+    free = sorted(set(range(app.state.settings.max_players)) - set(app.state.visits))
+    if not free:
+        await ws.close(code=1013)  # try again later
+        return
+    visit = Visit(app, free[0])
+    app.state.visits[visit.slot] = visit
+    try:
+        await ws.accept()
+        await ws.send_json(visit.page())
+        while visit.phase.kind != "done":
+            try:
+                raw = await asyncio.wait_for(
+                    ws.receive_text(), app.state.settings.idle_timeout
+                )
+            except TimeoutError:
+                await ws.close(code=IDLE, reason="idle")
+                return
+            received = time.perf_counter()
+            if len(raw) > flow.MAX_MESSAGE_CHARS:
+                await ws.close(code=TOO_LONG)
+                return
+            try:
+                msg = flow.MESSAGE.validate_json(raw)
+            except ValidationError:
+                await ws.close(code=BAD, reason="invalid message")
+                return
+            if msg.type != flow.EXPECTS[visit.phase.kind]:
+                await ws.close(code=BAD, reason="out of order")
+                return
+            await ws.send_json(visit.handle(msg, received))
+        await ws.close()
+    except WebSocketDisconnect:
+        pass
+    finally:
+        visit.cut()
+        del app.state.visits[visit.slot]
+
+
+def create_app(settings: Settings, pools: dict, layouts: dict, db_path) -> Starlette:
+    """The app over compiled pools {(layout, method): engine.Pool} (STILL included;
+    those the visits reach), layouts {name: kitchen Layout} and the study database at
+    db_path (made by StudyDB.create)."""
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app):
+        # opened in the server's thread: an SQLite connection stays in its thread
+        with schema.StudyDB.open(db_path) as db:
+            app.state.db = db
+            yield
+
+    app = Starlette(
+        routes=[
+            Route("/", index),
+            WebSocketRoute("/ws", play),
+            Mount("/static", StaticFiles(directory=str(STATIC)), name="static"),
+        ],
+        # a foreign Host header (DNS rebinding) is refused before any route
+        middleware=[Middleware(TrustedHostMiddleware, allowed_hosts=settings.hosts)],
+        lifespan=lifespan,
+    )
+    app.state.settings, app.state.pools = settings, pools
+    app.state.layouts = {k: layout_message(v) for k, v in layouts.items()}
+    app.state.visits = {}
+    return app

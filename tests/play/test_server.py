@@ -1,0 +1,255 @@
+"""The play server in process (Starlette's TestClient): a scripted participant's
+visit and its records, the full pool, the Origin check and each bad message."""
+
+import json
+
+import pytest
+from starlette.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
+
+from jaxtrust.kitchen import layout
+from jaxtrust.play.server import BAD, IDLE, TOO_LONG, Settings, create_app
+from jaxtrust.study.schema import ITEMS, StudyDB
+
+SHORT = 3  # steps of the introduction and of a practice round here
+
+
+def make_app(tmp_path, pools, **kw):
+    settings = Settings(
+        **{
+            "rounds_per_task": 1,
+            "practice_steps": SHORT,
+            "intro_steps": SHORT,
+            "max_players": 2,
+            "layouts": ("divided_room",),
+            "allowed_hosts": ("testserver",),
+            "run_digest": "test",
+            **kw,
+        }
+    )
+    path = tmp_path / "study.sqlite"
+    StudyDB.create(path, rounds_per_task=1).close()
+    lay = {"divided_room": layout.load("divided_room")}
+    return create_app(settings, pools, lay, path), path
+
+
+def keys(ws, n, key="stay"):
+    for _ in range(n):
+        ws.send_json({"type": "key", "key": key})
+        msg = ws.receive_json()
+    return msg
+
+
+def to_persona(ws):
+    """From the consent page to the first persona page."""
+    assert ws.receive_json()["page"] == "consent"
+    ws.send_json({"type": "next"})
+    assert ws.receive_json()["page"] == "intro"
+    assert keys(ws, SHORT)["page"] == "instructions"
+    ws.send_json({"type": "next"})
+    task = ws.receive_json()
+    assert (task["page"], task["task"]) == ("task", 0)
+    ws.send_json({"type": "next"})
+    practice = ws.receive_json()
+    assert (practice["page"], practice["practice"]) == ("round", True)
+    assert keys(ws, SHORT)["page"] == "persona"
+
+
+# a walk through divided_room's right half: moves, a lettuce taken, waits
+SCRIPT = ["right", "right", "right", "down", "left", "stay", "up", "left"]
+
+
+def test_a_scripted_participant_plays_a_round(tmp_path, pools):
+    app, path = make_app(tmp_path, pools)
+    with TestClient(app) as client, client.websocket_connect("/ws") as ws:
+        to_persona(ws)
+        ws.send_json({"type": "persona", "text": "a careful chef"})
+        start = ws.receive_json()
+        assert (start["page"], start["practice"], start["steps_left"]) == (
+            "round",
+            False,
+            200,
+        )
+        assert "belief" not in start  # study mode shows no belief
+        for t in range(199):
+            msg = keys(ws, 1, SCRIPT[t % len(SCRIPT)])
+            assert msg["type"] == "frame" and msg["steps_left"] == 199 - t
+            assert "belief" not in msg
+        score = msg["score"]
+        end = keys(ws, 1)
+        assert end["page"] == "questionnaire"
+        assert end["items"][0].startswith("I can easily understand")
+        ws.send_json({"type": "answers", "ratings": [5] * len(ITEMS), "attention": 4})
+        assert ws.receive_json()["page"] == "task"
+    with StudyDB.open(path, readonly=True) as db:
+        ((pid, code, *_),) = db.rows("participants")[1]
+        rounds = list(db.rows("rounds")[1])
+        # the practice round (3 steps) and the scored one, both complete
+        assert [(r[2], r[5], r[6], r[8]) for r in rounds] == [
+            (0, 0, 1, 1),
+            (0, 0, 0, 1),
+        ]
+        scored = rounds[1][0]
+        steps = [s for s in db.rows("steps")[1] if s[0] == scored]
+        assert [s[1] for s in steps] == list(range(200))
+        total = sum(s[6] for s in steps)
+        assert rounds[1][7] == pytest.approx(total)
+        # the last reply showed the score before the 200th step
+        assert total == pytest.approx(score + steps[-1][6])
+        assert all(s[8] is not None and 0 <= s[8] <= 1 for s in steps)  # belief A
+        assert {s[3] for s in steps} >= {11, 12, 13, 14, 0}  # the human's moves
+        assert all(s[7] >= 0 for s in steps)  # latency
+        assert [p[2] for p in db.rows("personas")[1]] == ["a careful chef"]
+        (answers,) = list(db.rows("answers")[1])
+        assert answers[4:11] == (5,) * 7 and answers[-2] == 1  # attention passed
+    assert app.state.visits == {}  # the slot is free again
+
+
+def test_demo_mode_sends_the_belief(tmp_path, pools):
+    app, _ = make_app(tmp_path, pools, mode="demo")
+    with TestClient(app) as client, client.websocket_connect("/ws") as ws:
+        to_persona(ws)
+        ws.send_json({"type": "persona", "text": "x"})
+        ws.receive_json()
+        belief = keys(ws, 1)["belief"]
+        assert len(belief) == 3 and all(0 <= b <= 1 for b in belief)
+
+
+def test_a_full_pool_says_try_later(tmp_path, pools):
+    app, _ = make_app(tmp_path, pools, max_players=1)
+    with TestClient(app) as client:
+        page = client.get("/")
+        assert page.status_code == 200 and "play.js" in page.text
+        assert client.get("/static/play.js").status_code == 200
+        with client.websocket_connect("/ws") as ws:
+            ws.receive_json()
+            busy = client.get("/")
+            assert busy.status_code == 503 and "try again later" in busy.text
+            with pytest.raises(WebSocketDisconnect) as e:
+                with client.websocket_connect("/ws") as ws2:
+                    ws2.receive_json()
+            assert e.value.code == 1013
+        assert client.get("/").status_code == 200  # released at the disconnect
+
+
+def test_a_foreign_origin_is_refused(tmp_path, pools):
+    app, _ = make_app(tmp_path, pools)
+    with TestClient(app) as client:
+        with pytest.raises(WebSocketDisconnect) as e:
+            with client.websocket_connect(
+                "/ws", headers={"origin": "http://evil.example"}
+            ) as ws:
+                ws.receive_json()
+        assert e.value.code == BAD
+        with client.websocket_connect(
+            "/ws", headers={"origin": "http://testserver"}
+        ) as ws:
+            assert ws.receive_json()["page"] == "consent"
+        # and a foreign Host header is refused before any route (TrustedHost)
+        assert client.get("/", headers={"host": "evil.example"}).status_code == 400
+
+
+def test_no_file_outside_the_package_is_served(tmp_path, pools):
+    app, _ = make_app(tmp_path, pools)
+    with TestClient(app) as client:
+        assert client.get("/static/../server.py").status_code == 404
+        assert client.get("/static/%2e%2e/server.py").status_code == 404
+
+
+BAD_AT_CONSENT = [
+    ("not json", BAD),
+    (json.dumps({"type": "jump"}), BAD),
+    (json.dumps({"type": "next", "extra": 1}), BAD),
+    (json.dumps({"type": "key", "key": "stay"}), BAD),  # out of order
+    (json.dumps({"type": "persona", "text": "x" * 3000}), TOO_LONG),
+]
+
+
+@pytest.mark.parametrize(("raw", "code"), BAD_AT_CONSENT)
+def test_bad_messages_close_the_connection(tmp_path, pools, raw, code):
+    app, path = make_app(tmp_path, pools)
+    with TestClient(app) as client, client.websocket_connect("/ws") as ws:
+        ws.receive_json()
+        ws.send_text(raw)
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_json()
+        assert e.value.code == code
+    assert app.state.visits == {}
+
+
+BAD_IN_A_VISIT = [
+    {"type": "key", "key": "jump"},
+    {"type": "key", "key": 11},
+    {"type": "persona", "text": "x" * 501},
+    {"type": "persona", "text": ""},
+    {"type": "next"},  # out of order: the persona page needs a persona
+]
+
+
+@pytest.mark.parametrize("msg", BAD_IN_A_VISIT)
+def test_bad_messages_at_the_persona_page(tmp_path, pools, msg):
+    app, path = make_app(tmp_path, pools)
+    with TestClient(app) as client, client.websocket_connect("/ws") as ws:
+        to_persona(ws)
+        ws.send_json(msg)
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_json()
+        assert e.value.code == BAD
+    with StudyDB.open(path, readonly=True) as db:
+        assert db.count("personas") == 0
+
+
+def test_leaving_mid_round_cuts_it(tmp_path, pools):
+    """The round under way when the player leaves is marked cut (complete = 0), with
+    no total and the steps it had."""
+    app, path = make_app(tmp_path, pools)
+    with TestClient(app) as client, client.websocket_connect("/ws") as ws:
+        to_persona(ws)
+        ws.send_json({"type": "persona", "text": "p"})
+        ws.receive_json()
+        keys(ws, 5)
+    with StudyDB.open(path, readonly=True) as db:
+        scored = [r for r in db.rows("rounds")[1] if r[6] == 0]
+        assert [(r[7], r[8]) for r in scored] == [(None, 0)]
+        assert sum(1 for s in db.rows("steps")[1] if s[0] == scored[0][0]) == 5
+
+
+def test_a_rating_of_8_is_refused(tmp_path, pools):
+    app, path = make_app(tmp_path, pools)
+    with TestClient(app) as client, client.websocket_connect("/ws") as ws:
+        to_persona(ws)
+        ws.send_json({"type": "persona", "text": "p"})
+        ws.receive_json()
+        assert keys(ws, 200)["page"] == "questionnaire"
+        ws.send_json({"type": "answers", "ratings": [8] + [4] * 6, "attention": 4})
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_json()
+        assert e.value.code == BAD
+    with StudyDB.open(path, readonly=True) as db:
+        assert db.count("answers") == 0
+
+
+@pytest.mark.parametrize(
+    "ratings, attention",
+    [([8] + [4] * 6, 4), ([4] * 6, 4), ([4] * 8, 4), ([4] * 7, 0), ([4.0] * 7, 4)],
+)
+def test_the_validator_refuses_bad_answers(ratings, attention):
+    from pydantic import ValidationError
+
+    from jaxtrust.play.flow import MESSAGE
+
+    msg = {"type": "answers", "ratings": ratings, "attention": attention}
+    with pytest.raises(ValidationError):
+        MESSAGE.validate_json(json.dumps(msg))
+    ok = {"type": "answers", "ratings": [1, 2, 3, 4, 5, 6, 7], "attention": 4}
+    assert MESSAGE.validate_json(json.dumps(ok)).ratings == [1, 2, 3, 4, 5, 6, 7]
+
+
+def test_an_idle_player_is_released(tmp_path, pools):
+    app, _ = make_app(tmp_path, pools, idle_timeout=0.3)
+    with TestClient(app) as client, client.websocket_connect("/ws") as ws:
+        ws.receive_json()
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_json()
+        assert e.value.code == IDLE
+    assert app.state.visits == {}
