@@ -29,6 +29,14 @@ def parse(argv):
     p.add_argument("--max-players", type=int, default=8)
     p.add_argument("--idle-timeout", type=float, default=300.0, help="seconds")
     p.add_argument("--rounds-per-task", type=int, default=2)
+    p.add_argument(
+        "--step-mode",
+        choices=("key", "tick"),
+        default="key",
+        help="key: a step per key press; tick: a step every --tick-ms, no key waits",
+    )
+    p.add_argument("--tick-ms", type=int, default=250)
+    p.add_argument("--compile-cache", type=Path, help="JAX's persistent cache folder")
     return p.parse_args(argv)
 
 
@@ -46,8 +54,11 @@ def plan(args):
 
     if args.host != "127.0.0.1" and not args.allow_remote:
         raise UsageError(f"--host {args.host} serves other machines: --allow-remote")
-    if args.max_players < 1 or args.rounds_per_task < 1 or args.idle_timeout <= 0:
-        raise UsageError("--max-players, --rounds-per-task and --idle-timeout are > 0")
+    counts = (args.max_players, args.rounds_per_task, args.idle_timeout, args.tick_ms)
+    if min(counts) <= 0:
+        raise UsageError(
+            "--max-players, --rounds-per-task, --idle-timeout and --tick-ms are > 0"
+        )
     if args.db.exists():  # a database given is checked first, opened again below
         with StudyDB.open(args.db) as db:
             have = db.settings()["rounds_per_task"]
@@ -79,6 +90,8 @@ def plan(args):
         max_players=args.max_players,
         idle_timeout=args.idle_timeout,
         rounds_per_task=args.rounds_per_task,
+        step_mode=args.step_mode,
+        tick_ms=args.tick_ms,
         layouts=tuple(runs),
         allowed_hosts=("127.0.0.1", "localhost", args.host),
     )
@@ -125,6 +138,11 @@ def main(argv=None) -> int:
             f"warning: serving on {args.host}: other machines can reach the study",
             file=sys.stderr,
         )
+    if args.compile_cache is not None:  # later starts read the compiled pools from it
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", str(args.compile_cache))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
     app = build(settings, runs, layouts, args.db)
     import uvicorn
 

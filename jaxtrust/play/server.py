@@ -52,6 +52,9 @@ class Settings:
     mode: str = "study"  # study | demo (demo: the TrustPOMDP belief is sent)
     max_players: int = 8
     idle_timeout: float = 300.0
+    # key: a step per key press; tick: a step every tick_ms, the last key or a wait
+    step_mode: str = "key"
+    tick_ms: int = 250
     rounds_per_task: int = 2
     steps_per_round: int = 200
     practice_steps: int = 200
@@ -95,6 +98,7 @@ class Visit:
         self.phases = flow.phases(self.s.rounds_per_task)
         self.i, self.code, self.round_id, self.assignment = 0, None, None, None
         self.t, self.score, self.personas = 0, 0.0, {}
+        self.ws, self.pending = None, None  # tick mode: (key, received) or None
 
     @property
     def phase(self) -> flow.Phase:
@@ -150,8 +154,8 @@ class Visit:
             self.db.finish_participant(self.code)
         return self.page()
 
-    def handle(self, msg, received: float) -> dict:
-        """The reply to one accepted message."""
+    def handle(self, msg, received: float) -> dict | None:
+        """The reply to one accepted message (None: a key waiting for its tick)."""
         p = self.phase
         if p.kind == "consent":
             n = self.db.count("participants")
@@ -169,9 +173,19 @@ class Visit:
             return self.key(msg.key, received)
         return self.advance()
 
-    def key(self, key: str, received: float) -> dict:
-        """One step of the participant's game; the next phase's page at its end."""
-        out = self.pool().step({self.slot: KEYS[key]})[self.slot]
+    def key(self, key: str, received: float) -> dict | None:
+        """A key press in a round: with --step-mode key one step of the participant's
+        game and its reply; with tick the key waits for the next tick (no reply)."""
+        if self.s.step_mode == "tick":
+            self.pending = (key, received)  # the latest key of the tick counts
+            return None
+        return self.stepped(
+            self.pool().step({self.slot: KEYS[key]})[self.slot], received
+        )
+
+    def stepped(self, out: dict, received: float) -> dict:
+        """Records one step of the participant's game (engine.Pool.step's `out`); the
+        frame to draw, or the next phase's page at the round's end."""
         self.t += 1
         self.score += out["reward"]
         p = self.phase
@@ -206,6 +220,31 @@ class Visit:
             self.round_id = None
 
 
+async def ticks(app):
+    """--step-mode tick: every tick_ms one step of every game in play, one call per
+    pool over all its playing slots; each slot takes its participant's last key of
+    the tick, or waits (STAY)."""
+    period = app.state.settings.tick_ms / 1000.0
+    while True:
+        await asyncio.sleep(period)
+        now = time.perf_counter()
+        playing: dict[int, list[Visit]] = {}
+        for v in list(app.state.visits.values()):
+            if v.assignment is not None and v.phase.kind in ("intro", "round"):
+                playing.setdefault(id(v.pool()), []).append(v)
+        replies = []
+        for group in playing.values():
+            keys = {v.slot: KEYS[(v.pending or ("stay", now))[0]] for v in group}
+            outs = group[0].pool().step(keys)
+            for v in group:
+                received = (v.pending or ("stay", now))[1]
+                v.pending = None
+                replies.append((v, v.stepped(outs[v.slot], received)))
+        for v, reply in replies:
+            with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+                await v.ws.send_json(reply)  # a player who left is cleaned up by play
+
+
 def _origin_ok(ws: WebSocket) -> bool:
     """A browser's Origin must be this server (the Host the page was loaded from);
     clients without an Origin are no cross-site page."""
@@ -230,6 +269,7 @@ async def play(ws: WebSocket):
         await ws.close(code=1013)  # try again later
         return
     visit = Visit(app, free[0])
+    visit.ws = ws
     app.state.visits[visit.slot] = visit
     try:
         await ws.accept()
@@ -254,7 +294,9 @@ async def play(ws: WebSocket):
             if msg.type != flow.EXPECTS[visit.phase.kind]:
                 await ws.close(code=BAD, reason="out of order")
                 return
-            await ws.send_json(visit.handle(msg, received))
+            reply = visit.handle(msg, received)
+            if reply is not None:
+                await ws.send_json(reply)
         await ws.close()
     except WebSocketDisconnect:
         pass
@@ -273,7 +315,14 @@ def create_app(settings: Settings, pools: dict, layouts: dict, db_path) -> Starl
         # opened in the server's thread: an SQLite connection stays in its thread
         with schema.StudyDB.open(db_path) as db:
             app.state.db = db
-            yield
+            if settings.step_mode != "tick":
+                yield
+                return
+            task = asyncio.create_task(ticks(app))
+            try:
+                yield
+            finally:
+                task.cancel()
 
     app = Starlette(
         routes=[

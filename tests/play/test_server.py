@@ -253,3 +253,31 @@ def test_an_idle_player_is_released(tmp_path, pools):
             ws.receive_json()
         assert e.value.code == IDLE
     assert app.state.visits == {}
+
+
+def test_tick_mode_steps_without_keys(tmp_path, pools):
+    """--step-mode tick: the games step on the timer, a step without a key waits, and
+    a key sent in a tick is that tick's action."""
+    app, path = make_app(tmp_path, pools, step_mode="tick", tick_ms=100)
+    with TestClient(app) as client, client.websocket_connect("/ws") as ws:
+        assert ws.receive_json()["page"] == "consent"
+        ws.send_json({"type": "next"})
+        assert ws.receive_json()["page"] == "intro"
+        # no key: the introduction's SHORT steps pass by the timer alone
+        msgs = [ws.receive_json() for _ in range(SHORT)]
+        assert [m["type"] for m in msgs] == ["frame"] * (SHORT - 1) + ["page"]
+        assert msgs[-1]["page"] == "instructions"
+        ws.send_json({"type": "next"})
+        ws.receive_json()
+        ws.send_json({"type": "next"})
+        assert ws.receive_json()["practice"] is True
+        ws.send_json({"type": "key", "key": "down"})
+        msgs = [ws.receive_json() for _ in range(SHORT)]
+        assert msgs[-1]["page"] == "persona"
+        # the human stays at its start (cell 22) until the tick that moves it a row
+        # down (35)
+        seen = [m["frame"]["pos"][1] for m in msgs[:-1]]
+        assert seen == sorted(seen) and set(seen) <= {22, 35}
+    with StudyDB.open(path, readonly=True) as db:
+        humans = [s[3] for s in db.rows("steps")[1]]
+        assert sorted(humans) == [0] * (SHORT - 1) + [12]  # one DOWN, waits
