@@ -36,6 +36,9 @@ def parse(argv):
         help="key: a step per key press; tick: a step every --tick-ms, no key waits",
     )
     p.add_argument("--tick-ms", type=int, default=250)
+    p.add_argument(
+        "--min-key-ms", type=float, default=50.0, help="keys sooner are dropped"
+    )
     p.add_argument("--compile-cache", type=Path, help="JAX's persistent cache folder")
     return p.parse_args(argv)
 
@@ -92,6 +95,7 @@ def plan(args):
         rounds_per_task=args.rounds_per_task,
         step_mode=args.step_mode,
         tick_ms=args.tick_ms,
+        min_key_ms=args.min_key_ms,
         layouts=tuple(runs),
         allowed_hosts=("127.0.0.1", "localhost", args.host),
     )

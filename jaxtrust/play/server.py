@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import re
 import time
 from importlib import resources
 
@@ -43,6 +44,8 @@ TRY_LATER = (
     "Please try again later.</p>"
 )
 IDLE, BAD, TOO_LONG = 4000, 1008, 1009  # websocket close codes
+# a recruiting platform's participant id, from the page's URL (?rid=...)
+RECRUITMENT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +58,9 @@ class Settings:
     # key: a step per key press; tick: a step every tick_ms, the last key or a wait
     step_mode: str = "key"
     tick_ms: int = 250
+    # key mode: a key sooner than this after the last step taken is dropped (a held
+    # arrow key repeats about every 30 ms)
+    min_key_ms: float = 50.0
     rounds_per_task: int = 2
     steps_per_round: int = 200
     practice_steps: int = 200
@@ -92,8 +98,9 @@ def layout_message(lay) -> dict:
 class Visit:
     """One participant's progress through flow.phases and its records."""
 
-    def __init__(self, app, slot: int):
+    def __init__(self, app, slot: int, recruitment_id: str | None = None):
         self.app, self.slot, self.s = app, slot, app.state.settings
+        self.recruitment_id, self.last_key = recruitment_id, float("-inf")
         self.db: schema.StudyDB = app.state.db
         self.phases = flow.phases(self.s.rounds_per_task)
         self.i, self.code, self.round_id, self.assignment = 0, None, None, None
@@ -160,7 +167,9 @@ class Visit:
         if p.kind == "consent":
             n = self.db.count("participants")
             self.assignment = assign(n, self.s.layouts)
-            self.code = self.db.add_participant(self.assignment, self.s.run_digest)
+            self.code = self.db.add_participant(
+                self.assignment, self.s.run_digest, self.recruitment_id
+            )
         elif p.kind in ("persona", "replay"):
             text = msg.text if p.kind == "persona" else self.personas.get(p.round, "")
             self.personas.setdefault(p.round, text)
@@ -179,6 +188,9 @@ class Visit:
         if self.s.step_mode == "tick":
             self.pending = (key, received)  # the latest key of the tick counts
             return None
+        if (received - self.last_key) * 1000.0 < self.s.min_key_ms:
+            return None  # rate-limited: dropped, no step and no reply
+        self.last_key = received
         return self.stepped(
             self.pool().step({self.slot: KEYS[key]})[self.slot], received
         )
@@ -261,14 +273,15 @@ async def index(request):
 
 async def play(ws: WebSocket):
     app = ws.app
-    if not _origin_ok(ws):
+    rid = ws.query_params.get("rid")
+    if not _origin_ok(ws) or (rid is not None and not RECRUITMENT_ID.fullmatch(rid)):
         await ws.close(code=BAD)
         return
     free = sorted(set(range(app.state.settings.max_players)) - set(app.state.visits))
     if not free:
         await ws.close(code=1013)  # try again later
         return
-    visit = Visit(app, free[0])
+    visit = Visit(app, free[0], rid)
     visit.ws = ws
     app.state.visits[visit.slot] = visit
     try:

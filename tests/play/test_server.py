@@ -24,6 +24,7 @@ def make_app(tmp_path, pools, **kw):
             "layouts": ("divided_room",),
             "allowed_hosts": ("testserver",),
             "run_digest": "test",
+            "min_key_ms": 0.0,
             **kw,
         }
     )
@@ -281,3 +282,53 @@ def test_tick_mode_steps_without_keys(tmp_path, pools):
     with StudyDB.open(path, readonly=True) as db:
         humans = [s[3] for s in db.rows("steps")[1]]
         assert sorted(humans) == [0] * (SHORT - 1) + [12]  # one DOWN, waits
+
+
+def test_two_participants_share_a_pool_apart(tmp_path, pools):
+    """Two visits in the introduction at once sit in two slots of the still pool: each
+    key moves its own chef only."""
+    app, _ = make_app(tmp_path, pools, intro_steps=10)
+    with TestClient(app) as client:
+        with client.websocket_connect("/ws") as a, client.websocket_connect("/ws") as b:
+            for ws in (a, b):
+                ws.receive_json()
+                ws.send_json({"type": "next"})
+                assert ws.receive_json()["frame"]["pos"][1] == 22
+            assert sorted(app.state.visits) == [0, 1]
+            assert keys(a, 1, "down")["frame"]["pos"][1] == 35
+            assert keys(b, 1, "right")["frame"]["pos"][1] == 23
+            assert keys(a, 1, "stay")["frame"]["pos"][1] == 35
+            assert keys(b, 1, "left")["frame"]["pos"][1] == 22
+
+
+def test_a_recruitment_id_from_the_url(tmp_path, pools):
+    app, path = make_app(tmp_path, pools)
+    with TestClient(app) as client:
+        with client.websocket_connect("/ws?rid=abc_123-X") as ws:
+            ws.receive_json()
+            ws.send_json({"type": "next"})
+            ws.receive_json()
+        for bad in ("../../etc", "x" * 65, "a b", ""):
+            with pytest.raises(WebSocketDisconnect) as e:
+                with client.websocket_connect("/ws", params={"rid": bad}) as ws:
+                    ws.receive_json()
+            assert e.value.code == BAD
+    with StudyDB.open(path, readonly=True) as db:
+        assert [p[2] for p in db.rows("participants")[1]] == ["abc_123-X"]
+
+
+def test_keys_are_rate_limited(tmp_path, pools):
+    """A key sooner than min_key_ms after the last step is dropped: no step, no
+    reply; the next message is read as usual."""
+    app, _ = make_app(tmp_path, pools, min_key_ms=60_000.0, intro_steps=10)
+    with TestClient(app) as client, client.websocket_connect("/ws") as ws:
+        ws.receive_json()
+        ws.send_json({"type": "next"})
+        ws.receive_json()
+        visit = app.state.visits[0]
+        assert keys(ws, 1, "down")["frame"]["pos"][1] == 35
+        ws.send_json({"type": "key", "key": "up"})  # dropped
+        ws.send_json({"type": "next"})  # out of order: closes, after the key was read
+        with pytest.raises(WebSocketDisconnect):
+            ws.receive_json()
+    assert visit.t == 1 and visit.pool().frame(visit.slot)["pos"][1] == 35

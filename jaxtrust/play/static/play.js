@@ -12,7 +12,9 @@ const KEYS = { ArrowUp: "up", ArrowDown: "down", ArrowLeft: "left", ArrowRight: 
 const HUMAN = "#d03c3c";
 let layout = null, colour = "#2a6fdb", playing = false;
 
-const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
+// a recruiting platform's id in the page's URL (?rid=...) goes to the server as is
+const rid = new URLSearchParams(location.search).get("rid");
+const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws` + (rid ? `?rid=${encodeURIComponent(rid)}` : ""));
 const send = (msg) => ws.send(JSON.stringify(msg));
 
 function el(tag, text) { const e = document.createElement(tag); if (text) e.textContent = text; return e; }
