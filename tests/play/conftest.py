@@ -33,3 +33,21 @@ def pools(play_run):
         ("divided_room", m): Pool(cfg, play_run, m, slots=2)
         for m in ("trustpomdp", STILL)
     }
+
+
+# a salad by arrows alone in divided_room's right half: lettuce (1, 12), the board
+# above (1, 7) with 3 chops, the plates below (3, 7), the delivery below (3, 10)
+SALAD = (
+    ["right"] * 3  # two moves, the dispenser: lettuce
+    + ["left"] * 4  # to (1, 7)
+    + ["up"] * 5  # put it on the board, three chops, take the chopped lettuce
+    + ["down"] * 3  # to (3, 7), the plates: plated
+    + ["right"] * 3  # to (3, 10)
+    + ["down"]  # the delivery
+)
+
+
+@pytest.fixture
+def salad():
+    """The keys of one salad from H's start to its delivery (SALAD)."""
+    return list(SALAD)

@@ -29,6 +29,21 @@ def test_an_arrow_into_a_station_interacts(pools):
     assert all(0.0 <= b <= 1.0 for b in out[2]["belief"])
 
 
+def test_a_salad_by_arrows_alone(pools, salad):
+    pool = pools["divided_room", "still"]
+    pool.reset(0)
+    outs, held = [], []
+    for key in salad:
+        outs.append(pool.step({0: KEYS[key]})[0])
+        held.append(pool.frame(0)["held"][1])
+    assert held[2] == Item.LETTUCE and held[7] == Item.NONE  # on the board
+    assert held[11] == Item.CHOPPED and held[14] == Item.SALAD
+    assert held[-1] == Item.NONE
+    assert outs[-1]["events"][1] & (1 << int(Event.DELIVER_OK))
+    # 19 steps at -1, chop done +10, plate +20, delivery +200 (B.1): 211
+    assert sum(o["reward"] for o in outs) == 211.0
+
+
 def test_only_the_masked_slots_move(pools):
     pool = pools["divided_room", "trustpomdp"]
     pool.reset(0)

@@ -332,3 +332,17 @@ def test_keys_are_rate_limited(tmp_path, pools):
         with pytest.raises(WebSocketDisconnect):
             ws.receive_json()
     assert visit.t == 1 and visit.pool().frame(visit.slot)["pos"][1] == 35
+
+
+def test_the_introduction_ends_at_a_delivery(tmp_path, pools, salad):
+    """With no step limit (the server's default) the introduction lasts until the
+    participant delivers a salad."""
+    app, _ = make_app(tmp_path, pools, intro_steps=0)
+    with TestClient(app) as client, client.websocket_connect("/ws") as ws:
+        ws.receive_json()
+        ws.send_json({"type": "next"})
+        assert ws.receive_json()["steps_left"] is None
+        replies = [keys(ws, 1, k) for k in salad]
+        assert [m["type"] for m in replies] == ["frame"] * (len(salad) - 1) + ["page"]
+        assert replies[-1]["page"] == "instructions"
+        assert replies[-2]["score"] == 211.0 - 199.0  # all but the delivery's step
