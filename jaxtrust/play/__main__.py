@@ -49,7 +49,7 @@ def plan(args):
     or StudyError on bad input."""
     from jaxtrust import pretrained
     from jaxtrust.eval.evaluation import trained_methods
-    from jaxtrust.kitchen.layout import load
+    from jaxtrust.kitchen.layout import PAPER_LAYOUTS, load
     from jaxtrust.pipeline.cli import load_run
     from jaxtrust.play.server import Settings
     from jaxtrust.study.design import METHODS
@@ -96,7 +96,8 @@ def plan(args):
         step_mode=args.step_mode,
         tick_ms=args.tick_ms,
         min_key_ms=args.min_key_ms,
-        layouts=tuple(runs),
+        # in the order of design.PAPER_LAYOUTS (docs/STUDY.md's balance), others after
+        layouts=tuple(sorted(runs, key=(PAPER_LAYOUTS + tuple(sorted(runs))).index)),
         allowed_hosts=("127.0.0.1", "localhost", args.host),
     )
     return settings, runs, layouts

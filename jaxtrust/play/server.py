@@ -71,10 +71,6 @@ class Settings:
     layouts: tuple[str, ...] = ()
     allowed_hosts: tuple[str, ...] = ("127.0.0.1", "localhost")
 
-    @property
-    def hosts(self) -> list[str]:
-        return list(self.allowed_hosts)
-
 
 def _hex(colours: dict) -> dict:
     """{enum value: "#rrggbb"} of render's {enum: (r, g, b)} colour tables."""
@@ -135,12 +131,14 @@ class Visit:
         return out
 
     def steps(self) -> int:
+        """The current game's length in steps (0: until a delivery)."""
         p = self.phase
         if p.kind == "intro":
             return self.s.intro_steps
         return self.s.practice_steps if p.practice else self.s.steps_per_round
 
     def frame(self, belief=None) -> dict:
+        """The frame message's fields; the belief only in demo mode."""
         left = self.steps() - self.t if self.steps() else None
         out = {"frame": self.pool().frame(self.slot), "score": self.score}
         out["steps_left"] = left
@@ -337,6 +335,7 @@ def create_app(settings: Settings, pools: dict, layouts: dict, db_path) -> Starl
             finally:
                 task.cancel()
 
+    hosts = list(settings.allowed_hosts)
     app = Starlette(
         routes=[
             Route("/", index),
@@ -344,7 +343,7 @@ def create_app(settings: Settings, pools: dict, layouts: dict, db_path) -> Starl
             Mount("/static", StaticFiles(directory=str(STATIC)), name="static"),
         ],
         # a foreign Host header (DNS rebinding) is refused before any route
-        middleware=[Middleware(TrustedHostMiddleware, allowed_hosts=settings.hosts)],
+        middleware=[Middleware(TrustedHostMiddleware, allowed_hosts=hosts)],
         lifespan=lifespan,
     )
     app.state.settings, app.state.pools = settings, pools
