@@ -66,13 +66,16 @@ def human_action(env_state, env_params, action):
 class StepOut(NamedTuple):
     """One pool step, per slot [slots]: the learner's and the human's kitchen actions,
     their event bitmasks [slots, 2], the team reward, the belief signals [slots, 6]
-    after the step (A, B, I values then confidences; 0.5 without a belief)."""
+    after the step (A, B, I values then confidences; 0.5 without a belief) and the
+    Beta parameters alpha, beta [slots, 3] behind them (1 without a belief)."""
 
     action_agent: jax.Array
     action_human: jax.Array
     events: jax.Array
     reward: jax.Array
     signals: jax.Array
+    alpha: jax.Array
+    beta: jax.Array
 
 
 def make_step(env, apply_fn, policy: str):
@@ -89,7 +92,15 @@ def make_step(env, apply_fn, policy: str):
         obs2, new, _, _, info = env.step(
             key, state.replace(env=env_state), act[None], params.replace(pool=human)
         )
-        out = StepOut(act, human, info["events"], info["team_reward"], info["signals"])
+        # a belief method's state carries the Beta belief, the others a dummy array
+        ab = (
+            (new.belief.alpha, new.belief.beta)
+            if env.belief is not None
+            else (jnp.ones(3), jnp.ones(3))
+        )
+        out = StepOut(
+            act, human, info["events"], info["team_reward"], info["signals"], *ab
+        )
         return new, obs2, out
 
     def step(agent, params, state, obs, mask, keys, key, count):
@@ -202,6 +213,11 @@ class Pool:
                 "events": (int(out.events[s, 0]), int(out.events[s, 1])),
                 "reward": float(out.reward[s]),
                 "belief": tuple(float(x) for x in out.signals[s, :3])
+                if self.belief
+                else None,
+                # the belief's confidences and Beta parameters (the demo panel)
+                "confidence": out.signals[s, 3:].tolist() if self.belief else None,
+                "beta": (out.alpha[s].tolist(), out.beta[s].tolist())
                 if self.belief
                 else None,
             }

@@ -21,6 +21,7 @@ from importlib import resources
 
 import numpy as np
 from pydantic import ValidationError
+from scipy import stats
 from starlette.applications import Starlette
 from starlette.middleware import Middleware
 from starlette.middleware.trustedhost import TrustedHostMiddleware
@@ -91,6 +92,18 @@ def layout_message(lay) -> dict:
     }
 
 
+def demo_belief(step: dict) -> dict:
+    """The demo panel's belief after a step (engine.Pool.step's record): per A, B, I
+    the Beta mean, its central 90% interval and the confidence signal."""
+    alpha, beta = step["beta"]
+    lo, hi = stats.beta.interval(0.9, alpha, beta)
+    return {
+        "mean": list(step["belief"]),
+        "interval": [[float(a), float(b)] for a, b in zip(lo, hi, strict=True)],
+        "confidence": step["confidence"],
+    }
+
+
 class Visit:
     """One participant's progress through flow.phases and its records."""
 
@@ -137,13 +150,14 @@ class Visit:
             return self.s.intro_steps
         return self.s.practice_steps if p.practice else self.s.steps_per_round
 
-    def frame(self, belief=None) -> dict:
-        """The frame message's fields; the belief only in demo mode."""
+    def frame(self, step: dict | None = None) -> dict:
+        """The frame message's fields; after a step of a belief method in demo mode
+        also the belief (demo_belief)."""
         left = self.steps() - self.t if self.steps() else None
         out = {"frame": self.pool().frame(self.slot), "score": self.score}
         out["steps_left"] = left
-        if belief is not None and self.s.mode == "demo":
-            out["belief"] = belief
+        if step is not None and step["belief"] is not None and self.s.mode == "demo":
+            out["belief"] = demo_belief(step)
         return out
 
     def advance(self) -> dict:
@@ -221,7 +235,7 @@ class Visit:
             self.db.finish_round(self.round_id, self.score)
             self.round_id = None
             return self.advance()
-        return {"type": "frame", **self.frame(out["belief"])}
+        return {"type": "frame", **self.frame(out)}
 
     def cut(self):
         """Closes the round under way as cut short (the player left or idled)."""

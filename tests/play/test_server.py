@@ -113,7 +113,11 @@ def test_demo_mode_sends_the_belief(tmp_path, pools):
         ws.send_json({"type": "persona", "text": "x"})
         ws.receive_json()
         belief = keys(ws, 1)["belief"]
-        assert len(belief) == 3 and all(0 <= b <= 1 for b in belief)
+        assert len(belief["mean"]) == 3 and all(0 <= b <= 1 for b in belief["mean"])
+        # each mean inside its 90% interval, within [0, 1]; confidences in [0, 1]
+        for m, (lo, hi) in zip(belief["mean"], belief["interval"], strict=True):
+            assert 0 <= lo < m < hi <= 1
+        assert all(0 <= c <= 1 for c in belief["confidence"])
 
 
 def test_a_full_pool_says_try_later(tmp_path, pools):
@@ -346,3 +350,13 @@ def test_the_introduction_ends_at_a_delivery(tmp_path, pools, salad):
         assert [m["type"] for m in replies] == ["frame"] * (len(salad) - 1) + ["page"]
         assert replies[-1]["page"] == "instructions"
         assert replies[-2]["score"] == 211.0 - 199.0  # all but the delivery's step
+
+
+def test_the_demo_belief_interval():
+    from jaxtrust.play.server import demo_belief
+
+    # Beta(1, 1) is uniform: its central 90% is [0.05, 0.95]
+    step = {"belief": (0.5, 0.5, 0.5), "beta": ([1, 1, 1], [1, 1, 1])}
+    out = demo_belief({**step, "confidence": [0.0, 0.1, 0.2]})
+    assert out["interval"] == [pytest.approx([0.05, 0.95])] * 3
+    assert out["confidence"] == [0.0, 0.1, 0.2]

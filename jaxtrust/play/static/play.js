@@ -70,6 +70,7 @@ function showPage(msg) {
     canvas.width = layout.width * CELL; canvas.height = layout.height * CELL;
     pageEl.hidden = true; gameEl.hidden = false; playing = true;
     pageEl.replaceChildren(el("p", msg.practice ? "Practice round" : ""));
+    beliefHistory = [];
     drawFrame(msg);
   }
 }
@@ -92,7 +93,27 @@ function drawFrame(msg) {
   });
   statusEl.textContent = `Score ${msg.score}` + (msg.steps_left == null ? "" : `   Steps left ${msg.steps_left}`);
   beliefEl.hidden = !msg.belief;
-  if (msg.belief) beliefEl.textContent = `Teammate's trust in you\nA ${msg.belief[0].toFixed(2)}\nB ${msg.belief[1].toFixed(2)}\nI ${msg.belief[2].toFixed(2)}`;
+  if (msg.belief) drawBelief(msg.belief);
+}
+
+// demo mode: the teammate's belief about the participant (A, B, I): Beta mean, its
+// 90% interval and the confidence, and the means over the round so far
+const BELIEF_COLOURS = ["#1f77b4", "#2ca02c", "#d62728"];
+let beliefHistory = [];
+function drawBelief(b) {
+  beliefHistory.push(b.mean);
+  const rows = ["A", "B", "I"].map((d, i) =>
+    `${d} ${b.mean[i].toFixed(2)} [${b.interval[i][0].toFixed(2)}, ${b.interval[i][1].toFixed(2)}] conf ${b.confidence[i].toFixed(2)}`);
+  beliefEl.replaceChildren(el("div", "Teammate's belief about you\n" + rows.join("\n")));
+  const c = document.createElement("canvas"); c.width = 240; c.height = 100;
+  const g = c.getContext("2d"); g.strokeStyle = "#999"; g.strokeRect(0, 0, c.width, c.height);
+  const n = Math.max(beliefHistory.length - 1, 1);
+  BELIEF_COLOURS.forEach((col, d) => {
+    g.strokeStyle = col; g.beginPath();
+    beliefHistory.forEach((m, t) => { const x = t / n * c.width, y = (1 - m[d]) * c.height; t ? g.lineTo(x, y) : g.moveTo(x, y); });
+    g.stroke();
+  });
+  beliefEl.append(c);
 }
 
 function drawItem(item, c, r, size) {
