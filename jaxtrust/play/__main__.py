@@ -51,7 +51,7 @@ def plan(args):
     from jaxtrust.eval.evaluation import trained_methods
     from jaxtrust.kitchen.layout import PAPER_LAYOUTS, load
     from jaxtrust.pipeline.cli import load_run
-    from jaxtrust.play.server import Settings
+    from jaxtrust.play.visit import Settings
     from jaxtrust.study.design import METHODS
     from jaxtrust.study.schema import StudyDB, StudyError
 

@@ -7,21 +7,21 @@ validated messages of ``flow``, the server steps the games (``engine.Pool``) and
 what to draw. A message that is too long, not one of flow's, or not the one its phase
 accepts closes the connection (1009, 1008); so does a foreign Origin (before accepting)
 and a player idle for ``idle_timeout`` seconds (4000); the round under way is then
-recorded as cut. Records go through ``StudyDB`` (docs/STUDY.md).
+recorded as cut. A page that goes away after consent (a reload) leaves its visit
+detached, holding its slot: ``/ws?code=CODE`` resumes it within ``idle_timeout``
+seconds, after which the next request releases it (``sweep``). The visits themselves
+are visit.py's; their records go through ``StudyDB`` (docs/STUDY.md).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import re
 import time
 from importlib import resources
 
-import numpy as np
 from pydantic import ValidationError
-from scipy import stats
 from starlette.applications import Starlette
 from starlette.middleware import Middleware
 from starlette.middleware.trustedhost import TrustedHostMiddleware
@@ -30,16 +30,12 @@ from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from jaxtrust.kitchen import render
-from jaxtrust.kitchen.constants import Event
 from jaxtrust.play import flow
-from jaxtrust.play.engine import KEYS, STILL
+from jaxtrust.play.engine import KEYS
+from jaxtrust.play.visit import Settings, Visit, layout_message
 from jaxtrust.study import schema
-from jaxtrust.study.design import assign
 
 STATIC = resources.files("jaxtrust.play") / "static"
-# the teammate's colour per task (not per method, so it does not tell the method)
-COLOURS = ("#2a6fdb", "#2e9d4f", "#8e44ad", "#e67e22")
 TRY_LATER = (
     "<!doctype html><title>Busy</title><p>All places are taken at the moment. "
     "Please try again later.</p>"
@@ -47,201 +43,6 @@ TRY_LATER = (
 IDLE, BAD, TOO_LONG = 4000, 1008, 1009  # websocket close codes
 # a recruiting platform's participant id, from the page's URL (?rid=...)
 RECRUITMENT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
-
-
-@dataclasses.dataclass(frozen=True)
-class Settings:
-    """The server's options (python -m jaxtrust.play)."""
-
-    mode: str = "study"  # study | demo (demo: the TrustPOMDP belief is sent)
-    max_players: int = 8
-    idle_timeout: float = 300.0
-    # key: a step per key press; tick: a step every tick_ms, the last key or a wait
-    step_mode: str = "key"
-    tick_ms: int = 250
-    # key mode: a key sooner than this after the last step taken is dropped (a held
-    # arrow key repeats about every 30 ms)
-    min_key_ms: float = 50.0
-    rounds_per_task: int = 2
-    steps_per_round: int = 200
-    practice_steps: int = 200
-    # the introduction ends at the participant's first delivery, or after this many
-    # steps (0: only at a delivery)
-    intro_steps: int = 0
-    run_digest: str = ""
-    layouts: tuple[str, ...] = ()
-    allowed_hosts: tuple[str, ...] = ("127.0.0.1", "localhost")
-
-
-def _hex(colours: dict) -> dict:
-    """{enum value: "#rrggbb"} of render's {enum: (r, g, b)} colour tables."""
-    return {int(k): "#" + bytes(rgb).hex() for k, rgb in colours.items()}
-
-
-def layout_message(lay) -> dict:
-    """What the page needs once per layout: the grid's tiles with their colours and
-    the station cells (the order of a frame's st_item)."""
-    return {
-        "name": lay.name,
-        "height": lay.height,
-        "width": lay.width,
-        "tiles": np.asarray(lay.tiles).tolist(),
-        "stations": np.asarray(lay.station_cells).tolist(),
-        "tile_colours": _hex(render.TILE_COLOURS),
-        "item_colours": _hex(render.ITEM_COLOURS),
-    }
-
-
-def demo_belief(step: dict) -> dict:
-    """The demo panel's belief after a step (engine.Pool.step's record): per A, B, I
-    the Beta mean, its central 90% interval and the confidence signal."""
-    alpha, beta = step["beta"]
-    lo, hi = stats.beta.interval(0.9, alpha, beta)
-    return {
-        "mean": list(step["belief"]),
-        "interval": [[float(a), float(b)] for a, b in zip(lo, hi, strict=True)],
-        "confidence": step["confidence"],
-    }
-
-
-class Visit:
-    """One participant's progress through flow.phases and its records."""
-
-    def __init__(self, app, slot: int, recruitment_id: str | None = None):
-        self.app, self.slot, self.s = app, slot, app.state.settings
-        self.recruitment_id, self.last_key = recruitment_id, float("-inf")
-        self.db: schema.StudyDB = app.state.db
-        self.phases = flow.phases(self.s.rounds_per_task)
-        self.i, self.code, self.round_id, self.assignment = 0, None, None, None
-        self.t, self.score, self.personas = 0, 0.0, {}
-        self.ws, self.pending = None, None  # tick mode: (key, received) or None
-
-    @property
-    def phase(self) -> flow.Phase:
-        return self.phases[self.i]
-
-    def pool(self):
-        p = self.phase
-        method = STILL if p.kind == "intro" else self.assignment.methods[p.task]
-        return self.app.state.pools[self.assignment.layout, method]
-
-    def page(self) -> dict:
-        """The message that shows the current phase."""
-        p = self.phase
-        out = {"type": "page", "page": p.kind, "task": p.task, "round": p.round}
-        if p.task is not None:
-            out["colour"] = COLOURS[p.task]
-        if p.kind == "replay":
-            out["persona"] = self.personas.get(p.round, "")
-        if p.kind == "questionnaire":
-            out["items"] = list(schema.STATEMENTS)
-            out["attention"] = schema.ATTENTION_STATEMENT
-            out["scale"] = list(schema.SCALE)
-        if p.kind in ("intro", "round"):
-            out["layout"] = self.app.state.layouts[self.assignment.layout]
-            out["practice"] = p.practice
-            out.update(self.frame())
-        return out
-
-    def steps(self) -> int:
-        """The current game's length in steps (0: until a delivery)."""
-        p = self.phase
-        if p.kind == "intro":
-            return self.s.intro_steps
-        return self.s.practice_steps if p.practice else self.s.steps_per_round
-
-    def frame(self, step: dict | None = None) -> dict:
-        """The frame message's fields; after a step of a belief method in demo mode
-        also the belief (demo_belief)."""
-        left = self.steps() - self.t if self.steps() else None
-        out = {"frame": self.pool().frame(self.slot), "score": self.score}
-        out["steps_left"] = left
-        if step is not None and step["belief"] is not None and self.s.mode == "demo":
-            out["belief"] = demo_belief(step)
-        return out
-
-    def advance(self) -> dict:
-        """Move to the next phase (starting its game if it is a round); its page."""
-        self.i += 1
-        p = self.phase
-        if p.kind in ("intro", "round"):
-            self.t, self.score = 0, 0.0
-            self.pool().reset(self.slot)
-            if p.kind == "round" and p.practice:
-                self.round_id = self.db.start_round(self.code, p.task, 0, True)
-        if p.kind == "done":
-            self.db.finish_participant(self.code)
-        return self.page()
-
-    def handle(self, msg, received: float) -> dict | None:
-        """The reply to one accepted message (None: a key waiting for its tick)."""
-        p = self.phase
-        if p.kind == "consent":
-            n = self.db.count("participants")
-            self.assignment = assign(n, self.s.layouts)
-            self.code = self.db.add_participant(
-                self.assignment, self.s.run_digest, self.recruitment_id
-            )
-        elif p.kind in ("persona", "replay"):
-            text = msg.text if p.kind == "persona" else self.personas.get(p.round, "")
-            self.personas.setdefault(p.round, text)
-            # the round the persona belongs to starts with it (the next phase)
-            self.round_id = self.db.start_round(self.code, p.task, p.round)
-            self.db.add_persona(self.round_id, text, replayed=p.kind == "replay")
-        elif p.kind == "questionnaire":
-            self.db.add_answers(self.code, p.task, msg.ratings, msg.attention)
-        elif p.kind in ("intro", "round"):
-            return self.key(msg.key, received)
-        return self.advance()
-
-    def key(self, key: str, received: float) -> dict | None:
-        """A key press in a round: with --step-mode key one step of the participant's
-        game and its reply; with tick the key waits for the next tick (no reply)."""
-        if self.s.step_mode == "tick":
-            self.pending = (key, received)  # the latest key of the tick counts
-            return None
-        if (received - self.last_key) * 1000.0 < self.s.min_key_ms:
-            return None  # rate-limited: dropped, no step and no reply
-        self.last_key = received
-        return self.stepped(
-            self.pool().step({self.slot: KEYS[key]})[self.slot], received
-        )
-
-    def stepped(self, out: dict, received: float) -> dict:
-        """Records one step of the participant's game (engine.Pool.step's `out`); the
-        frame to draw, or the next phase's page at the round's end."""
-        self.t += 1
-        self.score += out["reward"]
-        p = self.phase
-        if p.kind == "round":
-            latency = (time.perf_counter() - received) * 1000.0
-            self.db.add_step(
-                self.round_id,
-                schema.Step(
-                    self.t - 1,
-                    out["action_agent"],
-                    out["action_human"],
-                    *out["events"],
-                    out["reward"],
-                    latency,
-                    out["belief"],
-                ),
-            )
-        delivered = out["events"][1] & (1 << int(Event.DELIVER_OK))
-        ended = self.t >= self.steps() if self.steps() else False
-        if p.kind == "intro" and (delivered or ended):
-            return self.advance()
-        if p.kind == "round" and ended:
-            self.db.finish_round(self.round_id, self.score)
-            self.round_id = None
-            return self.advance()
-        return {"type": "frame", **self.frame(out)}
-
-    def cut(self):
-        """Closes the round under way as cut short (the player left or idled)."""
-        if self.round_id is not None:
-            self.db.cut_round(self.round_id)
-            self.round_id = None
 
 
 async def ticks(app):
@@ -254,7 +55,8 @@ async def ticks(app):
         now = time.perf_counter()
         playing: dict[int, list[Visit]] = {}
         for v in list(app.state.visits.values()):
-            if v.assignment is not None and v.phase.kind in ("intro", "round"):
+            playing_now = v.ws is not None and v.assignment is not None
+            if playing_now and v.phase.kind in ("intro", "round"):
                 playing.setdefault(id(v.pool()), []).append(v)
         replies = []
         for group in playing.values():
@@ -277,25 +79,49 @@ def _origin_ok(ws: WebSocket) -> bool:
     return origin is None or origin in (f"http://{host}", f"https://{host}")
 
 
+def sweep(app):
+    """Releases the visits whose page has been away (detached) for idle_timeout
+    seconds: their round under way is cut and their slot freed."""
+    limit = time.monotonic() - app.state.settings.idle_timeout
+    for slot, v in list(app.state.visits.items()):
+        if v.ws is None and v.detached_at < limit:
+            v.cut()
+            del app.state.visits[slot]
+
+
 async def index(request):
+    sweep(request.app)
     if len(request.app.state.visits) >= request.app.state.settings.max_players:
         return HTMLResponse(TRY_LATER, status_code=503)
     return FileResponse(str(STATIC / "index.html"))
 
 
-async def play(ws: WebSocket):
+def _visit_of(ws: WebSocket) -> Visit | None | int:
+    """The visit a websocket plays: a new one, or with ?code= the detached visit it
+    resumes (a reloaded page); a close code where it is refused."""
     app = ws.app
-    rid = ws.query_params.get("rid")
+    rid, code = ws.query_params.get("rid"), ws.query_params.get("code")
     if not _origin_ok(ws) or (rid is not None and not RECRUITMENT_ID.fullmatch(rid)):
-        await ws.close(code=BAD)
-        return
+        return BAD
+    if code is not None:
+        held = [v for v in app.state.visits.values() if v.code == code and not v.ws]
+        return held[0] if held else BAD
     free = sorted(set(range(app.state.settings.max_players)) - set(app.state.visits))
     if not free:
-        await ws.close(code=1013)  # try again later
-        return
+        return 1013  # try again later
     visit = Visit(app, free[0], rid)
-    visit.ws = ws
     app.state.visits[visit.slot] = visit
+    return visit
+
+
+async def play(ws: WebSocket):
+    app = ws.app
+    sweep(app)
+    visit = _visit_of(ws)
+    if isinstance(visit, int):
+        await ws.close(code=visit)
+        return
+    visit.ws, release = ws, True
     try:
         await ws.accept()
         await ws.send_json(visit.page())
@@ -324,10 +150,15 @@ async def play(ws: WebSocket):
                 await ws.send_json(reply)
         await ws.close()
     except WebSocketDisconnect:
-        pass
+        # the page went away (a reload, a lost network): a consented visit waits
+        # idle_timeout seconds for the page to come back with its code
+        release = visit.code is None
     finally:
-        visit.cut()
-        del app.state.visits[visit.slot]
+        if release:
+            visit.cut()
+            del app.state.visits[visit.slot]
+        else:
+            visit.ws, visit.detached_at = None, time.monotonic()
 
 
 def create_app(settings: Settings, pools: dict, layouts: dict, db_path) -> Starlette:

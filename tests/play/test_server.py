@@ -2,6 +2,7 @@
 visit and its records, the full pool, the Origin check and each bad message."""
 
 import json
+import time
 
 import pytest
 from starlette.testclient import TestClient
@@ -103,7 +104,8 @@ def test_a_scripted_participant_plays_a_round(tmp_path, pools):
         assert [p[2] for p in db.rows("personas")[1]] == ["a careful chef"]
         (answers,) = list(db.rows("answers")[1])
         assert answers[4:11] == (5,) * 7 and answers[-2] == 1  # attention passed
-    assert app.state.visits == {}  # the slot is free again
+    # the page left mid-visit: the visit waits for it (detached), holding its slot
+    assert [v.ws for v in app.state.visits.values()] == [None]
 
 
 def test_demo_mode_sends_the_belief(tmp_path, pools):
@@ -204,19 +206,56 @@ def test_bad_messages_at_the_persona_page(tmp_path, pools, msg):
         assert db.count("personas") == 0
 
 
-def test_leaving_mid_round_cuts_it(tmp_path, pools):
-    """The round under way when the player leaves is marked cut (complete = 0), with
-    no total and the steps it had."""
-    app, path = make_app(tmp_path, pools)
-    with TestClient(app) as client, client.websocket_connect("/ws") as ws:
-        to_persona(ws)
-        ws.send_json({"type": "persona", "text": "p"})
-        ws.receive_json()
-        keys(ws, 5)
+def test_leaving_mid_round_cuts_it_after_the_timeout(tmp_path, pools):
+    """A page that leaves mid-round and does not come back within idle_timeout: its
+    round is marked cut (complete = 0), with no total and the steps it had, and the
+    slot is freed."""
+    app, path = make_app(tmp_path, pools, idle_timeout=0.3)
+    with TestClient(app) as client:
+        with client.websocket_connect("/ws") as ws:
+            to_persona(ws)
+            ws.send_json({"type": "persona", "text": "p"})
+            ws.receive_json()
+            keys(ws, 5)
+        client.get("/")
+        assert len(app.state.visits) == 1  # held for the page to come back
+        time.sleep(0.4)
+        client.get("/")  # a request releases the visits away too long
+        assert app.state.visits == {}
     with StudyDB.open(path, readonly=True) as db:
         scored = [r for r in db.rows("rounds")[1] if r[6] == 0]
         assert [(r[7], r[8]) for r in scored] == [(None, 0)]
         assert sum(1 for s in db.rows("steps")[1] if s[0] == scored[0][0]) == 5
+
+
+def test_a_reloaded_page_resumes_the_visit(tmp_path, pools):
+    """The page comes back with its code: the same round goes on where it was, and
+    the round holds its 200 steps, complete."""
+    app, path = make_app(tmp_path, pools)
+    with TestClient(app) as client:
+        with client.websocket_connect("/ws") as ws:
+            to_persona(ws)
+            ws.send_json({"type": "persona", "text": "p"})
+            code = ws.receive_json()["code"]
+            before = keys(ws, 5, "down")
+        with pytest.raises(WebSocketDisconnect) as e:  # an unknown code is refused
+            with client.websocket_connect("/ws?code=0123456789abcdef") as ws:
+                ws.receive_json()
+        assert e.value.code == BAD
+        with client.websocket_connect(f"/ws?code={code}") as ws:
+            page = ws.receive_json()
+            assert (page["page"], page["steps_left"]) == ("round", 195)
+            assert page["frame"] == before["frame"]
+            assert keys(ws, 195)["page"] == "questionnaire"
+            # while its page is there, a second page with the code is refused
+            with pytest.raises(WebSocketDisconnect) as e:
+                with client.websocket_connect(f"/ws?code={code}") as ws2:
+                    ws2.receive_json()
+            assert e.value.code == BAD
+    with StudyDB.open(path, readonly=True) as db:
+        scored = [r for r in db.rows("rounds")[1] if r[6] == 0]
+        assert [(r[8], r[0]) for r in scored] == [(1, scored[0][0])]
+        assert sum(1 for s in db.rows("steps")[1] if s[0] == scored[0][0]) == 200
 
 
 def test_a_rating_of_8_is_refused(tmp_path, pools):
@@ -353,7 +392,7 @@ def test_the_introduction_ends_at_a_delivery(tmp_path, pools, salad):
 
 
 def test_the_demo_belief_interval():
-    from jaxtrust.play.server import demo_belief
+    from jaxtrust.play.visit import demo_belief
 
     # Beta(1, 1) is uniform: its central 90% is [0.05, 0.95]
     step = {"belief": (0.5, 0.5, 0.5), "beta": ([1, 1, 1], [1, 1, 1])}

@@ -13,8 +13,11 @@ const HUMAN = "#d03c3c";
 let layout = null, colour = "#2a6fdb", playing = false;
 
 // a recruiting platform's id in the page's URL (?rid=...) goes to the server as is
+// the visit's code, kept by the tab, resumes the visit after a reload
 const rid = new URLSearchParams(location.search).get("rid");
-const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws` + (rid ? `?rid=${encodeURIComponent(rid)}` : ""));
+const code = sessionStorage.getItem("visit");
+const query = code ? `?code=${encodeURIComponent(code)}` : rid ? `?rid=${encodeURIComponent(rid)}` : "";
+const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws` + query);
 const send = (msg) => ws.send(JSON.stringify(msg));
 
 function el(tag, text) { const e = document.createElement(tag); if (text) e.textContent = text; return e; }
@@ -129,6 +132,15 @@ document.addEventListener("keydown", (e) => {
 
 ws.onmessage = (e) => {
   const msg = JSON.parse(e.data);
-  if (msg.type === "page") showPage(msg); else if (msg.type === "frame") drawFrame(msg);
+  if (msg.type === "page") {
+    if (msg.page === "done") sessionStorage.removeItem("visit");
+    else if (msg.code) sessionStorage.setItem("visit", msg.code);
+    showPage(msg);
+  } else if (msg.type === "frame") drawFrame(msg);
 };
-ws.onclose = (e) => { if (e.code !== 1000) { playing = false; pageEl.hidden = false; gameEl.hidden = true; pageEl.replaceChildren(el("p", "The connection closed" + (e.code === 4000 ? " after a long pause." : ".") + " Reload to try again.")); } };
+ws.onclose = (e) => {
+  if (e.code === 1000) return;
+  if (e.code === 1008) sessionStorage.removeItem("visit");  // refused: start anew
+  playing = false; pageEl.hidden = false; gameEl.hidden = true;
+  pageEl.replaceChildren(el("p", "The connection closed" + (e.code === 4000 ? " after a long pause." : ".") + " Reload to continue."));
+};
