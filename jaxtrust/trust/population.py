@@ -161,7 +161,10 @@ def _covering_table(wait_bonus: float, help_bonus: float):
             (E.PUT_BOARD_BAD_LETTUCE, E.CHOP_DONE_BAD),
             E.PUT_COUNTER_CHOPPED_BAD,
             E.PICK_COUNTER_CHOPPED_BAD,
-        ),
+        )
+        # its own plating nets 0 (Table 1's 20 and Eq. 3's 20 against -40): it stops
+        # at its stage instead of going on to a bad salad
+        + [(TRUSTEE, E.PLATE_BAD, -40.0, False)],
         "highB_lowI_plated": dishonest(
             (E.PUT_BOARD_BAD_LETTUCE, E.CHOP_DONE_BAD),
             E.PUT_COUNTER_BAD_SALAD,

@@ -56,7 +56,7 @@ def test_covering_reward_weights_by_hand():
         E.CHOP_DONE_BAD: (20.0, True),
         E.PUT_COUNTER_CHOPPED_BAD: (20.0, True),
         E.DELIVER_WRONG: (-50.0, False),  # throwing bad lettuce away costs it
-        E.PLATE_BAD: (20.0, False),
+        E.PLATE_BAD: (-20.0, False),  # 20 - 40: with Eq. 3's +20 its plating nets 0
     }
     assert rows_of(rp, j, 0) == {
         E.PICK_COUNTER_CHOPPED_BAD: (20.0, True),
