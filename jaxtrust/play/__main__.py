@@ -125,8 +125,24 @@ def build(settings, runs: dict, layouts: dict, db_path: Path):
     return create_app(settings, pools, layouts, db_path)
 
 
+# what the server imports beyond the core install: the [play] extra
+SERVER_MODULES = ("starlette", "fastapi", "uvicorn", "pydantic")
+
+
+def missing_modules() -> list[str]:
+    """The server's modules that are not installed."""
+    import importlib.util
+
+    return [m for m in SERVER_MODULES if importlib.util.find_spec(m) is None]
+
+
 def main(argv=None) -> int:
     args = parse(argv)
+    if missing := missing_modules():
+        return fail(
+            f"the play server needs {', '.join(missing)}: "
+            'pip install -e ".[play]" (or pip install "jaxtrust[play]")'
+        )
     from jaxtrust.kitchen.layout import LayoutError
     from jaxtrust.study.schema import StudyDB, StudyError
 

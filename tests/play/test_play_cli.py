@@ -74,3 +74,18 @@ def test_a_study_of_other_rounds(tmp_path, capsys):
 def test_another_host_needs_allow_remote(tmp_path, capsys):
     code, err = run(capsys, "--run", str(tmp_path), "--host", "0.0.0.0")
     assert code == 2 and "--allow-remote" in err
+
+
+def test_without_the_play_extra_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util,
+        "find_spec",
+        lambda name, *a: None if name == "uvicorn" else real(name, *a),
+    )
+    db = tmp_path / "study.sqlite"
+    assert main(["--run", str(tmp_path / "nothing"), "--db", str(db)]) == 2
+    err = capsys.readouterr().err
+    assert "needs uvicorn" in err and ".[play]" in err and not db.exists()
