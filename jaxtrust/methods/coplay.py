@@ -95,15 +95,13 @@ class LabelledKitchen(PoolKitchen):
 
 
 class NoisyGateKitchen(PoolKitchen):
-    """A PoolKitchen whose learner, at a share `noise` of its steps (drawn per step),
-    sees random belief values (uniform in [0, 1] per dimension) in its observation in
-    place of the inferred ones; the belief itself, its confidences and the partners are
-    as in PoolKitchen. A training regulariser: each gate configuration of the gated
-    network then meets every partner."""
-
-    def __init__(self, partners: Callable, belief: Belief, noise: float, **kw):
-        super().__init__(partners, belief, **kw)
-        self.noise = float(noise)
+    """A PoolKitchen whose learner, at a share ``params.noise`` of its steps (drawn
+    per step), sees random belief values (uniform in [0, 1] per dimension) in its
+    observation in place of the inferred ones; the belief itself, its confidences and
+    the partners are as in PoolKitchen. A training regulariser: each gate
+    configuration of the gated network then meets every partner. The share is an
+    input (a program's rows may each have their own); at share 0 every step is
+    PoolKitchen's, bit for bit, since the noise draws from a key of its own."""
 
     def without_noise(self) -> PoolKitchen:
         """The same kitchen, its learner seeing the belief as it is (for evaluation)."""
@@ -120,7 +118,7 @@ class NoisyGateKitchen(PoolKitchen):
         # the kitchen and the partners draw from `key` exactly as without the noise
         k_use, k_val = jax.random.split(jax.random.fold_in(key, 0x6A7E))
         n = self.game.obs_dim
-        use = jax.random.uniform(k_use) < self.noise
+        use = jax.random.uniform(k_use) < params.noise
         vals = jnp.where(use, jax.random.uniform(k_val, (3,)), obs[0, n : n + 3])
         return obs.at[0, n : n + 3].set(vals), new, own, done, out
 

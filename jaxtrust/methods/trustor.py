@@ -27,7 +27,13 @@ from jaxtrust.methods.coplay import (
     rollout,
 )
 from jaxtrust.rl import checkpoint
-from jaxtrust.rl.coplay import Belief, NetPartners, PoolParams, shaping_schedule
+from jaxtrust.rl.coplay import (
+    Belief,
+    NetPartners,
+    PoolParams,
+    row_axes,
+    shaping_schedule,
+)
 from jaxtrust.rl.devices import jit_over_seeds, mesh_record, seed_devices
 from jaxtrust.rl.ppo import (
     Hyper,
@@ -116,15 +122,12 @@ def pool_env(cfg, pool, model, with_belief: bool) -> tuple[PoolKitchen, PoolPara
     )
     belief = belief_hooks(cfg) if with_belief else None
     partners = NetPartners(net, grouped=cfg.trustor.partner_eval == "grouped")
+    kw = dict(keep_potential=cfg.trustor.keep_potential)
     if with_belief and cfg.trustor.gate_noise > 0:
-        env = NoisyGateKitchen(
-            partners,
-            belief,
-            cfg.trustor.gate_noise,
-            keep_potential=cfg.trustor.keep_potential,
-        )
+        env = NoisyGateKitchen(partners, belief, **kw)
+        params = params.replace(noise=jnp.float32(cfg.trustor.gate_noise))
     else:
-        env = PoolKitchen(partners, belief, keep_potential=cfg.trustor.keep_potential)
+        env = PoolKitchen(partners, belief, **kw)
     return env, with_shaping(cfg, params, cfg.trustor.ppo.gamma)
 
 
@@ -140,6 +143,57 @@ def with_shaping(cfg, params: PoolParams, gamma: float) -> PoolParams:
             population.SOLO_EVENTS, t.solo_bonus, t.solo_potential, gamma, t.own_credit
         )
     )
+
+
+LEARNERS = tuple(METHODS) + ("fcp", "mep")
+# the trustor fields that enter a learner's program as arrays, one value per row
+# (rl.coplay.ROW_FIELDS: the gate noise, the shaping weights), and the learners that
+# read each: one compilation trains a sweep over them
+ROW_INPUTS = {
+    "trustor.gate_noise": ("trustpomdp", "trustpomdp_continuous"),
+    "trustor.solo_bonus": LEARNERS,
+    "trustor.solo_potential": LEARNERS,
+    "trustor.own_credit": LEARNERS,
+}
+
+
+def env_config(cfg, settings):
+    """The config a program over the sweep settings `settings` builds its env from:
+    cfg with the largest gate noise and shaping weights among cfg and them, so that
+    the env has the noise and the shaping wherever one setting has (row_params then
+    gives each row its own values)."""
+    every = [cfg, *settings]
+    top = {f: max(float(sweep_get(c, f)) for c in every) for f in ROW_INPUTS}
+    return dataclasses.replace(
+        cfg,
+        trustor=dataclasses.replace(
+            cfg.trustor, **{f.split(".")[1]: v for f, v in top.items()}
+        ),
+    )
+
+
+def sweep_get(cfg, field: str):
+    for part in field.split("."):
+        cfg = getattr(cfg, part)
+    return cfg
+
+
+def row_params(params: PoolParams, cfgs, gamma: float) -> PoolParams:
+    """`params` with the per-row inputs of the learner rows whose configs are `cfgs`
+    [R]: their Shaping stacked [R] (all weights 0 for a row without) where params has
+    shaping, their gate noise [R] where params has noise. A row's zero weights and
+    zero noise leave its rewards and observations those of a program without them,
+    bit for bit."""
+    if params.shaping is not None:
+        zero = make_shaping(population.SOLO_EVENTS, 0.0, 0.0, gamma, 0.0)
+        each = [with_shaping(c, params.replace(shaping=zero), gamma) for c in cfgs]
+        params = params.replace(
+            shaping=jax.tree.map(lambda *x: jnp.stack(x), *[p.shaping for p in each])
+        )
+    if params.noise is not None:
+        noise = [c.trustor.gate_noise for c in cfgs]
+        params = params.replace(noise=jnp.asarray(noise, jnp.float32))
+    return params
 
 
 def without_shaping(params: PoolParams) -> PoolParams:
@@ -168,26 +222,44 @@ def rows_of(cfg, keys, hypers: Hyper | None, ppo):
     )
 
 
-def build(cfg, method: str, run_dir: Path, make_env=None, hypers: Hyper | None = None):
+def build(
+    cfg,
+    method: str,
+    run_dir: Path,
+    make_env=None,
+    hypers: Hyper | None = None,
+    settings=None,
+):
     """The Learner (Program, env, params) of a co-play stage; make_env(cfg, run_dir,
     with_belief) -> (env, params) gives the co-play environment (default trustee_env:
     the kitchen with the trained trustees). The PPO settings of Hyper enter the program
     as arrays: `hypers` [G] (a sweep's points, rows_of) trains G x seeds learners in
-    one program."""
+    one program. `settings` (the G configs of those points) makes their ROW_INPUTS
+    the rows' own too (the init's env params: row_params); the Learner's params stay
+    the shared ones."""
     ppo = method_ppo(cfg, method)
-    env, params = (make_env or trustee_env)(cfg, run_dir, METHODS[method][1])
+    env_cfg = cfg if settings is None else env_config(cfg, settings)
+    env, params = (make_env or trustee_env)(env_cfg, run_dir, METHODS[method][1])
     init, chunk = make_train(ppo, env, params, schedule_of(cfg, ppo, params))
     keys, hyp = rows_of(cfg, seed_keys(cfg, method), hypers, ppo)
     n = keys.shape[0]
-    # the seeds share one copy of the pool and the belief model (env_params unbatched):
-    # belief.belief_step's fast path runs the model only for the envs whose partner
-    # put something down, which needs unbatched model parameters
-    axes = RunnerState(*([0] * 6), env_params=None)
+    per_row, own = params, settings is not None
+    if own:
+        each = [c for c in settings for _ in range(cfg.seeds)]
+        per_row = row_params(params, each, ppo.gamma)
+    # the seeds share one copy of the pool and the belief model (env_params unbatched
+    # but for the rows' own inputs): belief.belief_step's fast path runs the model
+    # only for the envs whose partner put something down, which needs unbatched model
+    # parameters
+    p_axes = row_axes(per_row, 0 if own else None, None)
+    axes = RunnerState(*([0] * 6), env_params=p_axes)
     # the rows over the mesh's replicate devices (each row's envs over its env
     # devices), the shared pool and model on each
-    state = lambda lay: carry_shardings(lay, lay.shared)  # noqa: E731
+    state = lambda lay: carry_shardings(  # noqa: E731
+        lay, row_axes(per_row, lay.rows if own else lay.shared, lay.shared)
+    )
     v_init = jit_over_seeds(
-        jax.vmap(init, in_axes=(0, None), out_axes=axes),
+        jax.vmap(init, in_axes=(0, p_axes), out_axes=axes),
         n,
         outs=state,
         num_envs=ppo.num_envs,
@@ -202,7 +274,7 @@ def build(cfg, method: str, run_dir: Path, make_env=None, hypers: Hyper | None =
     steps = ppo.updates_per_chunk * ppo.batch_size * n
     return Learner(
         Program(
-            BoundInit(v_init, (keys, params)),
+            BoundInit(v_init, (keys, per_row)),
             BoundChunk(v_chunk, hyp),
             ppo.num_chunks,
             steps,

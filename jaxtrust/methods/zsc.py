@@ -32,7 +32,9 @@ from jaxtrust.kitchen.config import trustor_params
 from jaxtrust.methods.coplay import Learner, PoolKitchen, rollout
 from jaxtrust.methods.trustor import (
     describe,
+    env_config,
     ignored_fields,
+    row_params,
     rows_in,
     rows_of,
     save_agents,
@@ -42,7 +44,7 @@ from jaxtrust.methods.trustor import (
     without_shaping,
 )
 from jaxtrust.rl import checkpoint
-from jaxtrust.rl.coplay import NetPartners, PoolParams
+from jaxtrust.rl.coplay import NetPartners, PoolParams, row_axes
 from jaxtrust.rl.devices import jit_over_seeds, mesh_record, seed_devices
 from jaxtrust.rl.ppo import (
     Hyper,
@@ -250,12 +252,14 @@ def learner_ppo(cfg):
     return cfg.zsc.learner_ppo
 
 
-def build_learner(cfg, method: str, snaps, hypers: Hyper | None = None):
-    """The Learner of FCP or MEP beside the population `snaps`; `hypers` [G] as in
-    trustor.build (G x seeds rows, every leaf of the carry with the row axis)."""
+def build_learner(cfg, method: str, snaps, hypers: Hyper | None = None, settings=None):
+    """The Learner of FCP or MEP beside the population `snaps`; `hypers` [G] and
+    `settings` as in trustor.build (G x seeds rows, every leaf of the carry with the
+    row axis)."""
     mep = method == "mep"
     ppo = learner_ppo(cfg)
-    env, params = partner_env(cfg, snaps, mep)
+    env_cfg = cfg if settings is None else env_config(cfg, settings)
+    env, params = partner_env(env_cfg, snaps, mep)
     init, chunk = make_train(ppo, env, params, schedule_of(cfg, ppo, params))
     m = params.probs.shape[0]
 
@@ -294,12 +298,19 @@ def build_learner(cfg, method: str, snaps, hypers: Hyper | None = None):
         run_chunk = chunk
     keys, hyp = rows_of(cfg, seed_keys(cfg, method), hypers, ppo)
     n = keys.shape[0]
+    per_row, own = params, settings is not None
+    if own:
+        each = [c for c in settings for _ in range(cfg.seeds)]
+        per_row = row_params(params, each, ppo.gamma)
     # every leaf of the learners' state has the row axis (over the mesh's replicate
     # devices); each row's envs over its env devices
     state = carry_shardings
     chunk_outs = lambda lay: (state(lay), lay.rows)  # noqa: E731
     v_init = jit_over_seeds(
-        jax.vmap(init, in_axes=(0, None)), n, outs=state, num_envs=ppo.num_envs
+        jax.vmap(init, in_axes=(0, row_axes(per_row, 0 if own else None, None))),
+        n,
+        outs=state,
+        num_envs=ppo.num_envs,
     )
     v_chunk = jit_over_seeds(
         jax.vmap(run_chunk),
@@ -311,7 +322,7 @@ def build_learner(cfg, method: str, snaps, hypers: Hyper | None = None):
     steps = ppo.updates_per_chunk * ppo.batch_size * n
     return Learner(
         Program(
-            BoundInit(v_init, (keys, params)),
+            BoundInit(v_init, (keys, per_row)),
             BoundChunk(v_chunk, hyp),
             ppo.num_chunks,
             steps,

@@ -73,14 +73,13 @@ INPUT_FIELDS = (
     ("population",)
     + TRUSTEE_INPUTS
     + tuple(f"{sec}.{h}" for sec in HYPER_SECTIONS for h in Hyper._fields)
+    + tuple(trustor.ROW_INPUTS)
 )
 # fields that set no shape: Eq. 1's beta, read after the trustees' training (their
 # saved traits and the stages after them); the rest are not inputs of the programs
 # that read them, each setting trained with a program of its own (a compilation each)
 PER_SETTING_FIELDS = (
-    ("trustee.low_ability_beta",)
-    + ("trustor.gate_noise", "trustor.solo_bonus", "trustor.solo_potential")
-    + ("trustor.own_credit", "zsc.mep_alpha")
+    ("trustee.low_ability_beta", "zsc.mep_alpha")
     + ("trustor.ppo.gate_init", "trustor.ppo.gate_shared", "trustor.ppo.gate_prior")
     + ("kitchen.hidden_quality",)
 )
@@ -216,30 +215,54 @@ def stage_hypers(stage: str, cfgs) -> Hyper:
     )
 
 
-def _builder(stage: str):
-    """build(cfg, run_dir, resume, log, hypers) -> (Built, rows, params_of) of a
-    learner stage; params_of(cfg, run_dir) gives the env params of another point's
-    trained stages (another replicate population), None where they are shared."""
+class Builder(NamedTuple):
+    """A learner stage's program built for a sweep: the Built, its rows(carry, a, b),
+    its shared env params, and params_of(cfg, run_dir), the env params of another
+    point's trained stages (another replicate population; None where they are
+    shared)."""
 
-    def build(cfg, run_dir, resume, log, hypers):
+    built: Built
+    rows: object
+    params: object
+    params_of: object
+
+
+def _builder(stage: str):
+    """build(cfg, run_dir, resume, log, hypers, settings) -> Builder of a learner
+    stage (`settings`: the configs of the batch's settings, trustor.build's)."""
+
+    def build(cfg, run_dir, resume, log, hypers, settings):
         if stage in trustor.METHODS:
-            program, env, params = trustor.build(cfg, stage, run_dir, hypers=hypers)
+            program, env, params = trustor.build(
+                cfg, stage, run_dir, hypers=hypers, settings=settings
+            )
             horizon = int(params.env.max_steps)
 
             def params_of(cfg, run_dir):
                 return trustor.trustee_env(cfg, run_dir, trustor.METHODS[stage][1])[1]
 
             describe = lambda m: trustor.describe(m, horizon)  # noqa: E731
-            return Built(program, describe, (env, params)), trustor.rows, params_of
+            built = Built(program, describe, (env, params))
+            return Builder(built, trustor.rows, params, params_of)
         mep = stage == "mep"
         done = (run_dir / "models" / zsc.POPULATIONS[mep].name).is_dir()  # copied
         snaps, pop = zsc.train_population(cfg, run_dir, resume or done, mep, log)
-        program, _, params = zsc.build_learner(cfg, stage, snaps, hypers=hypers)
+        program, _, params = zsc.build_learner(
+            cfg, stage, snaps, hypers=hypers, settings=settings
+        )
         horizon = int(params.env.max_steps)
         built = Built(program, lambda m: trustor.describe(m, horizon), pop)
-        return built, zsc.rows, None
+        return Builder(built, zsc.rows, params, None)
 
     return build
+
+
+def row_inputs(stage: str) -> set[str]:
+    """The swept fields that enter a learner stage's program as arrays: its PPO
+    section's Hyper fields and the trustor.ROW_INPUTS it reads."""
+    return {f"{hyper_section(stage)}.{h}" for h in Hyper._fields} | {
+        f for f, ss in trustor.ROW_INPUTS.items() if stage in ss
+    }
 
 
 def _slice_row(row: dict, start: int, stop: int, n: int) -> dict:
@@ -348,7 +371,7 @@ def batching(stage: str, pts, groups, fields, max_batch):
     """How train_swept batches a learner stage's settings: (the swept fields it reads
     that are not inputs of its program, {their values: settings}, settings per
     batch)."""
-    inputs = {f"{hyper_section(stage)}.{h}" for h in Hyper._fields}
+    inputs = row_inputs(stage)
     other = [
         f for f in fields if f not in inputs and KITCHEN.reads(stage, f, UNREAD_FIELDS)
     ]
@@ -395,7 +418,10 @@ def train_swept(
     other, by_key, batch = batching(stage, pts, groups, fields, max_batch)
     work = sweep / "stages" / stage
     work.mkdir(parents=True, exist_ok=True)
-    built = rows = params_of = built_key = None
+    # every program of the stage has the gate noise and the shaping where one point
+    # has them (trustor.env_config), so that any batch rebinds into it
+    every = [p.cfg for p in pts]
+    built = rows = params_of = built_key = shared = None
     b = 0
     for key, kgroups in by_key.items():
         home = sweep / "points" / pts[kgroups[0][0]].name
@@ -407,8 +433,9 @@ def train_swept(
             if resume and stage_done(work, tag):
                 log(f"[{stage}] batch {tag} already done; skipped")
                 continue
-            hypers = stage_hypers(stage, [pts[g[0]].cfg for g in padded])
-            cfg0 = pts[part[0][0]].cfg
+            cfgs = [pts[g[0]].cfg for g in padded]
+            hypers = stage_hypers(stage, cfgs)
+            cfg0 = trustor.env_config(pts[part[0][0]].cfg, every)
             rebind = built is not None and params_of is not None
             rebind = rebind and all(
                 x == y
@@ -417,7 +444,9 @@ def train_swept(
             )
             if not rebind and key != built_key:  # a program of its own
                 log(f"[{stage}] building the program of {home.name}'s settings")
-                built, rows, params_of = build(cfg0, home, resume, log, hypers)
+                built, rows, shared, params_of = build(
+                    cfg0, home, resume, log, hypers, cfgs
+                )
                 built_key = key
             context = built.context
             # jax arrays: a program over several processes takes no numpy inputs
@@ -427,12 +456,18 @@ def train_swept(
             program = built.program._replace(
                 chunk=built.program.chunk.rebind(row_hypers)
             )
+            base = shared
             if key != built_key:  # another population: its pool and belief model
                 if params is None:
                     params = params_of(cfg0, home)
-                keys, _ = built.program.init.inputs
-                program = program._replace(init=program.init.rebind(keys, params))
+                base = params
                 context = (built.context[0], params)
+            # this batch's rows: their keys and their own env inputs
+            keys, _ = built.program.init.inputs
+            row_cfgs = [c for c in cfgs for _ in range(seeds)]
+            gamma = learner_ppo(cfg0, stage).gamma
+            mine = trustor.row_params(base, row_cfgs, gamma)
+            program = program._replace(init=program.init.rebind(keys, mine))
             carry, summary = run_stage(work, tag, program, resume, built.describe, log)
             _deliver(stage, spec, sweep, pts, part, carry, summary, context, rows)
             for k, group in enumerate(part):

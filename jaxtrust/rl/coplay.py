@@ -33,6 +33,7 @@ the kitchen's: k = 1, a new partner and belief every episode).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -83,6 +84,28 @@ class PoolParams:
     model: Any  # belief model params (a dummy array without a belief)
     # Shaping: the learner's exploration aid; None: team reward only
     shaping: Any = None
+    # float32 []: the share of steps at which the learner's belief values are noise
+    # (methods.coplay.NoisyGateKitchen); None elsewhere
+    noise: Any = None
+
+
+# the PoolParams fields that a program's rows may each set for themselves (a sweep's
+# settings as inputs of one program: the learner shaping and the gate noise); the
+# others (the game, the pool, the belief model) are shared by all rows
+ROW_FIELDS = ("shaping", "noise")
+
+
+def row_axes(params: PoolParams, rows, shared) -> PoolParams:
+    """A PoolParams-shaped prefix tree for `params` (vmap axes, shardings): `rows` for
+    the ROW_FIELDS that are set, `shared` for the other fields, None where unset."""
+    return params.replace(
+        **{
+            f.name: None
+            if getattr(params, f.name) is None
+            else (rows if f.name in ROW_FIELDS else shared)
+            for f in dataclasses.fields(params)
+        }
+    )
 
 
 @struct.dataclass

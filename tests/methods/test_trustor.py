@@ -394,20 +394,27 @@ def test_gate_noise_replaces_only_the_belief_values_at_its_share_of_steps():
     table = partners.policy_table(("pass_lettuce",))
     plain, noisy = (
         PoolKitchen(RulePartners(table), belief),
-        NoisyGateKitchen(RulePartners(table), belief, 0.3),
+        NoisyGateKitchen(RulePartners(table), belief),
     )
 
-    def play(env):
-        _, state = env.reset(jax.random.key(0), params)
+    def play(env, noise=None):
+        p = params.replace(noise=noise)
+        _, state = env.reset(jax.random.key(0), p)
 
         def body(state, k):
             a = jax.random.randint(k, (), 0, 11)
-            obs, state, r, done, _ = env.step(k, state, jnp.array([a]), params)
+            obs, state, r, done, _ = env.step(k, state, jnp.array([a]), p)
             return state, (obs[0], r[0])
 
         return jax.lax.scan(body, state, jax.random.split(jax.random.key(1), 400))[1]
 
-    (o0, r0), (o1, r1) = jax.jit(lambda: play(plain))(), jax.jit(lambda: play(noisy))()
+    # the share is an input: one compiled program plays every share
+    noisy_play = jax.jit(lambda noise: play(noisy, noise))
+    (o0, r0), (o1, r1) = jax.jit(lambda: play(plain))(), noisy_play(jnp.float32(0.3))
+    # at share 0 the noisy kitchen is the plain one, bit for bit
+    o_zero, r_zero = noisy_play(jnp.float32(0.0))
+    np.testing.assert_array_equal(np.asarray(o_zero), np.asarray(o0))
+    np.testing.assert_array_equal(np.asarray(r_zero), np.asarray(r0))
     n = kitchen.OBS_DIM
     np.testing.assert_array_equal(np.asarray(r0), np.asarray(r1))  # the same kitchen
     np.testing.assert_array_equal(np.asarray(o0[:, :n]), np.asarray(o1[:, :n]))

@@ -97,6 +97,11 @@ def test_each_named_ablation_is_a_valid_grid_that_reaches_its_stages(name, setti
         assert len(sweeps.settings(stage, pts, grid.fields)) == n
     if name == "abi":  # Eq. 1's beta acts after training: 9 trustee trainings
         assert len(sweeps.settings("trustees", pts, grid.fields, program=True)) == 9
+    if name == "gates":  # the noise an input, the heads' initialisation not
+        for stage in ("trustpomdp", "trustpomdp_continuous"):
+            groups = sweeps.settings(stage, pts, grid.fields)
+            other, programs, _ = sweeps.batching(stage, pts, groups, grid.fields, None)
+            assert other == ["trustor.ppo.gate_init"] and len(programs) == 2
     # the stages it trains are those its fields reach, with what they need
     for stage in ablation.stages:
         assert all(need in ablation.stages for need in sweeps.KITCHEN[stage].needs)
@@ -215,6 +220,45 @@ def _count_traces(monkeypatch, module):
 
     monkeypatch.setattr(module, "make_train", counting)
     return traces
+
+
+def test_gate_noise_and_shaping_are_inputs_of_one_program_each_row_its_own_run(
+    tiny_run, tmp_path, monkeypatch
+):
+    """trustor.ROW_INPUTS enter the learner's program as arrays (the init's per-row
+    env params): four settings of gate noise x the solo potential's weight, one
+    compilation, and a point with neither (whose standalone run has no noise and no
+    shaping at all) and one with both are their standalone runs bit for bit."""
+    traces = _count_traces(monkeypatch, trustor)
+    out = tmp_path / "rows"
+    args = ["--from", str(tiny_run), "--out", str(out), "--stages", "trustpomdp"]
+    args += ["--set", "trustor.own_credit=0"]
+    grid = ["--grid", "trustor.gate_noise=0,0.3"]
+    grid += ["--grid", "trustor.solo_potential=0,1"]
+    assert train.main(args + grid + ["--max-batch", "1", "--no-eval"]) == 0
+    assert len(traces) == 1  # four settings, four runs, one compilation
+    digests = {
+        json.loads((out / "points" / g / "summary.json").read_text())["stages"][
+            "trustpomdp"
+        ]["digest"]
+        for g in ("g0", "g1", "g2", "g3")
+    }
+    assert len(digests) == 4
+    for point, sets in (
+        ("g0", ["trustor.gate_noise=0", "trustor.solo_potential=0"]),
+        ("g3", ["trustor.gate_noise=0.3", "trustor.solo_potential=1"]),
+    ):
+        sets.append("trustor.own_credit=0")
+        alone = tmp_path / f"alone_{point}"
+        base = ["--from", str(tiny_run), "--out", str(alone), "--no-eval"]
+        extra = [x for v in sets for x in ("--set", v)]
+        assert train.main(base + ["--stages", "trustpomdp"] + extra) == 0
+        mine, theirs = (
+            _leaves(out / "points" / point, "trustpomdp"),
+            _leaves(alone, "trustpomdp"),
+        )
+        for a, b in zip(mine, theirs, strict=True):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_replicate_populations_are_new_trustees_each_a_standalone_run(

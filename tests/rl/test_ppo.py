@@ -175,7 +175,7 @@ def test_every_game_and_wrapper_is_an_engine_env():
         ShapedKitchen(),
         PoolKitchen(rules),
         LabelledKitchen(rules, None, [[1.0, 1.0, 1.0]]),
-        NoisyGateKitchen(rules, None, 0.5),
+        NoisyGateKitchen(rules, None),
         env_of(run_preset("tiny"), True),
         coin_population.PartnerTrainingEnv(obs_dim=coin_game.obs_dim(coin_params)),
         ToyEnv(),
