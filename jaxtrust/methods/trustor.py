@@ -35,6 +35,7 @@ from jaxtrust.rl.coplay import (
     shaping_schedule,
 )
 from jaxtrust.rl.devices import jit_over_seeds, mesh_record, seed_devices
+from jaxtrust.rl.networks import tie_gated_heads
 from jaxtrust.rl.ppo import (
     Hyper,
     RunnerState,
@@ -157,6 +158,11 @@ ROW_INPUTS = {
 }
 
 
+# the gated heads' initialisation, an input of the belief learners' init: the rows
+# start "independent" and those of "tied" tie their heads (networks.tie_gated_heads)
+ROW_INIT = {"trustor.ppo.gate_init": ("trustpomdp", "trustpomdp_continuous")}
+
+
 def env_config(cfg, settings):
     """The config a program over the sweep settings `settings` builds its env from:
     cfg with the largest gate noise and shaping weights among cfg and them, so that
@@ -176,6 +182,16 @@ def sweep_get(cfg, field: str):
     for part in field.split("."):
         cfg = getattr(cfg, part)
     return cfg
+
+
+def init_inputs(method: str, keys, params: PoolParams, cfgs, gamma: float) -> tuple:
+    """The inputs of the init of a program built with `settings` (build) for rows of
+    configs `cfgs` [R]: their keys, their env params (row_params) and, for the
+    belief learners, whether each row's heads start tied (ROW_INIT)."""
+    out = (keys, row_params(params, cfgs, gamma))
+    if method in METHODS and METHODS[method][1]:
+        out += (jnp.asarray([c.trustor.ppo.gate_init == "tied" for c in cfgs]),)
+    return out
 
 
 def row_params(params: PoolParams, cfgs, gamma: float) -> PoolParams:
@@ -237,16 +253,31 @@ def build(
     one program. `settings` (the G configs of those points) makes their ROW_INPUTS
     the rows' own too (the init's env params: row_params); the Learner's params stay
     the shared ones."""
-    ppo = method_ppo(cfg, method)
+    ppo, own = method_ppo(cfg, method), settings is not None
+    tie = own and METHODS[method][1]
+    if tie:  # the rows tie their own heads (ROW_INIT)
+        ppo = dataclasses.replace(ppo, gate_init="independent")
     env_cfg = cfg if settings is None else env_config(cfg, settings)
     env, params = (make_env or trustee_env)(env_cfg, run_dir, METHODS[method][1])
     init, chunk = make_train(ppo, env, params, schedule_of(cfg, ppo, params))
     keys, hyp = rows_of(cfg, seed_keys(cfg, method), hypers, ppo)
     n = keys.shape[0]
-    per_row, own = params, settings is not None
+    inputs = (keys, params)
     if own:
         each = [c for c in settings for _ in range(cfg.seeds)]
-        per_row = row_params(params, each, ppo.gamma)
+        inputs = init_inputs(method, keys, params, each, ppo.gamma)
+    per_row = inputs[1]
+    if tie:
+        width = ppo.backbone[-1]
+
+        def init(key, env_params, tied, plain=init):
+            rs = plain(key, env_params)
+            p = rs.agents.params
+            p = jax.tree.map(
+                lambda t, u: jnp.where(tied, t, u), tie_gated_heads(p, width), p
+            )
+            return rs._replace(agents=rs.agents._replace(params=p))
+
     # the seeds share one copy of the pool and the belief model (env_params unbatched
     # but for the rows' own inputs): belief.belief_step's fast path runs the model
     # only for the envs whose partner put something down, which needs unbatched model
@@ -259,7 +290,7 @@ def build(
         lay, row_axes(per_row, lay.rows if own else lay.shared, lay.shared)
     )
     v_init = jit_over_seeds(
-        jax.vmap(init, in_axes=(0, p_axes), out_axes=axes),
+        jax.vmap(init, in_axes=(0, p_axes) + (0,) * (len(inputs) - 2), out_axes=axes),
         n,
         outs=state,
         num_envs=ppo.num_envs,
@@ -274,7 +305,7 @@ def build(
     steps = ppo.updates_per_chunk * ppo.batch_size * n
     return Learner(
         Program(
-            BoundInit(v_init, (keys, per_row)),
+            BoundInit(v_init, inputs),
             BoundChunk(v_chunk, hyp),
             ppo.num_chunks,
             steps,

@@ -74,13 +74,14 @@ INPUT_FIELDS = (
     + TRUSTEE_INPUTS
     + tuple(f"{sec}.{h}" for sec in HYPER_SECTIONS for h in Hyper._fields)
     + tuple(trustor.ROW_INPUTS)
+    + tuple(trustor.ROW_INIT)
 )
 # fields that set no shape: Eq. 1's beta, read after the trustees' training (their
 # saved traits and the stages after them); the rest are not inputs of the programs
 # that read them, each setting trained with a program of its own (a compilation each)
 PER_SETTING_FIELDS = (
     ("trustee.low_ability_beta", "zsc.mep_alpha")
-    + ("trustor.ppo.gate_init", "trustor.ppo.gate_shared", "trustor.ppo.gate_prior")
+    + ("trustor.ppo.gate_shared", "trustor.ppo.gate_prior")
     + ("kitchen.hidden_quality",)
 )
 SWEEPABLE = INPUT_FIELDS + PER_SETTING_FIELDS
@@ -260,8 +261,9 @@ def _builder(stage: str):
 def row_inputs(stage: str) -> set[str]:
     """The swept fields that enter a learner stage's program as arrays: its PPO
     section's Hyper fields and the trustor.ROW_INPUTS it reads."""
+    rows = trustor.ROW_INPUTS | trustor.ROW_INIT
     return {f"{hyper_section(stage)}.{h}" for h in Hyper._fields} | {
-        f for f, ss in trustor.ROW_INPUTS.items() if stage in ss
+        f for f, ss in rows.items() if stage in ss
     }
 
 
@@ -463,11 +465,11 @@ def train_swept(
                 base = params
                 context = (built.context[0], params)
             # this batch's rows: their keys and their own env inputs
-            keys, _ = built.program.init.inputs
+            keys = built.program.init.inputs[0]
             row_cfgs = [c for c in cfgs for _ in range(seeds)]
             gamma = learner_ppo(cfg0, stage).gamma
-            mine = trustor.row_params(base, row_cfgs, gamma)
-            program = program._replace(init=program.init.rebind(keys, mine))
+            mine = trustor.init_inputs(stage, keys, base, row_cfgs, gamma)
+            program = program._replace(init=program.init.rebind(*mine))
             carry, summary = run_stage(work, tag, program, resume, built.describe, log)
             _deliver(stage, spec, sweep, pts, part, carry, summary, context, rows)
             for k, group in enumerate(part):

@@ -83,6 +83,36 @@ class MLP(nn.Module):
         return x
 
 
+def tie_kernel(k: jax.Array, width: int, pairs: int) -> jax.Array:
+    """A first-layer kernel [..., in, out] over gated features with each minus
+    stream's rows replaced by its plus stream's (tied_streams' transform)."""
+    n = 2 * pairs * width
+    rows = k[..., :n, :].reshape(k.shape[:-2] + (pairs, 2, width, k.shape[-1]))
+    rows = rows.at[..., 1, :, :].set(rows[..., 0, :, :])
+    return k.at[..., :n, :].set(rows.reshape(k.shape[:-2] + (n, k.shape[-1])))
+
+
+def tie_gated_heads(variables, width: int, pairs: int = 3):
+    """ABIGatedActorCritic variables (any leading axes) initialised "independent" made
+    those of gate_init "tied" from the same key: the heads' first-layer kernels tied
+    (tie_kernel); everything else unchanged. Bit for bit what the tied initialiser
+    gives, since both draw the kernel from the same key first."""
+    p = variables["params"]
+    heads = {
+        head: dict(
+            p[head],
+            **{
+                first: dict(
+                    p[head][first],
+                    kernel=tie_kernel(p[head][first]["kernel"], width, pairs),
+                )
+            },
+        )
+        for head, first in (("actor", "pi_0"), ("critic", "vf_0"))
+    }
+    return dict(variables, params=dict(p, **heads))
+
+
 def tied_streams(init, width: int, pairs: int):
     """Kernel initializer over gated features [plus_1, minus_1, ..., plus_k, minus_k,
     rest] (streams of `width` rows): `init`'s kernel with each minus stream's rows
@@ -90,11 +120,7 @@ def tied_streams(init, width: int, pairs: int):
     depend on which gate of a pair is open."""
 
     def f(key, shape, dtype=jnp.float32):
-        k = init(key, shape, dtype)
-        n = 2 * pairs * width
-        rows = k[:n].reshape(pairs, 2, width, shape[-1])
-        rows = rows.at[:, 1].set(rows[:, 0])
-        return k.at[:n].set(rows.reshape(n, shape[-1]))
+        return tie_kernel(init(key, shape, dtype), width, pairs)
 
     return f
 

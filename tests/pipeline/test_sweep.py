@@ -97,11 +97,11 @@ def test_each_named_ablation_is_a_valid_grid_that_reaches_its_stages(name, setti
         assert len(sweeps.settings(stage, pts, grid.fields)) == n
     if name == "abi":  # Eq. 1's beta acts after training: 9 trustee trainings
         assert len(sweeps.settings("trustees", pts, grid.fields, program=True)) == 9
-    if name == "gates":  # the noise an input, the heads' initialisation not
+    if name == "gates":  # the noise and the heads' initialisation are inputs
         for stage in ("trustpomdp", "trustpomdp_continuous"):
             groups = sweeps.settings(stage, pts, grid.fields)
             other, programs, _ = sweeps.batching(stage, pts, groups, grid.fields, None)
-            assert other == ["trustor.ppo.gate_init"] and len(programs) == 2
+            assert other == [] and len(programs) == 1
     # the stages it trains are those its fields reach, with what they need
     for stage in ablation.stages:
         assert all(need in ablation.stages for need in sweeps.KITCHEN[stage].needs)
@@ -222,42 +222,42 @@ def _count_traces(monkeypatch, module):
     return traces
 
 
-def test_gate_noise_and_shaping_are_inputs_of_one_program_each_row_its_own_run(
+def test_gate_noise_shaping_and_gate_init_are_inputs_of_one_program(
     tiny_run, tmp_path, monkeypatch
 ):
-    """trustor.ROW_INPUTS enter the learner's program as arrays (the init's per-row
-    env params): four settings of gate noise x the solo potential's weight, one
-    compilation, and a point with neither (whose standalone run has no noise and no
-    shaping at all) and one with both are their standalone runs bit for bit."""
+    """trustor.ROW_INPUTS and ROW_INIT enter the learner's program as arrays (the
+    init's per-row env params and tie flags): eight settings of gate noise x the solo
+    potential's weight x the heads' initialisation, one compilation, and the point
+    with none of them (whose standalone run has no noise and no shaping at all) and
+    the one with all three are their standalone runs bit for bit."""
     traces = _count_traces(monkeypatch, trustor)
     out = tmp_path / "rows"
     args = ["--from", str(tiny_run), "--out", str(out), "--stages", "trustpomdp"]
     args += ["--set", "trustor.own_credit=0"]
     grid = ["--grid", "trustor.gate_noise=0,0.3"]
     grid += ["--grid", "trustor.solo_potential=0,1"]
+    grid += ["--grid", "trustor.ppo.gate_init=independent,tied"]
     assert train.main(args + grid + ["--max-batch", "1", "--no-eval"]) == 0
-    assert len(traces) == 1  # four settings, four runs, one compilation
+    assert len(traces) == 1  # eight settings, eight runs, one compilation
+    names = [f"g{k}" for k in range(8)]
     digests = {
         json.loads((out / "points" / g / "summary.json").read_text())["stages"][
             "trustpomdp"
         ]["digest"]
-        for g in ("g0", "g1", "g2", "g3")
+        for g in names
     }
-    assert len(digests) == 4
+    assert len(digests) == 8
     for point, sets in (
-        ("g0", ["trustor.gate_noise=0", "trustor.solo_potential=0"]),
-        ("g3", ["trustor.gate_noise=0.3", "trustor.solo_potential=1"]),
+        ("g0", ["gate_noise=0", "solo_potential=0", "ppo.gate_init=independent"]),
+        ("g7", ["gate_noise=0.3", "solo_potential=1", "ppo.gate_init=tied"]),
     ):
-        sets.append("trustor.own_credit=0")
         alone = tmp_path / f"alone_{point}"
         base = ["--from", str(tiny_run), "--out", str(alone), "--no-eval"]
+        sets = [f"trustor.{v}" for v in sets + ["own_credit=0"]]
         extra = [x for v in sets for x in ("--set", v)]
         assert train.main(base + ["--stages", "trustpomdp"] + extra) == 0
-        mine, theirs = (
-            _leaves(out / "points" / point, "trustpomdp"),
-            _leaves(alone, "trustpomdp"),
-        )
-        for a, b in zip(mine, theirs, strict=True):
+        mine = _leaves(out / "points" / point, "trustpomdp")
+        for a, b in zip(mine, _leaves(alone, "trustpomdp"), strict=True):
             np.testing.assert_array_equal(a, b)
 
 

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from jaxtrust.rl import checkpoint
 from jaxtrust.rl.coplay import NetPartners
 from jaxtrust.rl.grouped import grouped_apply, grouped_matmul, tile_layout
-from jaxtrust.rl.networks import make_network
+from jaxtrust.rl.networks import make_network, tie_gated_heads
 from jaxtrust.rl.ppo import PPOConfig, agent_params_like
 
 D = 85  # the kitchen's 79 numbers and the six signals
@@ -113,6 +113,38 @@ def test_reformulated_gradients_equal_the_gated_copies_under_vmap_over_seeds(nam
         assert _rel(v, ref_v) < 1e-5
         for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(ref_g), strict=True):
             assert _rel(a, b) < 1e-4, impl
+
+
+@pytest.mark.parametrize(
+    "name, shared",
+    itertools.product(("abi_gated", "abi_gated_continuous"), (False, True)),
+)
+def test_tying_independent_heads_gives_the_tied_initialisation(name, shared):
+    """A sweep's rows start "independent" and tie their own heads
+    (trustor.ROW_INIT): tie_gated_heads of the independent init equals the tied init
+    from the same keys, leaf for leaf, under a leading agents axis too."""
+    obs = jnp.zeros((kitchen_obs_dim() + 6,))
+    nets = {
+        g: make_network(name, 11, (128, 64), "tanh", (64, 64), "minus", g, shared)
+        for g in ("independent", "tied")
+    }
+    keys = jax.random.split(jax.random.key(5), 2)
+    init = {g: jax.vmap(n.init, in_axes=(0, None))(keys, obs) for g, n in nets.items()}
+    tied = tie_gated_heads(init["independent"], 64)
+    for a, b in zip(jax.tree.leaves(tied), jax.tree.leaves(init["tied"]), strict=True):
+        np.testing.assert_array_equal(a, b)
+    kernel = init["tied"]["params"]["actor"]["pi_0"]["kernel"]  # [2, in, 128]
+    np.testing.assert_array_equal(kernel[:, 64:128], kernel[:, :64])  # minus = plus
+    assert not np.array_equal(
+        init["independent"]["params"]["actor"]["pi_0"]["kernel"][:, 64:128],
+        kernel[:, :64],
+    )
+
+
+def kitchen_obs_dim() -> int:
+    from jaxtrust.kitchen import env as kitchen
+
+    return kitchen.OBS_DIM
 
 
 def test_the_grouped_network_has_the_parameters_of_the_reference():
