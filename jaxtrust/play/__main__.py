@@ -144,16 +144,12 @@ def main(argv=None) -> int:
             'pip install -e ".[play]" (or pip install "jaxtrust[play]")'
         )
     from jaxtrust.kitchen.layout import LayoutError
-    from jaxtrust.study.schema import StudyDB, StudyError
+    from jaxtrust.study.schema import StudyError
 
     try:
         settings, runs, layouts = plan(args)
     except (UsageError, LayoutError, StudyError) as exc:
         return fail(str(exc))
-    with StudyDB.open(args.db) as db:
-        cut = db.cut_open_rounds()  # rounds a crashed server left open
-    if cut:
-        print(f"[play] {cut} round(s) left open earlier marked cut", file=sys.stderr)
     if args.host != "127.0.0.1":
         print(
             f"warning: serving on {args.host}: other machines can reach the study",

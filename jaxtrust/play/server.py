@@ -9,8 +9,10 @@ accepts closes the connection (1009, 1008); so does a foreign Origin (before acc
 and a player idle for ``idle_timeout`` seconds (4000); the round under way is then
 recorded as cut. A page that goes away after consent (a reload) leaves its visit
 detached, holding its slot: ``/ws?code=CODE`` resumes it within ``idle_timeout``
-seconds, after which the next request releases it (``sweep``). The visits themselves
-are visit.py's; their records go through ``StudyDB`` (docs/STUDY.md).
+seconds, after which the next request releases it (``sweep``). A server that starts
+marks the rounds an earlier one left open (killed mid-round) as cut (``recover``).
+The visits themselves are visit.py's; their records go through ``StudyDB``
+(docs/STUDY.md).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import re
+import sys
 import time
 from importlib import resources
 
@@ -161,10 +164,23 @@ async def play(ws: WebSocket):
             visit.ws, visit.detached_at = None, time.monotonic()
 
 
+def recover(db_path) -> int:
+    """Marks cut (complete = 0) the rounds an earlier server left open: one that was
+    killed mid-round (kill -9, a crash, a power cut) never closed them, and no visit
+    of a new server plays them. Returns their count (also said on stderr)."""
+    with schema.StudyDB.open(db_path) as db:
+        cut = db.cut_open_rounds()
+    if cut:
+        print(f"[play] {cut} round(s) left open earlier marked cut", file=sys.stderr)
+    return cut
+
+
 def create_app(settings: Settings, pools: dict, layouts: dict, db_path) -> Starlette:
     """The app over compiled pools {(layout, method): engine.Pool} (STILL included;
     those the visits reach), layouts {name: kitchen Layout} and the study database at
-    db_path (made by StudyDB.create)."""
+    db_path (made by StudyDB.create). A new app holds no visit yet: the rounds left
+    open in the database are an earlier server's, and are marked cut (``recover``)."""
+    recover(db_path)
 
     @contextlib.asynccontextmanager
     async def lifespan(app):
