@@ -1,8 +1,9 @@
-"""Benchmarks: ``python -m jaxtrust.bench env|train|coplay|gated|sweep [--json]``
-(train and gated: bench/ppo.py, coplay: bench/coplay.py, sweep: bench/sweep.py;
-``coplay --seeds N [--run runs/NAME] [--compare] [--mesh M ...]``;
+"""Benchmarks: ``python -m jaxtrust.bench env|train|coplay|gated|sweep|play [--json]``
+(train and gated: bench/ppo.py, coplay: bench/coplay.py, sweep: bench/sweep.py, play:
+bench/play.py; ``coplay --seeds N [--run runs/NAME] [--compare] [--mesh M ...]``;
 ``gated [--minibatch-size ROWS]``;
-``sweep --points 8 [--learner pomdp] [--seeds 1]``).
+``sweep --points 8 [--learner pomdp] [--seeds 1]``;
+``play --players 8 [--steps 200] [--run RUN|pretrained:NAME] [--key-ms 100]``).
 
 env: 4096 kitchens vmapped, a lax.scan of 1000 steps of random high-level actions,
 timed after compilation (best of 5 runs), the environment axis sharded over one XLA
@@ -159,12 +160,33 @@ def bench_sweep(points: int = 8, seeds: int = 1, learner: str = "pomdp", **_) ->
     return bench(points=points, seeds=seeds, learner=learner)
 
 
+def bench_play(
+    players: int = 8,
+    steps: int | None = None,
+    run: str | None = None,
+    key_ms: float = 100.0,
+    command: str | None = None,
+    **_,
+) -> dict:
+    """The play server's step latency under scripted players (jaxtrust.bench.play)."""
+    from jaxtrust.bench.play import bench_play as bench
+
+    return bench(
+        players=players,
+        steps=200 if steps is None else steps,
+        run=run,
+        key_ms=key_ms,
+        command=command,
+    )
+
+
 BENCHES = {
     "env": bench_env,
     "train": bench_train,
     "coplay": bench_coplay,
     "gated": bench_gated,
     "sweep": bench_sweep,
+    "play": bench_play,
 }
 CODEGEN_FLAGS = {"env": ENV_XLA_FLAGS}  # XLA flags each benchmark runs with
 
@@ -181,7 +203,8 @@ def main(argv=None) -> int:
         "--steps",
         type=int,
         default=None,
-        help="env: scan length, 1000; train: rollout length, 128",
+        help="env: scan length, 1000; train: rollout length, 128; play: the round "
+        "steps each player plays, 200",
     )
     parser.add_argument(
         "--minibatch-size",
@@ -200,7 +223,9 @@ def main(argv=None) -> int:
         "--run",
         default=None,
         help="coplay: a run directory whose trained trustees, belief "
-        "model and config to use (default: random ones, fast preset)",
+        "model and config to use (default: random ones, fast preset); play: the "
+        "run served, as python -m jaxtrust.play --run takes it (default "
+        "pretrained:divided_room)",
     )
     parser.add_argument(
         "--compare",
@@ -231,6 +256,16 @@ def main(argv=None) -> int:
         default="pomdp",
         help="sweep: the co-play learner swept (trustpomdp, "
         "trustpomdp_continuous, pomdp; default pomdp)",
+    )
+    parser.add_argument(
+        "--players", type=int, default=8, help="play: scripted players (default 8)"
+    )
+    parser.add_argument(
+        "--key-ms",
+        type=float,
+        default=100.0,
+        help="play: the shortest time between a player's keys, ms (default 100; "
+        "0: each key as soon as the last one's reply is in)",
     )
     parser.add_argument(
         "--default-codegen",
@@ -296,13 +331,40 @@ def main(argv=None) -> int:
             learners=learners,
             meshes=args.mesh,
         )
+    if args.which == "play":
+        import importlib.util
+
+        from jaxtrust.pipeline.cli import fail
+        from jaxtrust.play.__main__ import SERVER_MODULES
+
+        # the server's modules and the players' websockets client: the [play] extra
+        need = (*SERVER_MODULES, "websockets")
+        if missing := [m for m in need if importlib.util.find_spec(m) is None]:
+            return fail(
+                f"bench play needs {', '.join(missing)}: "
+                'pip install -e ".[play]" (or pip install "jaxtrust[play]")'
+            )
+        if args.players < 1 or (args.steps is not None and args.steps < 1):
+            return fail("--players and --steps must be at least 1")
+        if args.key_ms < 0:
+            return fail("--key-ms must be at least 0")
+        line = sys.argv[1:] if argv is None else list(argv)
+        kw.update(
+            players=args.players,
+            run=args.run,
+            key_ms=args.key_ms,
+            command=" ".join(["python -m jaxtrust.bench", *line]),
+        )
+    from jaxtrust.kitchen.layout import LayoutError
+    from jaxtrust.pipeline.cli import UsageError, fail
     from jaxtrust.rl.devices import MeshError
+    from jaxtrust.study.schema import StudyError
 
     try:
         res = BENCHES[args.which](layout=args.layout, **kw)
-    except MeshError as exc:  # raised before anything compiles
-        from jaxtrust.pipeline.cli import fail
-
+    # raised before anything compiles: a mesh that does not fit; play: a run, layout
+    # or database the server refuses
+    except (MeshError, UsageError, LayoutError, StudyError) as exc:
         return fail(str(exc))
     if args.json:
         print(json.dumps(res))

@@ -103,9 +103,10 @@ def plan(args):
     return settings, runs, layouts
 
 
-def build(settings, runs: dict, layouts: dict, db_path: Path):
-    """The app with every pool compiled: four methods and the still teammate per
-    layout; the run digest joins each method's learner digest."""
+def build(settings, runs: dict, layouts: dict, db_path: Path, methods=None):
+    """The app with every pool compiled: the four methods (or those of `methods`,
+    as ``python -m jaxtrust.bench play`` compiles what its players reach) and the
+    still teammate per layout; the run digest joins each method's learner digest."""
     import dataclasses
     import hashlib
 
@@ -116,7 +117,7 @@ def build(settings, runs: dict, layouts: dict, db_path: Path):
 
     pools, parts = {}, []
     for name, (cfg, d) in runs.items():
-        for method in (*METHODS, STILL):
+        for method in (*(METHODS if methods is None else methods), STILL):
             pool = Pool(cfg, d, method, settings.max_players)
             pools[name, method] = pool
             parts.append(f"{name}/{method}:{digest(pool.agent)}")
