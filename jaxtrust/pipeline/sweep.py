@@ -275,6 +275,26 @@ def _slice_row(row: dict, start: int, stop: int, n: int) -> dict:
     }
 
 
+def batch_done(work: Path, tag: str, part) -> bool:
+    """Whether a stage's batch `tag` is finished, with the settings (groups of point
+    indices) `part`; UsageError where it was trained with others (another
+    --max-batch, or code that batches otherwise): a resume never takes one batch's
+    learners for another's."""
+    if not stage_done(work, tag):
+        return False
+    done = json.loads((work / "summary.json").read_text())["stages"][tag]
+    want = [list(g) for g in part]
+    if done.get("settings", want) != want:
+        raise UsageError(
+            f"--resume: {work / 'summary.json'} records batch {tag} as the points "
+            f"{done['settings']} and this run batches {want} there (another "
+            "--max-batch, or code that batches otherwise): resume with the "
+            "--max-batch and the code that started the sweep, or train into a new "
+            "--out"
+        )
+    return True
+
+
 def train_each(stage: str, sweep: Path, pts, groups, resume: bool, log) -> None:
     """A reached stage whose settings cannot be rows of one program (the inference
     model of replicate populations: their data differ in size): each
@@ -309,7 +329,7 @@ def train_trustees(sweep: Path, pts, fields, resume: bool, log, max_batch) -> No
     for b, b0 in enumerate(range(0, len(groups), batch)):
         part = groups[b0 : b0 + batch]
         tag = f"{trustees.STAGE}_b{b}"
-        if resume and stage_done(work, tag):
+        if resume and batch_done(work, tag, part):
             log(f"[{trustees.STAGE}] batch {tag} already done; skipped")
             continue
         cfgs = [pts[g[0]].cfg for g in part + [part[-1]] * (batch - len(part))]
@@ -432,7 +452,7 @@ def train_swept(
             part = kgroups[b0 : b0 + batch]
             padded = part + [part[-1]] * (batch - len(part))  # the last one padded
             tag, b = f"{stage}_b{b}", b + 1
-            if resume and stage_done(work, tag):
+            if resume and batch_done(work, tag, part):
                 log(f"[{stage}] batch {tag} already done; skipped")
                 continue
             cfgs = [pts[g[0]].cfg for g in padded]
@@ -665,6 +685,10 @@ def run(
                 dst = sweep / "points" / p.name
                 if dst != origin and not (resume and stage_done(dst, stage)):
                     copy_shared(stage, origin, dst)
+            continue
+        if resume and all(stage_done(sweep / "points" / p.name, stage) for p in pts):
+            # every point has it: however its batches were made, nothing is left
+            log(f"== {stage}: done in every point; skipped")
             continue
         if stage == trustees.STAGE:
             train_trustees(sweep, pts, grid.fields, resume, log, max_batch)

@@ -14,7 +14,7 @@ import train
 from jaxtrust.methods import trustor
 from jaxtrust.pipeline import config
 from jaxtrust.pipeline import sweep as sweeps
-from jaxtrust.pipeline.cli import load_run
+from jaxtrust.pipeline.cli import load_run, stage_done
 from jaxtrust.pipeline.config import apply_overrides
 from jaxtrust.rl import checkpoint
 from jaxtrust.trust import trustees
@@ -151,7 +151,36 @@ def test_a_sweep_trains_every_setting_in_one_compilation_and_its_points_are_runs
     traces.clear()
     again = args + grid + ["--max-batch", "1", "--no-eval", "--resume"]
     assert train.main(again) == 0 and not traces
-    assert "already done; skipped" in capsys.readouterr().err
+    assert "pomdp: done in every point; skipped" in capsys.readouterr().err
+    # a stage done in every point is skipped however its batches were made
+    other = args + grid + ["--max-batch", "2", "--no-eval", "--resume"]
+    assert train.main(other) == 0 and not traces
+    assert "pomdp: done in every point; skipped" in capsys.readouterr().err
+    # a resume of a stage cut before its last batch (here g3's) that batches
+    # otherwise stops at the first batch, naming it, and leaves what was trained
+    for where, name in (
+        (out / "points" / "g3", "pomdp"),
+        (out / "stages" / "pomdp", "pomdp_b3"),
+    ):
+        rec = json.loads((where / "summary.json").read_text())
+        del rec["stages"][name]
+        (where / "summary.json").write_text(json.dumps(rec))
+    before = _leaves(out / "points" / "g1", "pomdp")
+    assert train.main(other) == 2 and not traces
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "records batch pomdp_b0 as the points [[0]]" in err[-1]
+    for a, b in zip(before, _leaves(out / "points" / "g1", "pomdp"), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # with the batching that started it, the resume skips the three done batches
+    # and finishes the cut one from its last checkpoint (nothing left to train)
+    g3 = _leaves(out / "points" / "g3", "pomdp")
+    assert train.main(again) == 0 and not traces
+    err = capsys.readouterr().err
+    assert err.count("already done; skipped") == 3
+    assert "[pomdp_b3] resumed from checkpoint" in err
+    assert stage_done(out / "points" / "g3", "pomdp")
+    for a, b in zip(g3, _leaves(out / "points" / "g3", "pomdp"), strict=True):
+        np.testing.assert_array_equal(a, b)
 
     # a point is its standalone run, bit for bit (one setting at a time: the
     # standalone program's shapes)
