@@ -36,7 +36,7 @@ from jaxtrust.pipeline.cli import (
     stage_done,
     update_summary,
 )
-from jaxtrust.pipeline.config import apply_overrides, to_dict
+from jaxtrust.pipeline.config import ConfigError, apply_overrides, from_dict, to_dict
 from jaxtrust.pipeline.stages import KITCHEN, UNREAD_FIELDS
 from jaxtrust.rl import checkpoint, devices
 from jaxtrust.rl.ppo import Hyper
@@ -591,11 +591,18 @@ def prepare(sweep: Path, base, grid: Grid, pts, stages, resume: bool, force: boo
         if not path.is_file():
             raise UsageError(f"--resume: {sweep} holds no sweep ({SWEEP_FILE})")
         old = json.loads(path.read_text())
+        written = old.get("base")
+        try:  # fields added since the sweep was made count at their defaults
+            old["base"] = as_json(from_dict(written, type(base)))
+        except (ConfigError, TypeError, ValueError, AttributeError):
+            pass  # compared as written
         if any(old.get(k) != record[k] for k in ("fields", "grid", "base")):
             raise UsageError(
                 f"--resume: {sweep} is a sweep over another grid or config; give "
                 "the same --grid and --set, or another --out"
             )
+        if written != record["base"] and devices.writer():  # pin the added fields
+            checkpoint.write_json(str(path), dict(old, base=record["base"]))
     devices.barrier(f"checked {sweep.resolve()}")  # every process has looked
     if not resume and held and devices.writer():
         shutil.rmtree(sweep)

@@ -152,6 +152,18 @@ def test_a_sweep_trains_every_setting_in_one_compilation_and_its_points_are_runs
     again = args + grid + ["--max-batch", "1", "--no-eval", "--resume"]
     assert train.main(again) == 0 and not traces
     assert "pomdp: done in every point; skipped" in capsys.readouterr().err
+    # a sweep made before a config field existed resumes, that field at its default
+    # (here the kitchen section), and its record gets the field
+    record = json.loads((out / "sweep.json").read_text())
+    for where in [out / "sweep.json"] + [
+        out / "points" / g / "config.json" for g in ("g0", "g1", "g2", "g3")
+    ]:
+        held = json.loads(where.read_text())
+        (held["base"] if where.name == "sweep.json" else held).pop("kitchen")
+        where.write_text(json.dumps(held))
+    assert train.main(again) == 0 and not traces
+    assert json.loads((out / "sweep.json").read_text()) == record
+    capsys.readouterr()
     # a stage done in every point is skipped however its batches were made
     other = args + grid + ["--max-batch", "2", "--no-eval", "--resume"]
     assert train.main(other) == 0 and not traces
