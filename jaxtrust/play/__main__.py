@@ -53,7 +53,7 @@ def plan(args):
     from jaxtrust.pipeline.cli import load_run
     from jaxtrust.play.visit import Settings
     from jaxtrust.study.design import METHODS
-    from jaxtrust.study.schema import StudyDB, StudyError
+    from jaxtrust.study.schema import SCHEMA_VERSION, StudyDB, StudyError
 
     if args.host != "127.0.0.1" and not args.allow_remote:
         raise UsageError(f"--host {args.host} serves other machines: --allow-remote")
@@ -63,8 +63,14 @@ def plan(args):
             "--max-players, --rounds-per-task, --idle-timeout and --tick-ms are > 0"
         )
     if args.db.exists():  # a database given is checked first, opened again below
-        with StudyDB.open(args.db) as db:
-            have = db.settings()["rounds_per_task"]
+        with StudyDB.open(args.db) as db:  # one of an earlier version is migrated
+            have, had = db.settings()["rounds_per_task"], db.migrated_from
+        if had is not None:
+            print(
+                f"[play] {args.db} migrated from study schema version {had} to "
+                f"{SCHEMA_VERSION}",
+                file=sys.stderr,
+            )
         if have != args.rounds_per_task:
             raise StudyError(
                 f"{args.db} is a study of {have} rounds per task, not "

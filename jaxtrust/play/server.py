@@ -6,13 +6,13 @@ the package's files. ``/ws`` runs one visit (``flow.phases``): the page sends th
 validated messages of ``flow``, the server steps the games (``engine.Pool``) and sends
 what to draw. A message that is too long, not one of flow's, or not the one its phase
 accepts closes the connection (1009, 1008); so does a foreign Origin (before accepting)
-and a player idle for ``idle_timeout`` seconds (4000); the round under way is then
-recorded as cut. A page that goes away after consent (a reload) leaves its visit
-detached, holding its slot: ``/ws?code=CODE`` resumes it within ``idle_timeout``
-seconds, after which the next request releases it (``sweep``). A server that starts
-marks the rounds an earlier one left open (killed mid-round) as cut (``recover``).
-The visits themselves are visit.py's; their records go through ``StudyDB``
-(docs/STUDY.md).
+and a player idle for ``idle_timeout`` seconds (4000); the round (or introduction)
+under way is then recorded as cut. A page that goes away after consent (a reload)
+leaves its visit detached, holding its slot: ``/ws?code=CODE`` resumes it within
+``idle_timeout`` seconds, after which the next request releases it (``sweep``). A
+server that starts marks the rounds and introductions an earlier one left open
+(killed mid-round) as cut (``recover``). The visits themselves are visit.py's; their
+records go through ``StudyDB`` (docs/STUDY.md).
 """
 
 from __future__ import annotations
@@ -84,7 +84,7 @@ def _origin_ok(ws: WebSocket) -> bool:
 
 def sweep(app):
     """Releases the visits whose page has been away (detached) for idle_timeout
-    seconds: their round under way is cut and their slot freed."""
+    seconds: their round (or introduction) under way is cut and their slot freed."""
     limit = time.monotonic() - app.state.settings.idle_timeout
     for slot, v in list(app.state.visits.items()):
         if v.ws is None and v.detached_at < limit:
@@ -165,14 +165,20 @@ async def play(ws: WebSocket):
 
 
 def recover(db_path) -> int:
-    """Marks cut (complete = 0) the rounds an earlier server left open: one that was
-    killed mid-round (kill -9, a crash, a power cut) never closed them, and no visit
-    of a new server plays them. Returns their count (also said on stderr)."""
+    """Marks cut (complete = 0) the rounds and introductions an earlier server left
+    open: one that was killed mid-round (kill -9, a crash, a power cut) never closed
+    them, and no visit of a new server plays them. Returns their count (also said on
+    stderr)."""
     with schema.StudyDB.open(db_path) as db:
-        cut = db.cut_open_rounds()
-    if cut:
-        print(f"[play] {cut} round(s) left open earlier marked cut", file=sys.stderr)
-    return cut
+        rounds, intros = db.cut_open_rounds(), db.cut_open_introductions()
+    if rounds:
+        print(f"[play] {rounds} round(s) left open earlier marked cut", file=sys.stderr)
+    if intros:
+        print(
+            f"[play] {intros} introduction(s) left open earlier marked cut",
+            file=sys.stderr,
+        )
+    return rounds + intros
 
 
 def create_app(settings: Settings, pools: dict, layouts: dict, db_path) -> Starlette:

@@ -87,6 +87,7 @@ class Visit:
         self.db: schema.StudyDB = app.state.db
         self.phases = flow.phases(self.s.rounds_per_task)
         self.i, self.code, self.round_id, self.assignment = 0, None, None, None
+        self.intro_id = None  # the introduction's record while it is played
         self.t, self.score, self.personas = 0, 0.0, {}
         self.ws, self.pending = None, None  # tick mode: (key, received) or None
         self.detached_at = 0.0  # when the page went away (ws None), time.monotonic
@@ -143,6 +144,8 @@ class Visit:
         if p.kind in ("intro", "round"):
             self.t, self.score = 0, 0.0
             self.pool().reset(self.slot)
+            if p.kind == "intro":
+                self.intro_id = self.db.start_introduction(self.code)
             if p.kind == "round" and p.practice:
                 self.round_id = self.db.start_round(self.code, p.task, 0, True)
         if p.kind == "done":
@@ -189,23 +192,25 @@ class Visit:
         self.t += 1
         self.score += out["reward"]
         p = self.phase
+        latency = (time.perf_counter() - received) * 1000.0
+        step = schema.Step(
+            self.t - 1,
+            out["action_agent"],
+            out["action_human"],
+            *out["events"],
+            out["reward"],
+            latency,
+            out["belief"],
+        )
         if p.kind == "round":
-            latency = (time.perf_counter() - received) * 1000.0
-            self.db.add_step(
-                self.round_id,
-                schema.Step(
-                    self.t - 1,
-                    out["action_agent"],
-                    out["action_human"],
-                    *out["events"],
-                    out["reward"],
-                    latency,
-                    out["belief"],
-                ),
-            )
+            self.db.add_step(self.round_id, step)
+        else:
+            self.db.add_intro_step(self.intro_id, step)
         delivered = out["events"][1] & (1 << int(Event.DELIVER_OK))
         ended = self.t >= self.steps() if self.steps() else False
         if p.kind == "intro" and (delivered or ended):
+            self.db.finish_introduction(self.intro_id)
+            self.intro_id = None
             return self.advance()
         if p.kind == "round" and ended:
             self.db.finish_round(self.round_id, self.score)
@@ -214,7 +219,11 @@ class Visit:
         return {"type": "frame", **self.frame(out)}
 
     def cut(self):
-        """Closes the round under way as cut short (the player left or idled)."""
+        """Closes the round or introduction under way as cut short (the player left
+        or idled)."""
         if self.round_id is not None:
             self.db.cut_round(self.round_id)
             self.round_id = None
+        if self.intro_id is not None:
+            self.db.cut_introduction(self.intro_id)
+            self.intro_id = None

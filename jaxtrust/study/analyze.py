@@ -2,9 +2,10 @@
 
 Participants: those who finished, played every round of every task to the end and
 answered every questionnaire count, if they passed every attention check; the others
-are reported as excluded (counts and codes). A participant's value for a method is the
-mean team reward of that task's rounds (a sum would scale every value alike and leave
-every test unchanged) or a questionnaire item's rating.
+are reported as excluded (counts and codes). The introduction (its own tables) is
+read by nothing here. A participant's value for a method is the mean team reward of
+that task's rounds (a sum would scale every value alike and leave every test
+unchanged) or a questionnaire item's rating.
 
 A family is one table: the overall reward (Table 4), one layout's reward (Table 5), or
 one questionnaire item (Table 6). Per family: the mean and 95% t-interval per method

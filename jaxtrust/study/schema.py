@@ -3,10 +3,12 @@ one writer, ``StudyDB``; every table and column is described in docs/STUDY.md.
 
 A study database is an SQLite file in WAL mode (a reader, such as the analysis, can
 read while the server writes) whose ``PRAGMA application_id`` is ``APPLICATION_ID``
-and whose ``PRAGMA user_version`` is ``SCHEMA_VERSION``; any other file is refused
-with one ``StudyError``. Each write is one transaction with synchronous=FULL, so a
-crash of the server loses at most the write under way. Participants are known by an
-opaque random code, never by a name.
+and whose ``PRAGMA user_version`` is ``SCHEMA_VERSION``. A file of an earlier version
+is migrated in place by a read-write open (``MIGRATIONS``, one transaction a version)
+and refused by a read-only one; any other file is refused with one ``StudyError``.
+Each write is one transaction with synchronous=FULL, so a crash of the server loses
+at most the write under way. Participants are known by an opaque random code, never
+by a name.
 """
 
 from __future__ import annotations
@@ -17,11 +19,11 @@ import sqlite3
 from pathlib import Path
 from typing import NamedTuple
 
-from jaxtrust.kitchen.constants import NUM_ACTIONS, NUM_EVENTS
+from jaxtrust.kitchen.constants import NUM_ACTIONS, NUM_EVENTS, Event
 from jaxtrust.study.design import METHODS, Assignment
 
 APPLICATION_ID = 0x4A545354  # "JTST": marks the file as a jaxtrust study database
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 PERSONA_MAX_CHARS = 500
 ATTENTION_ANSWER = 4  # the attention item asks for "Neutral", the middle of 1..7
 # the questionnaire's seven items (Figure 18, in its order; Table 6's names): q1..q7
@@ -58,14 +60,61 @@ SCALE = (
     "Agree",
     "Strongly agree",
 )
-TABLES = ("study", "participants", "rounds", "personas", "steps", "answers")
+TABLES = (
+    "study",
+    "participants",
+    "introductions",
+    "intro_steps",
+    "rounds",
+    "personas",
+    "steps",
+    "answers",
+)
+# the order each table's rows are read in (rows, the CSV export)
+_KEYS = {"steps": "round_id, t", "intro_steps": "introduction_id, t"}
 
 _METHODS_SQL = ", ".join(f"'{m}'" for m in METHODS)
 _Q_COLUMNS = [f"q{j}" for j in range(1, len(ITEMS) + 1)]
 _Q_SQL = ",\n".join(
     f"  {q} INTEGER NOT NULL CHECK ({q} BETWEEN 1 AND 7)" for q in _Q_COLUMNS
 )
-SCHEMA = f"""
+# version 2: the introduction (the practice with the still teammate before the
+# instructions) and its steps, apart from the rounds (which the analysis reads)
+_INTRO_SQL = """
+CREATE TABLE introductions (
+  id INTEGER PRIMARY KEY,
+  participant_id INTEGER NOT NULL UNIQUE REFERENCES participants(id),
+  steps_taken INTEGER CHECK (steps_taken >= 0),
+  delivered INTEGER CHECK (delivered IN (0, 1)),
+  complete INTEGER CHECK (complete IN (0, 1)),
+  started_at TEXT NOT NULL,
+  finished_at TEXT
+);
+CREATE TABLE intro_steps (
+  introduction_id INTEGER NOT NULL REFERENCES introductions(id),
+  t INTEGER NOT NULL CHECK (t >= 0),
+  action_agent INTEGER NOT NULL,
+  action_human INTEGER NOT NULL,
+  events_agent INTEGER NOT NULL,
+  events_human INTEGER NOT NULL,
+  reward REAL NOT NULL,
+  latency_ms REAL NOT NULL CHECK (latency_ms >= 0),
+  PRIMARY KEY (introduction_id, t)
+) WITHOUT ROWID;
+"""
+# version -> the statements that bring a database of that version to the next; each
+# runs in one transaction with the new user_version
+MIGRATIONS = {1: _INTRO_SQL}
+# an introduction's outcome, from its steps when it closes: how many, and whether the
+# human delivered (DELIVER_OK in a step's events_human)
+_INTRO_OUTCOME = (
+    "steps_taken = (SELECT COUNT(*) FROM intro_steps s WHERE "
+    "s.introduction_id = introductions.id), delivered = EXISTS (SELECT 1 FROM "
+    "intro_steps s WHERE s.introduction_id = introductions.id AND "
+    f"s.events_human & {1 << int(Event.DELIVER_OK)})"
+)
+SCHEMA = (
+    f"""
 CREATE TABLE study (
   id INTEGER PRIMARY KEY CHECK (id = 1),
   created_at TEXT NOT NULL,
@@ -132,6 +181,8 @@ CREATE TABLE answers (
   UNIQUE (participant_id, task_index)
 );
 """
+    + _INTRO_SQL
+)
 
 
 class StudyError(ValueError):
@@ -170,12 +221,50 @@ def _connect(path: Path, readonly: bool) -> sqlite3.Connection:
     return conn
 
 
+def _check_kitchen(s: Step):
+    """A step's actions and event bitmasks must be the kitchen's."""
+    if not all(0 <= a < NUM_ACTIONS for a in (s.action_agent, s.action_human)):
+        raise StudyError(f"step {s.t}: an action outside the kitchen's")
+    if not all(0 <= e < 2**NUM_EVENTS for e in (s.events_agent, s.events_human)):
+        raise StudyError(f"step {s.t}: an events bitmask outside the kitchen's")
+
+
+def _migrate(conn: sqlite3.Connection) -> int | None:
+    """Brings an older database to SCHEMA_VERSION in place, each version's step
+    (MIGRATIONS) one transaction with its new user_version, so a failure leaves the
+    file at the version it had. The write lock is taken before the version is read:
+    two servers opening the file at once migrate it once. Returns the version the
+    file had (None: another opener had migrated it)."""
+    conn.isolation_level = None  # the transactions below are explicit
+    had = None
+    try:
+        while True:
+            conn.execute("BEGIN IMMEDIATE")
+            version = conn.execute("PRAGMA user_version").fetchone()[0]
+            if version == SCHEMA_VERSION:
+                conn.execute("COMMIT")
+                return had
+            had = version if had is None else had
+            try:
+                for statement in MIGRATIONS[version].split(";"):
+                    if statement.strip():
+                        conn.execute(statement)
+                conn.execute(f"PRAGMA user_version = {version + 1}")
+                conn.execute("COMMIT")
+            except BaseException:
+                conn.execute("ROLLBACK")
+                raise
+    finally:
+        conn.isolation_level = ""  # sqlite3's default: a transaction per write
+
+
 class StudyDB:
     """The study's one writer (and the analysis' reader) of one database file."""
 
     def __init__(self, path: Path, conn: sqlite3.Connection):
         self.path, self.conn = path, conn
         self._method = {}  # round id -> its method, for the belief check of a step
+        self.migrated_from = None  # the schema version open() migrated from, if any
 
     @classmethod
     def create(cls, path, rounds_per_task: int = 2, steps_per_round: int = 200):
@@ -213,13 +302,31 @@ class StudyDB:
         if app != APPLICATION_ID:
             conn.close()
             raise StudyError(f"{path} is not a study database (another SQLite file)")
+        migrated_from = None
         if version != SCHEMA_VERSION:
-            conn.close()
-            raise StudyError(
-                f"{path} has study schema version {version}; this code reads "
-                f"version {SCHEMA_VERSION}"
-            )
-        return cls(path, conn)
+            if version not in MIGRATIONS or readonly:
+                conn.close()
+                hint = (
+                    f": python -m jaxtrust.study migrate --db {path} migrates it in "
+                    "place"
+                    if version in MIGRATIONS
+                    else ""
+                )
+                raise StudyError(
+                    f"{path} has study schema version {version}; this code reads "
+                    f"version {SCHEMA_VERSION}{hint}"
+                )
+            try:
+                migrated_from = _migrate(conn)
+            except sqlite3.Error as e:
+                conn.close()
+                raise StudyError(
+                    f"{path}: migrating schema version {version} to "
+                    f"{SCHEMA_VERSION} failed ({e}); the file is as it was"
+                ) from None
+        db = cls(path, conn)
+        db.migrated_from = migrated_from
+        return db
 
     def close(self):
         self.conn.close()
@@ -326,11 +433,7 @@ class StudyDB:
         method = self._method.get(round_id) or self._open_round(round_id)
         rows = []
         for s in steps:
-            actions, events = (s.action_agent, s.action_human), s[3:5]
-            if not all(0 <= a < NUM_ACTIONS for a in actions):
-                raise StudyError(f"step {s.t}: an action outside the kitchen's")
-            if not all(0 <= e < 2**NUM_EVENTS for e in events):
-                raise StudyError(f"step {s.t}: an events bitmask outside the kitchen's")
+            _check_kitchen(s)
             if (s.belief is None) != (method != "trustpomdp"):
                 raise StudyError(
                     f"step {s.t}: the belief is logged for trustpomdp rounds only, "
@@ -370,6 +473,67 @@ class StudyDB:
         self._method.clear()
         return cur.rowcount
 
+    def start_introduction(self, code: str) -> int:
+        """The participant's introduction (open: complete is NULL); returns its id."""
+        pid = self._one(
+            "SELECT id FROM participants WHERE code = ?", (code,), "participant"
+        )[0]
+        cur = self._write(
+            "INSERT INTO introductions (participant_id, started_at) VALUES (?, ?)",
+            (pid, now()),
+        )
+        return cur.lastrowid
+
+    def _open_introduction(self, intro_id: int):
+        (complete,) = self._one(
+            "SELECT complete FROM introductions WHERE id = ?",
+            (intro_id,),
+            "introduction",
+        )
+        if complete is not None:
+            raise StudyError(
+                f"introduction {intro_id} is closed (complete = {complete})"
+            )
+
+    def add_intro_step(self, intro_id: int, s: Step):
+        """One step of an open introduction (a Step without a belief: the still
+        teammate has none)."""
+        self._open_introduction(intro_id)
+        _check_kitchen(s)
+        if s.belief is not None:
+            raise StudyError(f"step {s.t}: the introduction logs no belief")
+        self._write(
+            "INSERT INTO intro_steps VALUES (?,?,?,?,?,?,?,?)", (intro_id,) + s[:-1]
+        )
+
+    def finish_introduction(self, intro_id: int):
+        """Closes an introduction that ended (at a delivery or its step limit):
+        complete = 1, its steps counted and delivered read from them."""
+        self._open_introduction(intro_id)
+        self._write(
+            f"UPDATE introductions SET {_INTRO_OUTCOME}, complete = 1, finished_at = ? "
+            "WHERE id = ?",
+            (now(), intro_id),
+        )
+
+    def cut_introduction(self, intro_id: int):
+        """Closes an introduction cut short (left, timed out): complete = 0."""
+        self._open_introduction(intro_id)
+        self._write(
+            f"UPDATE introductions SET {_INTRO_OUTCOME}, complete = 0, finished_at = ? "
+            "WHERE id = ?",
+            (now(), intro_id),
+        )
+
+    def cut_open_introductions(self) -> int:
+        """Marks every open introduction cut (for a server starting after a crash)."""
+        cur = self._write(
+            f"UPDATE introductions SET {_INTRO_OUTCOME}, complete = 0, finished_at = ? "
+            "WHERE complete IS NULL",
+            (now(),),
+        )
+        return cur.rowcount
+
     def add_answers(self, code: str, task_index: int, ratings, attention: int) -> bool:
         """The questionnaire after a task: seven 1..7 ratings and the attention item;
         returns whether the attention check passed."""
@@ -390,6 +554,6 @@ class StudyDB:
         """(column names, cursor over its rows in key order) of one table."""
         if table not in TABLES:
             raise ValueError(f"no table {table!r}")
-        key = "round_id, t" if table == "steps" else "id"
+        key = _KEYS.get(table, "id")
         cur = self.conn.execute(f"SELECT * FROM {table} ORDER BY {key}")
         return [d[0] for d in cur.description], cur

@@ -217,6 +217,14 @@ def test_a_participant_plays_a_task_in_the_browser(
     with StudyDB.open(db_path, readonly=True) as db:
         ((pid, _, rid, slot, row, _, lay, digest, *_),) = db.rows("participants")[1]
         assert (rid, slot, row, lay, digest) == (None, 0, 0, "divided_room", "browser")
+        # the introduction: the salad's steps, ended by its delivery
+        ((_, i_pid, taken, delivered, complete, *_),) = db.rows("introductions")[1]
+        assert (i_pid, taken, delivered, complete) == (pid, len(salad), 1, 1)
+        intro_humans = [s[3] for s in db.rows("intro_steps")[1]]
+        assert all(
+            h in (KEYS[k], Action.INTERACT)
+            for h, k in zip(intro_humans, salad, strict=True)
+        )
         rounds = list(db.rows("rounds")[1])
         # (task, method, round, practice, complete): the practice, the scored round
         assert [(r[2], r[3], r[5], r[6], r[8]) for r in rounds] == [

@@ -9,6 +9,8 @@ from starlette.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from jaxtrust.kitchen import layout
+from jaxtrust.kitchen.constants import Action, Event
+from jaxtrust.play.engine import KEYS
 from jaxtrust.play.server import BAD, IDLE, TOO_LONG, Settings, create_app
 from jaxtrust.study.schema import ITEMS, StudyDB
 
@@ -86,11 +88,19 @@ def test_a_scripted_participant_plays_a_round(tmp_path, pools):
     with StudyDB.open(path, readonly=True) as db:
         ((pid, code, *_),) = db.rows("participants")[1]
         rounds = list(db.rows("rounds")[1])
-        # the practice round (3 steps) and the scored one, both complete
+        # the practice round (3 steps) and the scored one, both complete: the
+        # introduction is no round
         assert [(r[2], r[5], r[6], r[8]) for r in rounds] == [
             (0, 0, 1, 1),
             (0, 0, 0, 1),
         ]
+        # the introduction, ended by its step limit (SHORT) without a delivery
+        ((intro, i_pid, *outcome),) = db.rows("introductions")[1]
+        assert (i_pid, *outcome[:3]) == (pid, SHORT, 0, 1)
+        assert outcome[3] <= outcome[4] <= rounds[0][9]  # started, finished
+        intro_steps = list(db.rows("intro_steps")[1])
+        assert [(s[0], s[1]) for s in intro_steps] == [(intro, t) for t in range(3)]
+        assert {s[3] for s in intro_steps} == {int(Action.STAY)}  # the human waited
         scored = rounds[1][0]
         steps = [s for s in db.rows("steps")[1] if s[0] == scored]
         assert [s[1] for s in steps] == list(range(200))
@@ -258,6 +268,60 @@ def test_a_reloaded_page_resumes_the_visit(tmp_path, pools):
         assert sum(1 for s in db.rows("steps")[1] if s[0] == scored[0][0]) == 200
 
 
+def test_a_reload_mid_introduction_resumes_it(tmp_path, pools):
+    """A page reloaded in the introduction goes on with the same introduction at the
+    same step: one record, its steps 0..n-1 whichever page sent them."""
+    app, path = make_app(tmp_path, pools, intro_steps=5)
+    with TestClient(app) as client:
+        with client.websocket_connect("/ws") as ws:
+            ws.receive_json()
+            ws.send_json({"type": "next"})
+            code = ws.receive_json()["code"]
+            before = keys(ws, 2, "down")
+        with client.websocket_connect(f"/ws?code={code}") as ws:
+            page = ws.receive_json()
+            assert (page["page"], page["steps_left"]) == ("intro", 3)
+            assert page["frame"] == before["frame"]
+            assert keys(ws, 3, "left")["page"] == "instructions"
+    with StudyDB.open(path, readonly=True) as db:
+        ((intro, _, taken, delivered, complete, *_),) = db.rows("introductions")[1]
+        assert (taken, delivered, complete) == (5, 0, 1)
+        steps = list(db.rows("intro_steps")[1])
+        assert [(s[0], s[1]) for s in steps] == [(intro, t) for t in range(5)]
+        assert [s[3] for s in steps] == [int(Action.DOWN)] * 2 + [int(Action.LEFT)] * 3
+
+
+def test_an_introduction_left_open_is_cut(tmp_path, pools, capsys):
+    """An introduction whose page goes away is cut after idle_timeout; one a server
+    left open (here: a visit held by the first app, as by a server killed) is cut by
+    the next server on the database, with the steps it had."""
+    app, path = make_app(tmp_path, pools, intro_steps=10, idle_timeout=0.3)
+    with TestClient(app) as client:
+        for n in (2, 4):  # two visits leave mid-introduction
+            with client.websocket_connect("/ws") as ws:
+                ws.receive_json()
+                ws.send_json({"type": "next"})
+                ws.receive_json()
+                keys(ws, n)
+        time.sleep(0.4)
+        # the first visit's page is away too long, the second's page comes back
+        (second,) = [v for v in app.state.visits.values() if v.t == 4]
+        second.detached_at = time.monotonic()
+        client.get("/")  # releases the first visit only
+        assert list(app.state.visits.values()) == [second]
+    capsys.readouterr()
+    settings = app.state.settings
+    lay = {"divided_room": layout.load("divided_room")}
+    create_app(settings, pools, lay, path)  # a server after the first one's death
+    assert "[play] 1 introduction(s) left open earlier marked cut" in (
+        capsys.readouterr().err
+    )
+    with StudyDB.open(path, readonly=True) as db:
+        rows = [r[2:5] + (r[6] is not None,) for r in db.rows("introductions")[1]]
+        assert rows == [(2, 0, 0, True), (4, 0, 0, True)]
+        assert db.count("intro_steps") == 6 and db.count("rounds") == 0
+
+
 def test_a_rating_of_8_is_refused(tmp_path, pools):
     app, path = make_app(tmp_path, pools)
     with TestClient(app) as client, client.websocket_connect("/ws") as ws:
@@ -379,8 +443,8 @@ def test_keys_are_rate_limited(tmp_path, pools):
 
 def test_the_introduction_ends_at_a_delivery(tmp_path, pools, salad):
     """With no step limit (the server's default) the introduction lasts until the
-    participant delivers a salad."""
-    app, _ = make_app(tmp_path, pools, intro_steps=0)
+    participant delivers a salad; it is recorded with each of its steps."""
+    app, path = make_app(tmp_path, pools, intro_steps=0)
     with TestClient(app) as client, client.websocket_connect("/ws") as ws:
         ws.receive_json()
         ws.send_json({"type": "next"})
@@ -389,6 +453,30 @@ def test_the_introduction_ends_at_a_delivery(tmp_path, pools, salad):
         assert [m["type"] for m in replies] == ["frame"] * (len(salad) - 1) + ["page"]
         assert replies[-1]["page"] == "instructions"
         assert replies[-2]["score"] == 211.0 - 199.0  # all but the delivery's step
+    with StudyDB.open(path, readonly=True) as db:
+        cols, rows = db.rows("introductions")
+        (intro,) = [dict(zip(cols, r, strict=True)) for r in rows]
+        assert (intro["steps_taken"], intro["delivered"], intro["complete"]) == (
+            len(salad),
+            1,
+            1,
+        )
+        assert intro["started_at"] <= intro["finished_at"]
+        steps = list(db.rows("intro_steps")[1])
+        assert [s[1] for s in steps] == list(range(len(salad)))
+        assert {s[0] for s in steps} == {intro["id"]}
+        # the keys as the kitchen ran them (an arrow at a station interacts), the
+        # still teammate's waits, the delivery on the last step only
+        assert all(
+            s[3] in (KEYS[k], Action.INTERACT)
+            for s, k in zip(steps, salad, strict=True)
+        )
+        assert {s[2] for s in steps} == {int(Action.STAY)}
+        delivered = [bool(s[5] & (1 << int(Event.DELIVER_OK))) for s in steps]
+        assert delivered == [False] * (len(salad) - 1) + [True]
+        assert sum(s[6] for s in steps) == pytest.approx(211.0)  # the page's score
+        assert all(s[7] >= 0 for s in steps)  # latency
+        assert db.count("rounds") == 0 and db.count("steps") == 0  # no round
 
 
 def test_the_demo_belief_interval():

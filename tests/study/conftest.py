@@ -3,18 +3,22 @@
 Fourteen participants complete the study; three more are excluded: one with a cut
 round, one who failed an attention check, one who never finished. The excluded ones
 and participant 0's practice rounds carry a reward of 5000, so any of them counted
-would move the means far from the included participants'."""
+would move the means far from the included participants'. Every participant has an
+introduction of two steps (a wait, then a delivery) whose steps' rewards are 5000 too;
+participant 1's is cut after its first step (the analysis reads no introduction)."""
 
 from typing import NamedTuple
 
 import numpy as np
 import pytest
 
+from jaxtrust.kitchen.constants import Event
 from jaxtrust.study.design import assign
 from jaxtrust.study.schema import Step, StudyDB
 
 N_INCLUDED = 14
 OUTLIER = 5000.0
+DELIVERED = 1 << int(Event.DELIVER_OK)  # a step's events: the human delivered
 BASE = {"trustpomdp": 600.0, "pomdp": 520.0, "fcp": 400.0, "mep": 300.0}
 
 
@@ -40,6 +44,13 @@ def build_study(path, rounds_per_task=2) -> Study:
         excluded = k >= N_INCLUDED
         a = assign(k)
         code = db.add_participant(a, run_digest="0" * 16, recruitment_id=f"rec{k}")
+        intro = db.start_introduction(code)
+        db.add_intro_step(intro, Step(0, 0, 0, 0, 0, OUTLIER, 9.0))
+        if k == 1:
+            db.cut_introduction(intro)
+        else:
+            db.add_intro_step(intro, Step(1, 0, 11, 0, DELIVERED, OUTLIER, 9.0))
+            db.finish_introduction(intro)
         reward, ratings = {}, {}
         for task, m in enumerate(a.methods):
             if k == 0:  # a practice round that must not count

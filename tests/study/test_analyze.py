@@ -4,6 +4,7 @@ Tables 4-6 (their numbers transcribed from paper/trust-pomdp-paper.txt, appendix
 
 import itertools
 import math
+import sqlite3
 
 import numpy as np
 import pytest
@@ -148,3 +149,36 @@ def test_kendalls_w_is_1_when_every_participant_ranks_alike():
     values = np.tile([40.0, 30.0, 20.0, 10.0], (5, 1)) + np.arange(5)[:, None]
     f = friedman(values)
     assert f["chi2"] == pytest.approx(15.0) and f["kendall_w"] == pytest.approx(1.0)
+
+
+def test_the_introduction_is_no_round_and_changes_nothing(results, study, tmp_path):
+    """The introductions (every participant's, their steps scored 5000, participant
+    1's cut) are neither rounds nor read: the analysis of the same study without them
+    is the same, and participant 1 stays included."""
+    copy = tmp_path / "without_intros.db"
+    with StudyDB.open(study.path, readonly=True) as db:
+        n = db.count("participants")
+        assert db.count("introductions") == n and db.count("intro_steps") == 2 * n - 1
+        cut = db.conn.execute(
+            "SELECT code FROM introductions i JOIN participants p "
+            "ON p.id = i.participant_id WHERE complete = 0"
+        ).fetchall()
+        assert cut == [(study.included[1]["code"],)]
+        # every round is a task's: 4 tasks x 2 rounds each, participant 0's 4 practices
+        assert db.count("rounds") == n * 4 * 2 + 4
+        assert db.count("steps") == n * 4 * 2
+        dst = sqlite3.connect(copy)
+        db.conn.backup(dst)
+        dst.close()
+    with StudyDB.open(copy) as db:
+        with db.conn:
+            db.conn.execute("DELETE FROM intro_steps")
+            db.conn.execute("DELETE FROM introductions")
+        without = analyze(db)
+
+    def strip(r):
+        return {**r, "meta": {k: v for k, v in r["meta"].items() if k != "db"}}
+
+    assert strip(without) == strip(results)
+    excluded = results["participants"]["excluded"].values()
+    assert all(study.included[1]["code"] not in e["codes"] for e in excluded)

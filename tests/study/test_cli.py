@@ -48,15 +48,56 @@ def test_analyze_writes_json_markdown_and_figures(study, tmp_path, capsys):
     assert _size(out / "ratings.png") == (300 * 7, 400)
 
 
+def _csv(path) -> list[list[str]]:
+    with open(path, newline="") as f:
+        return list(csv.reader(f))
+
+
 def test_export_writes_one_csv_per_table(study, tmp_path):
     out = tmp_path / "csv"
     assert main(["export", "--db", str(study.path), "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == sorted(f"{t}.csv" for t in TABLES)
     with StudyDB.open(study.path, readonly=True) as db:
         for table in TABLES:
-            with open(out / f"{table}.csv", newline="") as f:
-                rows = list(csv.reader(f))
+            rows = _csv(out / f"{table}.csv")
             assert rows[0] == db.rows(table)[0]
             assert len(rows) - 1 == db.count(table)
+        # the introductions and their steps, each value as the database holds it
+        for table in ("introductions", "intro_steps"):
+            want = [["" if v is None else str(v) for v in r] for r in db.rows(table)[1]]
+            assert want and _csv(out / f"{table}.csv")[1:] == want
+    intros = _csv(out / "introductions.csv")
+    assert intros[0] == ["id", "participant_id", "steps_taken", "delivered"] + [
+        "complete",
+        "started_at",
+        "finished_at",
+    ]
+    # participant 1's cut after a step, the others' delivered at their second
+    assert [r[2:5] for r in intros[1:3]] == [["2", "1", "1"], ["1", "0", "0"]]
+
+
+def test_a_version_1_database_is_migrated_by_the_migrate_command(tmp_path, capsys):
+    path, out = tmp_path / "v1.db", tmp_path / "csv"
+    with StudyDB.create(path) as db:
+        db.add_participant(assign(0), "d")
+    raw = sqlite3.connect(path)
+    raw.executescript(
+        "DROP TABLE intro_steps; DROP TABLE introductions; PRAGMA user_version = 1;"
+    )
+    raw.close()
+    err = _fails(capsys, "export", "--db", str(path), "--out", str(out))
+    assert "schema version 1" in err and f"migrate --db {path}" in err
+    assert not out.exists()
+    assert main(["migrate", "--db", str(path)]) == 0
+    assert capsys.readouterr().out == f"{path}: migrated from 1 to schema version 2\n"
+    assert main(["migrate", "--db", str(path)]) == 0
+    assert capsys.readouterr().out == f"{path}: already schema version 2\n"
+    assert main(["export", "--db", str(path), "--out", str(out)]) == 0
+    assert len(_csv(out / "participants.csv")) == 2
+    assert _csv(out / "introductions.csv")[1:] == []  # none recorded before v2
+    assert "no study database" in _fails(
+        capsys, "migrate", "--db", str(tmp_path / "none.db")
+    )
 
 
 def test_missing_foreign_and_wrong_version_files_exit_2(tmp_path, capsys):

@@ -4,6 +4,7 @@ import sqlite3
 
 import pytest
 
+from jaxtrust.kitchen.constants import Event
 from jaxtrust.study.design import assign
 from jaxtrust.study.schema import (
     APPLICATION_ID,
@@ -161,3 +162,130 @@ def test_a_read_only_open_cannot_write(db):
         assert reader.count("participants") == 1
         with pytest.raises(sqlite3.OperationalError, match="readonly"):
             reader.add_participant(assign(1), "d")
+
+
+DELIVERED = 1 << int(Event.DELIVER_OK)
+
+
+def test_an_introduction_counts_its_steps_and_reads_the_delivery(db):
+    code = db.add_participant(assign(0), "d")
+    other = db.add_participant(assign(1), "d")
+    intro = db.start_introduction(code)
+    db.add_intro_step(intro, Step(0, 0, 12, 0, 0, -1.0, 4.0))
+    db.add_intro_step(intro, Step(1, 0, 5, 0, DELIVERED, 199.0, 4.0))
+    with pytest.raises(StudyError, match="no belief"):
+        db.add_intro_step(intro, Step(2, 0, 0, 0, 0, -1.0, 4.0, (0.5, 0.5, 0.5)))
+    with pytest.raises(StudyError, match="action"):
+        db.add_intro_step(intro, Step(2, 99, 0, 0, 0, -1.0, 4.0))
+    with pytest.raises(StudyError, match="record refused"):
+        db.add_intro_step(intro, Step(1, 0, 0, 0, 0, -1.0, 4.0))  # t again
+    db.finish_introduction(intro)
+    with pytest.raises(StudyError, match="closed"):
+        db.add_intro_step(intro, Step(2, 0, 0, 0, 0, -1.0, 4.0))
+    with pytest.raises(StudyError, match="record refused"):
+        db.start_introduction(code)  # one introduction per participant
+    # an introduction that ends at its step limit: complete, no delivery
+    limited = db.start_introduction(other)
+    db.add_intro_step(limited, Step(0, 0, 0, 0, 1 << int(Event.CHOP), -1.0, 4.0))
+    db.finish_introduction(limited)
+    cols, rows = db.rows("introductions")
+    got = [dict(zip(cols, r, strict=True)) for r in rows]
+    assert [(r["steps_taken"], r["delivered"], r["complete"]) for r in got] == [
+        (2, 1, 1),
+        (1, 0, 1),
+    ]
+    assert all(r["finished_at"] >= r["started_at"] for r in got)
+    assert db.count("intro_steps") == 3 and db.count("rounds") == 0
+    assert db.count("steps") == 0  # a round's steps are apart
+
+
+def test_open_introductions_are_cut_with_the_steps_they_have(db):
+    a, b, c = (db.add_participant(assign(k), "d") for k in range(3))
+    left, open_, done = (db.start_introduction(x) for x in (a, b, c))
+    for t in range(3):
+        db.add_intro_step(open_, Step(t, 0, 0, 0, 0, -1.0, 4.0))
+    db.cut_introduction(left)
+    db.finish_introduction(done)
+    assert db.cut_open_introductions() == 1 and db.cut_open_introductions() == 0
+    state = {
+        i: (n, d, c, f is not None)
+        for i, n, d, c, f in db.conn.execute(
+            "SELECT id, steps_taken, delivered, complete, finished_at "
+            "FROM introductions"
+        )
+    }
+    assert state == {
+        left: (0, 0, 0, True),
+        open_: (3, 0, 0, True),
+        done: (0, 0, 1, True),
+    }
+    with pytest.raises(StudyError, match="closed"):
+        db.cut_introduction(open_)
+
+
+def make_v1(path) -> list:
+    """A version-1 database (version 2 less its introduction tables) with a
+    participant and a closed round; returns its rows, table by table."""
+    with StudyDB.create(path) as db:
+        code = db.add_participant(assign(0), "d")
+        rid = db.start_round(code, 0, 0)
+        db.add_step(rid, Step(0, 1, 11, 0, 0, -1.0, 8.0, (0.5, 0.6, 0.4)))
+        db.finish_round(rid, -1.0)
+    raw = _raw(path)
+    raw.executescript(
+        "DROP TABLE intro_steps; DROP TABLE introductions; PRAGMA user_version = 1;"
+    )
+    raw.close()
+    return _dump(path)
+
+
+def _dump(path) -> dict:
+    """{table: its rows} of every table, and "schema": the file's CREATE statements."""
+    raw = _raw(path)
+    schema = raw.execute("SELECT name, type, sql FROM sqlite_master ORDER BY name")
+    schema = schema.fetchall()
+    tables = [n for n, kind, _ in schema if kind == "table"]
+    out = {n: raw.execute(f"SELECT * FROM {n}").fetchall() for n in tables}
+    raw.close()
+    return {**out, "schema": schema}
+
+
+def test_a_version_1_database_is_migrated_by_a_read_write_open(tmp_path):
+    path = tmp_path / "v1.db"
+    before = make_v1(path)
+    assert "introductions" not in before
+    # a reader does not write: it refuses the file and says how to migrate it
+    with pytest.raises(StudyError, match="schema version 1; .* migrate --db"):
+        StudyDB.open(path, readonly=True)
+    with StudyDB.open(path) as db:
+        assert db.migrated_from == 1
+        # the new tables, empty; an introduction can be recorded
+        assert db.count("introductions") == 0 and db.count("intro_steps") == 0
+        code = db.rows("participants")[1].fetchone()[1]
+        db.finish_introduction(db.start_introduction(code))
+    after = _dump(path)
+    # the old tables as they were, the new ones added
+    old = set(before) - {"schema"}
+    assert {k: after[k] for k in old} == {k: before[k] for k in old}
+    assert set(after) - set(before) == {"introductions", "intro_steps"}
+    assert set(before["schema"]) < set(after["schema"])
+    assert _raw(path).execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+    with StudyDB.open(path) as db:
+        assert db.migrated_from is None  # nothing left to migrate
+    with StudyDB.open(path, readonly=True) as db:
+        assert db.count("introductions") == 1
+
+
+def test_a_failed_migration_leaves_the_file_at_version_1(tmp_path):
+    path = tmp_path / "v1.db"
+    make_v1(path)
+    # a table in the way of the migration's second: the first, made, is rolled back
+    raw = _raw(path)
+    raw.execute("CREATE TABLE intro_steps (x)")
+    raw.commit()
+    raw.close()
+    before = _dump(path)
+    with pytest.raises(StudyError, match="migrating schema version 1 to 2 failed"):
+        StudyDB.open(path)
+    assert _dump(path) == before
+    assert _raw(path).execute("PRAGMA user_version").fetchone()[0] == 1
