@@ -22,6 +22,7 @@ import contextlib
 import re
 import sys
 import time
+import traceback
 from importlib import resources
 
 from pydantic import ValidationError
@@ -43,7 +44,7 @@ TRY_LATER = (
     "<!doctype html><title>Busy</title><p>All places are taken at the moment. "
     "Please try again later.</p>"
 )
-IDLE, BAD, TOO_LONG = 4000, 1008, 1009  # websocket close codes
+IDLE, BAD, TOO_LONG, INTERNAL = 4000, 1008, 1009, 1011  # websocket close codes
 # a recruiting platform's participant id, from the page's URL (?rid=...)
 RECRUITMENT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
@@ -51,8 +52,13 @@ RECRUITMENT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 async def ticks(app):
     """--step-mode tick: every tick_ms one step of every game in play, one call per
     pool over all its playing slots; each slot takes its participant's last key of
-    the tick, or waits (STAY)."""
+    the tick, or waits (STAY). A pool whose step fails (its call or a step's record)
+    closes its visits' connections with 1011: each visit is then away as after a page
+    that leaves (a reload resumes it, or idle_timeout releases it and cuts its round).
+    The ticks go on for every game, and each failure is counted
+    (app.state.tick_failures) and logged, the first with its traceback."""
     period = app.state.settings.tick_ms / 1000.0
+    app.state.tick_failures = 0
     while True:
         await asyncio.sleep(period)
         now = time.perf_counter()
@@ -61,17 +67,32 @@ async def ticks(app):
             playing_now = v.ws is not None and v.assignment is not None
             if playing_now and v.phase.kind in ("intro", "round"):
                 playing.setdefault(id(v.pool()), []).append(v)
-        replies = []
+        replies, failed = [], []
         for group in playing.values():
-            keys = {v.slot: KEYS[(v.pending or ("stay", now))[0]] for v in group}
-            outs = group[0].pool().step(keys)
-            for v in group:
-                received = (v.pending or ("stay", now))[1]
-                v.pending = None
-                replies.append((v, v.stepped(outs[v.slot], received)))
+            try:
+                keys = {v.slot: KEYS[(v.pending or ("stay", now))[0]] for v in group}
+                outs = group[0].pool().step(keys)
+                for v in group:
+                    received = (v.pending or ("stay", now))[1]
+                    v.pending = None
+                    replies.append((v, v.stepped(outs[v.slot], received)))
+            except Exception:  # noqa: BLE001 - one pool's failure stops its games only
+                app.state.tick_failures += 1
+                first = app.state.tick_failures == 1
+                print(
+                    f"[play] a tick failed for {len(group)} game(s); their "
+                    "connections are closed",
+                    file=sys.stderr,
+                )
+                if first:
+                    traceback.print_exc(file=sys.stderr)
+                failed += [v for v in group if v not in (r[0] for r in replies)]
         for v, reply in replies:
             with contextlib.suppress(WebSocketDisconnect, RuntimeError):
                 await v.ws.send_json(reply)  # a player who left is cleaned up by play
+        for v in failed:
+            with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+                await v.ws.close(code=INTERNAL)
 
 
 def _origin_ok(ws: WebSocket) -> bool:

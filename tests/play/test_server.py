@@ -391,6 +391,45 @@ def test_tick_mode_steps_without_keys(tmp_path, pools):
         assert sorted(humans) == [0] * (SHORT - 1) + [12]  # one DOWN, waits
 
 
+def test_a_failed_tick_closes_its_games_and_the_ticks_go_on(
+    tmp_path, pools, monkeypatch, capsys
+):
+    """A pool whose step raises in tick mode closes its visits' connections with
+    1011 (logged with the traceback, counted); the next participant's game then
+    steps on the timer as before."""
+    from jaxtrust.play.engine import STILL
+
+    still = pools[("divided_room", STILL)]
+    step, calls = still.step, []
+
+    def failing_once(keys):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("a broken step")
+        return step(keys)
+
+    monkeypatch.setattr(still, "step", failing_once)
+    app, _ = make_app(tmp_path, pools, step_mode="tick", tick_ms=50)
+    with TestClient(app) as client:
+        with client.websocket_connect("/ws") as ws:
+            ws.receive_json()
+            ws.send_json({"type": "next"})
+            assert ws.receive_json()["page"] == "intro"
+            with pytest.raises(WebSocketDisconnect) as closed:
+                ws.receive_json()
+            assert closed.value.code == 1011
+        assert app.state.tick_failures == 1
+        with client.websocket_connect("/ws") as ws:
+            ws.receive_json()
+            ws.send_json({"type": "next"})
+            assert ws.receive_json()["page"] == "intro"
+            msgs = [ws.receive_json() for _ in range(SHORT)]
+            assert [m["type"] for m in msgs] == ["frame"] * (SHORT - 1) + ["page"]
+    err = capsys.readouterr().err
+    assert "a tick failed for 1 game(s)" in err and "RuntimeError: a broken step" in err
+    assert app.state.tick_failures == 1
+
+
 def test_two_participants_share_a_pool_apart(tmp_path, pools):
     """Two visits in the introduction at once sit in two slots of the still pool: each
     key moves its own chef only."""
