@@ -3,9 +3,22 @@
 The tests compile as the tiny preset does (RunConfig.fast_compile): their time is
 XLA compilation, not running."""
 
+import atexit
 import os
+import shutil
+import tempfile
 
 from jaxtrust.rl.devices import FAST_COMPILE_FLAGS
+
+# one XLA compilation cache per test session (JAX's persistent cache), made by the
+# first process that reads this file and inherited by the xdist workers and the
+# subprocesses the tests start: the many tiny runs compile the same programs, and a
+# program compiled once is loaded by the others; removed when its maker exits
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="jaxtrust-test-xla-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 
 # one host device: the tests' runs keep their seeds on one device (the split over two
 # is tested in a subprocess, tests/pipeline/test_pipeline.py)
