@@ -47,7 +47,7 @@ BROWSER_KEYS = {
     "right": Keys.ARROW_RIGHT,
     "stay": Keys.SPACE,
 }
-STATUS = re.compile(r"Score (\S+)(?:\s+Steps left (\d+))?")
+STATUS = re.compile(r"(Practice round · )?Score (\S+)(?: · Steps left (\d+))?")
 
 
 @contextlib.contextmanager
@@ -136,7 +136,13 @@ def status(driver) -> tuple[float, int | None] | None:
     """(score, steps left or None) of the game's status line; None before a game."""
     script = "return document.getElementById('status').textContent"
     m = STATUS.fullmatch(driver.execute_script(script).strip())
-    return m and (float(m[1]), None if m[2] is None else int(m[2]))
+    return m and (float(m[2]), None if m[3] is None else int(m[3]))
+
+
+def practice_shown(driver) -> bool:
+    """Whether the status line names a practice round."""
+    script = "return document.getElementById('status').textContent"
+    return driver.execute_script(script).startswith("Practice round · ")
 
 
 def steps_left(driver, n) -> bool:
@@ -170,6 +176,7 @@ def through_the_introduction(driver, url, salad):
     click(driver, "Continue")
     in_game(driver, None)
     assert status(driver) == (0.0, None) and belief_hidden(driver)
+    assert not practice_shown(driver)  # the introduction says so on its own page
     press(driver, salad)  # its last key, the delivery, ends the introduction
     on_page(driver, "Well done")
     click(driver, "Continue")
@@ -184,11 +191,13 @@ def test_a_participant_plays_a_task_in_the_browser(
 ):
     with serve(tmp_path, pools, "study") as (url, db_path):
         through_the_introduction(browser, url, salad)
+        assert practice_shown(browser)
         press(browser, ["stay"] * STEPS)  # the practice round, waiting throughout
         on_page(browser, "Describe the persona")
         browser.find_element(By.TAG_NAME, "textarea").send_keys("a careful chef")
         click(browser, "Start")
         in_game(browser, STEPS)
+        assert not practice_shown(browser)  # the scored round
         # the scored round: the salad (the kitchen shot holding the chopped lettuce),
         # then waits until the last step
         press(browser, salad[:12])

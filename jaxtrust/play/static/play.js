@@ -10,7 +10,7 @@ const ctx = canvas.getContext("2d");
 const CELL = 48;
 const KEYS = { ArrowUp: "up", ArrowDown: "down", ArrowLeft: "left", ArrowRight: "right", " ": "stay" };
 const HUMAN = "#d03c3c";
-let layout = null, colour = "#2a6fdb", playing = false;
+let layout = null, colour = "#2a6fdb", playing = false, practice = false;
 
 // a recruiting platform's id in the page's URL (?rid=...) goes to the server as is
 // the visit's code, kept by the tab, resumes the visit after a reload
@@ -72,7 +72,7 @@ function showPage(msg) {
     layout = msg.layout;
     canvas.width = layout.width * CELL; canvas.height = layout.height * CELL;
     pageEl.hidden = true; gameEl.hidden = false; playing = true;
-    pageEl.replaceChildren(el("p", msg.practice ? "Practice round" : ""));
+    practice = Boolean(msg.practice);
     beliefHistory = [];
     drawFrame(msg);
   }
@@ -94,7 +94,9 @@ function drawFrame(msg) {
     ctx.arc(c * CELL + CELL / 2, r * CELL + CELL / 2, CELL * 0.35, 0, 2 * Math.PI); ctx.fill();
     if (f.held[a]) drawItem(f.held[a], c, r, 0.18);
   });
-  statusEl.textContent = `Score ${msg.score}` + (msg.steps_left == null ? "" : `   Steps left ${msg.steps_left}`);
+  // one line, its parts apart by " · " (HTML collapses runs of spaces)
+  statusEl.textContent = (practice ? "Practice round · " : "") + `Score ${msg.score}` +
+    (msg.steps_left == null ? "" : ` · Steps left ${msg.steps_left}`);
   beliefEl.hidden = !msg.belief;
   if (msg.belief) drawBelief(msg.belief);
 }
