@@ -10,7 +10,7 @@ import tempfile
 
 from jaxtrust.rl.devices import FAST_COMPILE_FLAGS
 
-# one XLA compilation cache per test session (JAX's persistent cache), made by the
+# one XLA compilation cache per pytest run (JAX's persistent cache), made by the
 # first process that reads this file and inherited by the xdist workers and the
 # subprocesses the tests start: the many tiny runs compile the same programs, and a
 # program compiled once is loaded by the others; removed when its maker exits

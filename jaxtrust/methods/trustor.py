@@ -168,20 +168,10 @@ def env_config(cfg, settings):
     cfg with the largest gate noise and shaping weights among cfg and them, so that
     the env has the noise and the shaping wherever one setting has (row_params then
     gives each row its own values)."""
-    every = [cfg, *settings]
-    top = {f: max(float(sweep_get(c, f)) for c in every) for f in ROW_INPUTS}
-    return dataclasses.replace(
-        cfg,
-        trustor=dataclasses.replace(
-            cfg.trustor, **{f.split(".")[1]: v for f, v in top.items()}
-        ),
-    )
-
-
-def sweep_get(cfg, field: str):
-    for part in field.split("."):
-        cfg = getattr(cfg, part)
-    return cfg
+    names = [f.split(".")[1] for f in ROW_INPUTS]  # all trustor fields
+    every = [cfg.trustor, *(c.trustor for c in settings)]
+    top = {n: max(float(getattr(t, n)) for t in every) for n in names}
+    return dataclasses.replace(cfg, trustor=dataclasses.replace(cfg.trustor, **top))
 
 
 def init_inputs(method: str, keys, params: PoolParams, cfgs, gamma: float) -> tuple:

@@ -76,7 +76,7 @@ async def ticks(app):
                     received = (v.pending or ("stay", now))[1]
                     v.pending = None
                     replies.append((v, v.stepped(outs[v.slot], received)))
-            except Exception:  # noqa: BLE001 - one pool's failure stops its games only
+            except Exception:  # one pool's failure stops its games only
                 app.state.tick_failures += 1
                 first = app.state.tick_failures == 1
                 print(

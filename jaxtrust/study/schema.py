@@ -78,9 +78,17 @@ _Q_COLUMNS = [f"q{j}" for j in range(1, len(ITEMS) + 1)]
 _Q_SQL = ",\n".join(
     f"  {q} INTEGER NOT NULL CHECK ({q} BETWEEN 1 AND 7)" for q in _Q_COLUMNS
 )
+# the columns of a step, a round's (steps) and an introduction's (intro_steps)
+_STEP_SQL = """  t INTEGER NOT NULL CHECK (t >= 0),
+  action_agent INTEGER NOT NULL,
+  action_human INTEGER NOT NULL,
+  events_agent INTEGER NOT NULL,
+  events_human INTEGER NOT NULL,
+  reward REAL NOT NULL,
+  latency_ms REAL NOT NULL CHECK (latency_ms >= 0),"""
 # version 2: the introduction (the practice with the still teammate before the
 # instructions) and its steps, apart from the rounds (which the analysis reads)
-_INTRO_SQL = """
+_INTRO_SQL = f"""
 CREATE TABLE introductions (
   id INTEGER PRIMARY KEY,
   participant_id INTEGER NOT NULL UNIQUE REFERENCES participants(id),
@@ -92,13 +100,7 @@ CREATE TABLE introductions (
 );
 CREATE TABLE intro_steps (
   introduction_id INTEGER NOT NULL REFERENCES introductions(id),
-  t INTEGER NOT NULL CHECK (t >= 0),
-  action_agent INTEGER NOT NULL,
-  action_human INTEGER NOT NULL,
-  events_agent INTEGER NOT NULL,
-  events_human INTEGER NOT NULL,
-  reward REAL NOT NULL,
-  latency_ms REAL NOT NULL CHECK (latency_ms >= 0),
+{_STEP_SQL}
   PRIMARY KEY (introduction_id, t)
 ) WITHOUT ROWID;
 """
@@ -156,13 +158,7 @@ CREATE TABLE personas (
 );
 CREATE TABLE steps (
   round_id INTEGER NOT NULL REFERENCES rounds(id),
-  t INTEGER NOT NULL CHECK (t >= 0),
-  action_agent INTEGER NOT NULL,
-  action_human INTEGER NOT NULL,
-  events_agent INTEGER NOT NULL,
-  events_human INTEGER NOT NULL,
-  reward REAL NOT NULL,
-  latency_ms REAL NOT NULL CHECK (latency_ms >= 0),
+{_STEP_SQL}
   belief_a REAL CHECK (belief_a BETWEEN 0 AND 1),
   belief_b REAL CHECK (belief_b BETWEEN 0 AND 1),
   belief_i REAL CHECK (belief_i BETWEEN 0 AND 1),
